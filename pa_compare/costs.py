@@ -1,0 +1,197 @@
+"""Cost terms of the planning problem, with weights as data, and the numpy evaluator.
+
+The total cost of a trajectory over ``H`` steps (states ``x_0..x_H``, controls ``u_0..u_{H-1}``,
+positions ``p_k``) is the sum of four terms:
+
+- ``goal``: ``goal_weight * sum_{k=1..H} ||p_k - goal||`` (metres);
+- ``control_effort``: ``sum_{k=0..H-1} u_k^T diag(control_effort_weights) u_k``;
+- ``collision``: ``collision_weight * sum_k sum_o max(0, r_o - ||p_k - c_{k,o}||)^2``, a smooth
+  (C^1) hinge on the predicted obstacle discs;
+- ``predictability``: ``lambda * sum_{k=1..H} gamma^k KL(N(p_k, Sigma_q) || p_k(x))``, with ``p_k`` the
+  shared prediction model's prediction of the ego at step ``k`` (paper eq. 5).
+
+``evaluate_cost_terms`` is the single numpy evaluator: every reported cost comes from it, and the
+fused MPPI kernel (``planners/mppi_kernel.py``) is tested against it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pa_compare.kl import (
+    check_mixture_kl_method,
+    combine_mode_kls,
+    gaussian_kl_quadratic_form,
+    mixture_kl,
+)
+from pa_compare.types import PlanningProblem, Prediction
+from pa_compare.validation import check_discount, check_non_negative, check_positive
+
+COST_TERMS: tuple[str, ...] = ("goal", "control_effort", "collision", "predictability")
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """Weights and settings of the cost terms (module docstring gives the formulas).
+
+    Attributes:
+        goal_weight: weight of the summed distance to the goal (1/m).
+        control_effort_weights: ``(w_v, w_omega)`` quadratic control weights.
+        collision_weight: weight of the squared hinge on obstacle clearance (1/m^2).
+        predictability_weight: lambda of the paper, >= 0.
+        discount: gamma in (0, 1]; step ``k`` (1-based) is weighted ``gamma^k``.
+        planned_position_std_m: ``Sigma_q = std^2 I``, the narrow Gaussian around each planned position.
+        kl_method: mixture KL surrogate, one of ``variational``, ``weighted``, ``monte_carlo``.
+        monte_carlo_samples: samples per KL evaluation for ``monte_carlo``.
+    """
+
+    goal_weight: float = 1.0
+    control_effort_weights: tuple[float, float] = (0.0, 0.0)
+    collision_weight: float = 100.0
+    predictability_weight: float = 0.0
+    discount: float = 0.6
+    planned_position_std_m: float = 0.1
+    kl_method: str = "variational"
+    monte_carlo_samples: int = 64
+
+    def __post_init__(self) -> None:
+        check_non_negative("goal_weight", self.goal_weight)
+        if len(self.control_effort_weights) != 2:
+            raise ValueError("control_effort_weights: expected two numbers (w_v, w_omega)")
+        for weight in self.control_effort_weights:
+            check_non_negative("control_effort_weights", weight)
+        check_non_negative("collision_weight", self.collision_weight)
+        check_non_negative("predictability_weight", self.predictability_weight)
+        check_discount("discount", self.discount)
+        check_positive("planned_position_std_m", self.planned_position_std_m)
+        check_mixture_kl_method(self.kl_method)
+
+    @property
+    def planned_covariance(self) -> np.ndarray:
+        """``(2, 2)`` Sigma_q."""
+        return self.planned_position_std_m**2 * np.eye(2)
+
+
+@dataclass(frozen=True)
+class PredictabilityTables:
+    """The predictability term's per-step constants, computed once per planning call.
+
+    With fixed covariances each mode's KL is ``offset + 0.5 (p - mu)^T P (p - mu)``, so a sampling
+    planner only evaluates the quadratic part per sample.
+
+    Attributes:
+        step_weights: ``(H,)`` ``lambda * gamma^k`` for ``k = 1..H``.
+        weights: ``(H, G)`` mode weights; means ``(H, G, 2)``; precisions ``(H, G, 2, 2)``;
+        offsets: ``(H, G)``.
+    """
+
+    step_weights: np.ndarray
+    weights: np.ndarray
+    means: np.ndarray
+    precisions: np.ndarray
+    offsets: np.ndarray
+
+    @classmethod
+    def build(cls, prediction: Prediction, config: CostConfig, horizon_steps: int) -> "PredictabilityTables":
+        if prediction.horizon_steps < horizon_steps:
+            raise ValueError(
+                f"ego_prediction: covers {prediction.horizon_steps} steps, the plan needs {horizon_steps}"
+            )
+        steps = np.arange(1, horizon_steps + 1)
+        precisions, offsets = gaussian_kl_quadratic_form(
+            config.planned_covariance, prediction.covariances[:horizon_steps]
+        )
+        return cls(
+            step_weights=config.predictability_weight * config.discount**steps,
+            weights=prediction.weights[:horizon_steps],
+            means=prediction.means[:horizon_steps],
+            precisions=precisions,
+            offsets=offsets,
+        )
+
+    @classmethod
+    def disabled(cls, horizon_steps: int) -> "PredictabilityTables":
+        """Tables whose step weights are all zero: the term contributes nothing."""
+        return cls(
+            step_weights=np.zeros(horizon_steps),
+            weights=np.ones((horizon_steps, 1)),
+            means=np.zeros((horizon_steps, 1, 2)),
+            precisions=np.broadcast_to(np.eye(2), (horizon_steps, 1, 2, 2)).copy(),
+            offsets=np.zeros((horizon_steps, 1)),
+        )
+
+    def per_step_kl(self, positions: np.ndarray, method: str) -> np.ndarray:
+        """Undiscounted mixture KL per step: positions ``(..., H, 2)`` -> ``(..., H)``."""
+        diff = positions[..., None, :] - self.means
+        quadratic = np.einsum("...i,...ij,...j->...", diff, self.precisions, diff)
+        return combine_mode_kls(self.offsets + 0.5 * quadratic, self.weights, method)
+
+
+def predictability_per_step(
+    positions: np.ndarray,
+    prediction: Prediction,
+    config: CostConfig,
+    rng: np.random.Generator | None = None,
+    tables: PredictabilityTables | None = None,
+) -> np.ndarray:
+    """Undiscounted ``KL(N(p_k, Sigma_q) || p_k)`` per step: ``(..., H, 2)`` -> ``(..., H)``."""
+    horizon = positions.shape[-2]
+    if config.kl_method == "monte_carlo":
+        return mixture_kl(
+            positions,
+            config.planned_covariance,
+            prediction.weights[:horizon],
+            prediction.means[:horizon],
+            prediction.covariances[:horizon],
+            method="monte_carlo",
+            num_samples=config.monte_carlo_samples,
+            rng=rng if rng is not None else 0,
+        )
+    if tables is None:
+        tables = PredictabilityTables.build(prediction, config, horizon)
+    return tables.per_step_kl(positions, config.kl_method)
+
+
+def evaluate_cost_terms(
+    states: np.ndarray,
+    controls: np.ndarray,
+    problem: PlanningProblem,
+    config: CostConfig,
+    rng: np.random.Generator | None = None,
+    tables: PredictabilityTables | None = None,
+) -> dict[str, np.ndarray]:
+    """Every cost term of a batch of trajectories.
+
+    Args:
+        states: ``(..., H + 1, 3)``; controls: ``(..., H, 2)``.
+        problem: goal, ego prediction and obstacles (``None`` turns a term off).
+        config: weights.
+        rng: only used by the ``monte_carlo`` KL.
+        tables: the predictability constants for ``problem`` if already built (saves rebuilding).
+
+    Returns:
+        ``{term: (...)}`` for each name in ``COST_TERMS``.
+    """
+    positions = states[..., 1:, :2]
+    batch = positions.shape[:-2]
+    goal = config.goal_weight * np.sum(np.linalg.norm(positions - problem.goal, axis=-1), axis=-1)
+    effort = np.sum(controls**2 * np.asarray(config.control_effort_weights), axis=(-1, -2))
+    collision = np.zeros(batch)
+    if problem.obstacles is not None and problem.obstacles.radii.size:
+        centres = problem.obstacles.centres[: positions.shape[-2]]
+        distances = np.linalg.norm(positions[..., :, None, :] - centres, axis=-1)
+        violation = np.maximum(problem.obstacles.radii - distances, 0.0)
+        collision = config.collision_weight * np.sum(violation**2, axis=(-1, -2))
+    predictability = np.zeros(batch)
+    if problem.ego_prediction is not None and config.predictability_weight > 0:
+        steps = np.arange(1, positions.shape[-2] + 1)
+        per_step = predictability_per_step(positions, problem.ego_prediction, config, rng, tables)
+        predictability = config.predictability_weight * np.sum(config.discount**steps * per_step, axis=-1)
+    return {"goal": goal, "control_effort": effort, "collision": collision, "predictability": predictability}
+
+
+def total_cost(terms: dict[str, np.ndarray]) -> np.ndarray:
+    """Sum of the terms returned by ``evaluate_cost_terms``."""
+    return sum(terms[name] for name in COST_TERMS)

@@ -1,0 +1,162 @@
+"""Frozen data types that flow through one closed-loop step.
+
+One step of data: ``world -> prediction model -> Prediction -> planner.plan(...) -> Plan ->
+first control -> world step -> recorder``. Everything here is plain numpy so it can be logged,
+pickled to worker processes and replayed.
+
+Conventions used throughout the package:
+
+- positions are metres in a world frame with y up; headings are radians, counter-clockwise from +x;
+- a unicycle state is ``[x, y, heading]`` and a control is ``[v (m/s), omega (rad/s)]``;
+- a plan over ``H`` steps has ``H + 1`` states (``states[0]`` is the current state) and ``H`` controls;
+- a prediction of an agent for a plan over ``H`` steps describes the positions at steps ``1..H``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pa_compare.validation import check_covariance, check_finite, check_weights
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A Gaussian-mixture prediction of one agent's position over a horizon.
+
+    Attributes:
+        weights: ``(H, G)`` mode weights per step; each row is non-negative and sums to 1.
+        means: ``(H, G, 2)`` mode means in metres.
+        covariances: ``(H, G, 2, 2)`` mode covariances in m^2, symmetric positive definite.
+
+    A single Gaussian prediction is the case ``G = 1``. Step ``k`` (0-based row) predicts the
+    position at time ``t + (k + 1) dt``.
+    """
+
+    weights: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+
+    def __post_init__(self) -> None:
+        means = check_finite("means", np.asarray(self.means, dtype=float))
+        if means.ndim != 3 or means.shape[-1] != 2:
+            raise ValueError(f"means: expected shape (H, G, 2), got {means.shape}")
+        horizon, modes = means.shape[:2]
+        weights = np.asarray(self.weights, dtype=float)
+        if weights.ndim == 1:
+            weights = np.broadcast_to(weights, (horizon, weights.shape[0]))
+        if weights.shape != (horizon, modes):
+            raise ValueError(f"weights: expected shape {(horizon, modes)}, got {weights.shape}")
+        check_weights("weights", weights)
+        covariances = np.asarray(self.covariances, dtype=float)
+        if covariances.shape != (horizon, modes, 2, 2):
+            raise ValueError(
+                f"covariances: expected shape {(horizon, modes, 2, 2)}, got {covariances.shape}"
+            )
+        check_covariance("covariances", covariances)
+        for name, value in (("weights", weights), ("means", means), ("covariances", covariances)):
+            value = np.array(value, dtype=float)
+            value.flags.writeable = False
+            object.__setattr__(self, name, value)
+
+    @property
+    def horizon_steps(self) -> int:
+        return self.means.shape[0]
+
+    @property
+    def num_modes(self) -> int:
+        return self.means.shape[1]
+
+    @classmethod
+    def gaussian(cls, means: np.ndarray, covariances: np.ndarray) -> "Prediction":
+        """A one-mode prediction from ``(H, 2)`` means and ``(H, 2, 2)`` covariances."""
+        means = np.asarray(means, dtype=float)
+        covariances = np.asarray(covariances, dtype=float)
+        return cls(np.ones((means.shape[0], 1)), means[:, None, :], covariances[:, None, :, :])
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Predicted discs that the ego must keep clear of, over the planning horizon.
+
+    Attributes:
+        centres: ``(H, O, 2)`` predicted centres in metres for steps ``1..H``.
+        radii: ``(O,)`` combined clearance radius (ego radius + obstacle radius) in metres.
+    """
+
+    centres: np.ndarray
+    radii: np.ndarray
+
+    def __post_init__(self) -> None:
+        centres = check_finite("centres", np.asarray(self.centres, dtype=float))
+        radii = check_finite("radii", np.asarray(self.radii, dtype=float))
+        if centres.ndim != 3 or centres.shape[-1] != 2:
+            raise ValueError(f"centres: expected shape (H, O, 2), got {centres.shape}")
+        if radii.shape != (centres.shape[1],):
+            raise ValueError(f"radii: expected shape ({centres.shape[1]},), got {radii.shape}")
+        if np.any(radii <= 0):
+            raise ValueError("radii: every clearance radius must be positive")
+        object.__setattr__(self, "centres", centres)
+        object.__setattr__(self, "radii", radii)
+
+    @classmethod
+    def none(cls, horizon_steps: int) -> "Obstacles":
+        return cls(np.zeros((horizon_steps, 0, 2)), np.zeros(0))
+
+
+@dataclass(frozen=True)
+class PlanningProblem:
+    """Everything a planner needs at one time step, besides its own warm start.
+
+    Attributes:
+        state: ``(3,)`` current ego state ``[x, y, heading]``.
+        goal: ``(2,)`` goal position in metres.
+        ego_prediction: what the shared prediction model predicts for the ego (the ``p`` of the
+            predictability term), or ``None`` when no prediction is available.
+        obstacles: predicted discs to avoid, or ``None``.
+    """
+
+    state: np.ndarray
+    goal: np.ndarray
+    ego_prediction: Prediction | None = None
+    obstacles: Obstacles | None = None
+
+    def __post_init__(self) -> None:
+        state = check_finite("state", np.asarray(self.state, dtype=float))
+        goal = check_finite("goal", np.asarray(self.goal, dtype=float))
+        if state.shape != (3,):
+            raise ValueError(f"state: expected shape (3,), got {state.shape}")
+        if goal.shape != (2,):
+            raise ValueError(f"goal: expected shape (2,), got {goal.shape}")
+        object.__setattr__(self, "state", state)
+        object.__setattr__(self, "goal", goal)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What every planner returns.
+
+    Attributes:
+        states: ``(H + 1, 3)`` planned states; ``states[0]`` is the state planned from.
+        controls: ``(H, 2)`` planned controls.
+        cost_breakdown: total cost of the planned trajectory per cost term (the numpy evaluator).
+        solve_time_s: wall-clock time spent in ``plan`` (never written to recordings).
+        status: ``"ok"`` or a short description of what went wrong.
+        rollouts: ``(R, H + 1, 3)`` the best sampled rollouts (sampling planners), best first.
+        rollout_weights: ``(R,)`` their normalised importance weights.
+        effective_sample_size: ``1 / sum(w^2)`` of the last update (sampling planners).
+    """
+
+    states: np.ndarray
+    controls: np.ndarray
+    cost_breakdown: dict[str, float]
+    solve_time_s: float
+    status: str = "ok"
+    rollouts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
+    rollout_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    effective_sample_size: float = float("nan")
+
+    @property
+    def total_cost(self) -> float:
+        return float(sum(self.cost_breakdown.values()))

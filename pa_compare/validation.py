@@ -1,0 +1,77 @@
+"""Input checks that raise ``ValueError`` naming the offending field.
+
+Every public entry point validates once at its boundary, so a bad number fails loudly instead of
+turning into a silent NaN plan deep inside a batched kernel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+WEIGHT_SUM_TOLERANCE = 1e-6
+
+
+def check_finite(name: str, value: np.ndarray) -> np.ndarray:
+    """Raise if any entry of ``value`` is NaN or infinite."""
+    value = np.asarray(value)
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return value
+
+
+def check_covariance(name: str, covariance: np.ndarray) -> np.ndarray:
+    """Raise unless every trailing ``(d, d)`` block is symmetric positive definite.
+
+    Args:
+        covariance: ``(..., d, d)``.
+    """
+    covariance = check_finite(name, np.asarray(covariance, dtype=float))
+    if covariance.ndim < 2 or covariance.shape[-1] != covariance.shape[-2]:
+        raise ValueError(f"{name}: expected shape (..., d, d), got {covariance.shape}")
+    if not np.allclose(covariance, np.swapaxes(covariance, -1, -2), rtol=1e-9, atol=1e-12):
+        raise ValueError(f"{name}: covariance is not symmetric")
+    # All eigenvalues positive; eigvalsh is batched and reports every block at once.
+    if covariance.size and np.min(np.linalg.eigvalsh(covariance)) <= 0.0:
+        raise ValueError(f"{name}: covariance is not positive definite")
+    return covariance
+
+
+def check_weights(name: str, weights: np.ndarray) -> np.ndarray:
+    """Raise unless ``weights`` (``(..., G)``) are non-negative and sum to 1 along the last axis."""
+    weights = check_finite(name, np.asarray(weights, dtype=float))
+    if np.any(weights < 0):
+        raise ValueError(f"{name}: weights must be non-negative")
+    if weights.size and not np.allclose(weights.sum(axis=-1), 1.0, atol=WEIGHT_SUM_TOLERANCE):
+        raise ValueError(f"{name}: weights must sum to 1 along the mode axis")
+    return weights
+
+
+def check_positive(name: str, value: float) -> float:
+    """Raise unless ``value`` is a finite number > 0."""
+    value = float(value)
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name}: must be a finite number > 0, got {value}")
+    return value
+
+
+def check_non_negative(name: str, value: float) -> float:
+    """Raise unless ``value`` is a finite number >= 0."""
+    value = float(value)
+    if not np.isfinite(value) or value < 0:
+        raise ValueError(f"{name}: must be a finite number >= 0, got {value}")
+    return value
+
+
+def check_discount(name: str, value: float) -> float:
+    """Raise unless ``value`` lies in ``(0, 1]`` (a horizon discount factor)."""
+    value = float(value)
+    if not (0.0 < value <= 1.0):
+        raise ValueError(f"{name}: must lie in (0, 1], got {value}")
+    return value
+
+
+def check_positive_int(name: str, value: int) -> int:
+    """Raise unless ``value`` is an integer >= 1."""
+    if isinstance(value, bool) or int(value) != value or value < 1:
+        raise ValueError(f"{name}: must be an integer >= 1, got {value}")
+    return int(value)

@@ -1,0 +1,220 @@
+"""Model Predictive Path Integral control (SPEC section 1), vectorised over samples.
+
+One iteration:
+
+1. sample ``M`` control sequences ``U_m = clip(U + eps_m)``, ``eps_m ~ N(0, noise_covariance)``;
+   sample 0 is the unperturbed nominal and sample 1 the zero action (``u = 0``, clipped into the
+   bounds), so the update can never be worse than both "keep the plan" and "stop";
+2. roll out the unicycle and cost every sample (``planners/mppi_kernel.py``, or the numpy
+   evaluator for KL methods without a kernel);
+3. weights ``w_m = exp(-(J_m - min J) / temperature) / eta``, computed from shifted costs so costs
+   of 1e6 neither overflow nor underflow to all-zero weights;
+4. ``U <- sum_m w_m U_m``.
+
+The first call after ``reset`` runs ``warmup_iterations`` iterations, later calls
+``iterations_per_step``. After planning, the sequence is shifted by one step for the next call and
+the last control is repeated (it is never wrapped around to the end).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from pa_compare.costs import CostConfig, PredictabilityTables, evaluate_cost_terms, total_cost
+from pa_compare.dynamics import ControlBounds, unicycle_rollout
+from pa_compare.planning import PlannerSpec
+from pa_compare.types import Plan, PlanningProblem
+from pa_compare.validation import check_covariance, check_positive, check_positive_int
+from planners.mppi_kernel import KL_CODES, NOISE_STREAMS, importance_update, sample_and_cost, sample_controls
+
+BACKENDS = ("auto", "numba", "numpy")
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """MPPI settings; defaults are the authors' single-agent settings (SPEC section 2).
+
+    Attributes:
+        num_samples: ``M`` sampled control sequences per iteration (>= 2: nominal and zero action).
+        horizon_steps: ``H``.
+        dt_s: step length (s).
+        temperature: softmax temperature in cost units (not the predictability weight).
+        noise_covariance: ``(2, 2)`` covariance of the control perturbation on ``[v, omega]``.
+        bounds: control box applied to every sample.
+        warmup_iterations: iterations at the first step after ``reset``.
+        iterations_per_step: iterations at every later step.
+        seed: seed of the noise generator; ``reset`` restarts it.
+        num_logged_rollouts: how many of the best samples the plan carries for recording.
+        backend: ``numba`` (fused kernel), ``numpy`` (reference), or ``auto`` (numba when the KL
+            method has a kernel).
+    """
+
+    num_samples: int = 800
+    horizon_steps: int = 20
+    dt_s: float = 0.2
+    temperature: float = 0.05
+    noise_covariance: tuple[tuple[float, float], tuple[float, float]] = ((0.3, 0.0), (0.0, 0.3))
+    bounds: ControlBounds = ControlBounds()
+    warmup_iterations: int = 10
+    iterations_per_step: int = 1
+    seed: int = 0
+    num_logged_rollouts: int = 32
+    backend: str = "auto"
+
+    def __post_init__(self) -> None:
+        if check_positive_int("num_samples", self.num_samples) < 2:
+            raise ValueError("num_samples: must be >= 2 (the nominal and the zero-action sample)")
+        check_positive_int("horizon_steps", self.horizon_steps)
+        check_positive("dt_s", self.dt_s)
+        check_positive("temperature", self.temperature)
+        covariance = np.asarray(self.noise_covariance, dtype=float)
+        if covariance.shape != (2, 2):
+            raise ValueError(f"noise_covariance: expected shape (2, 2), got {covariance.shape}")
+        check_covariance("noise_covariance", covariance)
+        check_positive_int("warmup_iterations", self.warmup_iterations)
+        check_positive_int("iterations_per_step", self.iterations_per_step)
+        if int(self.num_logged_rollouts) != self.num_logged_rollouts or self.num_logged_rollouts < 0:
+            raise ValueError(f"num_logged_rollouts: must be an integer >= 0, got {self.num_logged_rollouts}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
+
+
+@dataclass
+class _Iteration:
+    """What the last MPPI iteration produced (internal)."""
+
+    controls: np.ndarray  # (M, H, 2) clipped sampled sequences
+    weights: np.ndarray  # (M,) normalised importance weights
+    effective_sample_size: float
+
+
+@dataclass
+class MPPIPlanner:
+    """The sampling planner; ``plan`` returns a ``Plan`` and advances the warm start."""
+
+    config: MPPIConfig
+    cost: CostConfig
+
+    def __post_init__(self) -> None:
+        self._noise_chol = np.linalg.cholesky(np.asarray(self.config.noise_covariance, dtype=float))
+        self._low = np.asarray(self.config.bounds.low, dtype=float)
+        self._high = np.asarray(self.config.bounds.high, dtype=float)
+        shape = (self.config.num_samples, self.config.horizon_steps, 2)
+        self._controls = np.empty(shape)
+        self._costs = np.empty(self.config.num_samples)
+        self._weights = np.empty(self.config.num_samples)
+        self._backend = self.config.backend
+        if self._backend == "auto":
+            self._backend = "numba" if self.cost.kl_method in KL_CODES else "numpy"
+        if self._backend == "numba" and self.cost.kl_method not in KL_CODES:
+            raise ValueError(
+                f"backend: the numba kernel has no {self.cost.kl_method!r} KL; use backend 'numpy'"
+            )
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
+        streams = np.random.SeedSequence(self.config.seed).spawn(NOISE_STREAMS)
+        self._generators = tuple(np.random.Generator(np.random.SFC64(s)) for s in streams)
+        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
+        self._first_step = True
+
+    @property
+    def nominal_controls(self) -> np.ndarray:
+        """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
+        return self._nominal.copy()
+
+    def plan(self, problem: PlanningProblem) -> Plan:
+        started = time.perf_counter()
+        config = self.config
+        tables = self._predictability_tables(problem)
+        iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
+        kernel_cost_args = self._kernel_cost_arguments(problem, tables)
+        status = "ok"
+        last = None
+        for _ in range(iterations):
+            last = self._iterate(problem, tables, kernel_cost_args)
+            if last is None:
+                status = "every sample cost was NaN or infinite; kept the previous controls"
+        planned_controls = self._nominal.copy()
+        planned_states = unicycle_rollout(problem.state, planned_controls, config.dt_s)
+        rollouts, rollout_weights = self._best_rollouts(problem, last)
+        breakdown = evaluate_cost_terms(planned_states, planned_controls, problem, self.cost, tables=tables)
+        # Warm start for the next step: drop the executed control, repeat the last one.
+        self._nominal = np.concatenate((self._nominal[1:], self._nominal[-1:]), axis=0)
+        self._first_step = False
+        return Plan(
+            states=planned_states,
+            controls=planned_controls,
+            cost_breakdown={name: float(value) for name, value in breakdown.items()},
+            solve_time_s=time.perf_counter() - started,
+            status=status,
+            rollouts=rollouts,
+            rollout_weights=rollout_weights,
+            effective_sample_size=float("nan") if last is None else last.effective_sample_size,
+        )
+
+    def _predictability_tables(self, problem: PlanningProblem) -> PredictabilityTables:
+        if problem.ego_prediction is None or self.cost.predictability_weight == 0:
+            return PredictabilityTables.disabled(self.config.horizon_steps)
+        return PredictabilityTables.build(problem.ego_prediction, self.cost, self.config.horizon_steps)
+
+    def _kernel_cost_arguments(self, problem: PlanningProblem, tables: PredictabilityTables) -> tuple:
+        """The cost arguments of ``sample_and_cost``, fixed for one planning call."""
+        horizon = self.config.horizon_steps
+        if problem.obstacles is None:
+            centres, radii = np.zeros((horizon, 0, 2)), np.zeros(0)
+        else:
+            centres, radii = np.ascontiguousarray(problem.obstacles.centres[:horizon]), problem.obstacles.radii
+        return (
+            self.config.dt_s, problem.goal, self.cost.goal_weight,
+            np.asarray(self.cost.control_effort_weights, float),
+            tables.step_weights, tables.weights, tables.means, tables.precisions, tables.offsets,
+            KL_CODES.get(self.cost.kl_method, 0), centres, radii, self.cost.collision_weight,
+        )
+
+    def _iterate(self, problem: PlanningProblem, tables: PredictabilityTables, kernel_cost_args: tuple) -> _Iteration | None:
+        if self._backend == "numba":
+            sample_and_cost(
+                problem.state, self._nominal, self._noise_chol, self._generators, self._low, self._high,
+                *kernel_cost_args, self._controls, self._costs,
+            )
+        else:
+            # The same samples as the fused kernel, costed by the numpy evaluator, which also has
+            # the KL methods without a kernel.
+            sample_controls(self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls)
+            terms = evaluate_cost_terms(
+                unicycle_rollout(problem.state, self._controls, self.config.dt_s),
+                self._controls, problem, self.cost, rng=self._generators[0], tables=tables,
+            )
+            self._costs[...] = total_cost(terms)
+        nominal = np.empty_like(self._nominal)
+        ess = importance_update(self._costs, self._controls, self.config.temperature, self._weights, nominal)
+        if ess == 0.0:
+            return None
+        self._nominal = nominal
+        return _Iteration(self._controls, self._weights, ess)
+
+    def _best_rollouts(self, problem: PlanningProblem, last: _Iteration | None):
+        count = min(self.config.num_logged_rollouts, self.config.num_samples)
+        if last is None or count == 0:
+            return np.zeros((0, self.config.horizon_steps + 1, 3)), np.zeros(0)
+        # Partial selection, then an ordered sort of the few kept: O(M) instead of O(M log M).
+        kept = np.argpartition(-last.weights, count - 1)[:count]
+        order = kept[np.argsort(-last.weights[kept], kind="stable")]
+        states = unicycle_rollout(problem.state, last.controls[order], self.config.dt_s)
+        return states, last.weights[order].copy()
+
+
+def make_mppi(spec: PlannerSpec, **options: Any) -> MPPIPlanner:
+    """Entry-point factory: an MPPI planner for ``spec``; ``options`` are ``MPPIConfig`` fields."""
+    fields = set(MPPIConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds", "seed"}
+    unknown = sorted(set(options) - fields)
+    if unknown:
+        raise ValueError(f"unknown MPPI option(s) {', '.join(unknown)}; valid: {', '.join(sorted(fields))}")
+    config = MPPIConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds, seed=spec.seed)
+    return MPPIPlanner(replace(config, **options), spec.cost)
