@@ -160,3 +160,53 @@ class Plan:
     @property
     def total_cost(self) -> float:
         return float(sum(self.cost_breakdown.values()))
+
+
+@dataclass(frozen=True)
+class EpisodeLog:
+    """Everything one closed-loop episode of one agent produced, as arrays over time steps.
+
+    ``T`` executed steps, planning horizon ``H``, ``G`` goals (prediction modes), ``R`` logged rollouts.
+
+    Attributes:
+        dt_s: step length (s).
+        goals: ``(G, 2)`` candidate goals; ``goal_names``: their names; ``true_goal_index``: the
+            goal the agent is tasked with.
+        states: ``(T + 1, 3)`` executed states; controls: ``(T, 2)`` executed controls.
+        plan_states: ``(T, H + 1, 3)`` the plan made at each step.
+        plan_costs: ``(T,)`` the total planned cost at each step (numpy evaluator).
+        plan_statuses: ``T`` planner status strings (``"ok"`` when the solve succeeded).
+        solve_times_s: ``(T,)`` wall-clock planning time per step (kept out of recordings).
+        rollouts: ``(T, R, H + 1, 3)`` best sampled rollouts; rollout_weights: ``(T, R)``.
+        prediction_weights: ``(T, H, G)``; prediction_means: ``(T, H, G, 2)``;
+        prediction_covariances: ``(T, H, G, 2, 2)``: the observer's prediction at each step.
+        beliefs: ``(T + 1, G)`` the observer's belief before the first and after every step.
+        reached_goal: whether the agent ended within tolerance of the true goal.
+    """
+
+    dt_s: float
+    goals: np.ndarray
+    goal_names: tuple[str, ...]
+    true_goal_index: int
+    states: np.ndarray
+    controls: np.ndarray
+    plan_states: np.ndarray
+    plan_costs: np.ndarray
+    plan_statuses: tuple[str, ...]
+    solve_times_s: np.ndarray
+    rollouts: np.ndarray
+    rollout_weights: np.ndarray
+    prediction_weights: np.ndarray
+    prediction_means: np.ndarray
+    prediction_covariances: np.ndarray
+    beliefs: np.ndarray
+    reached_goal: bool
+
+    @property
+    def num_steps(self) -> int:
+        return self.controls.shape[0]
+
+    @property
+    def times_s(self) -> np.ndarray:
+        """``(T + 1,)`` simulation time of each state."""
+        return self.dt_s * np.arange(self.num_steps + 1)

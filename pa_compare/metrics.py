@@ -1,0 +1,111 @@
+"""Metrics of SPEC section 3, one function per metric over an ``EpisodeLog``.
+
+Planning effort, two variants (both in m^2, averaged over consecutive plan pairs):
+
+- ``planning_effort``: the paper's formula, index-aligned, ``sum_{k=0..H} ||x_k^t - x_k^{t+1}||^2``.
+  Plan ``t+1`` starts one step later than plan ``t``, so even a plan that never changes scores about
+  ``(H + 1) (v dt)^2`` at cruise speed: a floor that depends on speed, not on replanning.
+- ``planning_effort_aligned``: the same sum over the overlapping absolute times,
+  ``sum_{k=0..H-1} ||x_{k+1}^t - x_k^{t+1}||^2``. It is zero for a plan that is simply executed and
+  measures only how much the plan changed.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from pa_compare.types import EpisodeLog
+
+
+def planning_effort(log: EpisodeLog) -> float:
+    """Index-aligned planning effort (m^2), the paper's formula."""
+    positions = log.plan_states[..., :2]
+    if positions.shape[0] < 2:
+        return float("nan")
+    return float(np.mean(np.sum((positions[:-1] - positions[1:]) ** 2, axis=(-1, -2))))
+
+
+def planning_effort_aligned(log: EpisodeLog) -> float:
+    """Time-aligned planning effort (m^2): zero for a plan that never changes."""
+    positions = log.plan_states[..., :2]
+    if positions.shape[0] < 2:
+        return float("nan")
+    return float(np.mean(np.sum((positions[:-1, 1:] - positions[1:, :-1]) ** 2, axis=(-1, -2))))
+
+
+def mean_abs_acc(log: EpisodeLog) -> float:
+    """Mean |dv/dt| of the executed speeds (m/s^2)."""
+    if log.num_steps < 2:
+        return float("nan")
+    return float(np.mean(np.abs(np.diff(log.controls[:, 0]))) / log.dt_s)
+
+
+def mean_abs_ang_vel(log: EpisodeLog) -> float:
+    """Mean |omega| of the executed controls (rad/s)."""
+    return float(np.mean(np.abs(log.controls[:, 1])))
+
+
+def path_length_m(log: EpisodeLog) -> float:
+    """Length of the executed path (m)."""
+    return float(np.sum(np.linalg.norm(np.diff(log.states[:, :2], axis=0), axis=-1)))
+
+
+def time_to_goal_s(log: EpisodeLog) -> float:
+    """Time at which the true goal was reached (s); NaN if it was not."""
+    return float(log.num_steps * log.dt_s) if log.reached_goal else float("nan")
+
+
+def reached_goal(log: EpisodeLog) -> bool:
+    return bool(log.reached_goal)
+
+
+def final_belief_true_goal(log: EpisodeLog) -> float:
+    """The observer's belief in the true goal at the end of the episode."""
+    return float(log.beliefs[-1, log.true_goal_index])
+
+
+def time_to_belief(log: EpisodeLog, threshold: float) -> float:
+    """First time (s) the observer's belief in the true goal reaches ``threshold``; NaN if never."""
+    above = np.nonzero(log.beliefs[:, log.true_goal_index] >= threshold)[0]
+    return float(log.times_s[above[0]]) if above.size else float("nan")
+
+
+def t_belief_0p5_s(log: EpisodeLog) -> float:
+    return time_to_belief(log, 0.5)
+
+
+def t_belief_0p8_s(log: EpisodeLog) -> float:
+    return time_to_belief(log, 0.8)
+
+
+def planner_failures(log: EpisodeLog) -> int:
+    """Number of steps whose planner status was not ``ok``."""
+    return sum(status != "ok" for status in log.plan_statuses)
+
+
+def mean_solve_time_ms(log: EpisodeLog) -> float:
+    """Mean wall-clock planning time per step (ms); machine-dependent, never recorded."""
+    return float(1e3 * np.mean(log.solve_times_s))
+
+
+SINGLE_AGENT_METRICS: dict[str, Callable[[EpisodeLog], float]] = {
+    "planning_effort": planning_effort,
+    "planning_effort_aligned": planning_effort_aligned,
+    "mean_abs_acc": mean_abs_acc,
+    "mean_abs_ang_vel": mean_abs_ang_vel,
+    "path_length_m": path_length_m,
+    "time_to_goal_s": time_to_goal_s,
+    "reached_goal": reached_goal,
+    "final_belief_true_goal": final_belief_true_goal,
+    "t_belief_0p5_s": t_belief_0p5_s,
+    "t_belief_0p8_s": t_belief_0p8_s,
+    "planner_failures": planner_failures,
+    "mean_solve_time_ms": mean_solve_time_ms,
+}
+
+
+def single_agent_metrics(log: EpisodeLog) -> dict[str, float]:
+    """Every single-agent metric of ``log`` by name (the results-table columns)."""
+    return {name: metric(log) for name, metric in SINGLE_AGENT_METRICS.items()}
