@@ -1,0 +1,120 @@
+"""``pa-compare``: list what is available and run an experiment end to end.
+
+    pa-compare list
+    pa-compare run single-agent [--planners mppi] [--lambdas 0,2,5,10,15,20,40] [--runs N]
+                                [--seed S] [--out DIR] [--kl-method weighted] [--no-record]
+
+A run writes ``DIR/results.csv`` (one row per run, written as runs finish), ``DIR/summary.md``
+(mean +- std per variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the
+summary table. Unknown scenario or planner names exit with status 2 and list the valid names.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Sequence
+
+from pa_compare.kl import MIXTURE_KL_METHODS
+from pa_compare.planning import available_planners
+
+SCENARIOS: dict[str, str] = {
+    "single-agent": "one unicycle, goals A/B, observer with a wrong prior (paper Sec. 5.3)",
+}
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+def _float_list(text: str) -> list[float]:
+    try:
+        values = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def _name_list(text: str) -> list[str]:
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pa-compare", description=__doc__.split("\n\n")[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("list", help="name the scenarios and planners")
+    run = commands.add_parser("run", help="run an experiment and write its table, figure and recording")
+    run.add_argument("scenario", help=f"one of: {', '.join(SCENARIOS)}")
+    run.add_argument("--planners", type=_name_list, default=["mppi"], help="comma-separated planner names")
+    run.add_argument("--lambdas", type=_float_list, default=None,
+                     help="comma-separated predictability weights (default 0,2,5,10,15,20,40)")
+    run.add_argument("--runs", type=int, default=1, help="runs per (planner, lambda); run i uses seed S+i")
+    run.add_argument("--seed", type=int, default=0, help="base seed")
+    run.add_argument("--out", type=Path, default=None, help="output folder (default recordings/SCENARIO)")
+    run.add_argument("--kl-method", choices=MIXTURE_KL_METHODS, default=None,
+                     help="mixture KL surrogate (default: the scenario's, 'weighted' for single-agent)")
+    run.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "list":
+        return _list()
+    return _run(args)
+
+
+def _list() -> int:
+    print("scenarios:")
+    for name, description in SCENARIOS.items():
+        print(f"  {name:<14} {description}")
+    print("planners:")
+    for name in sorted(available_planners()):
+        print(f"  {name}")
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.scenario not in SCENARIOS:
+        print(f"error: unknown scenario {args.scenario!r}; valid scenarios: {', '.join(SCENARIOS)}", file=sys.stderr)
+        return EXIT_USAGE
+    unknown = sorted(set(args.planners) - set(available_planners()))
+    if unknown:
+        print(
+            f"error: unknown planner(s) {', '.join(unknown)}; valid planners: {', '.join(sorted(available_planners()))}",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    # Imported here so that `pa-compare list` and usage errors answer without compiling kernels.
+    from pa_compare.experiments import run_single_agent_experiment
+    from pa_compare.scenarios.single_agent import DEFAULT_LAMBDAS, SingleAgentScenario
+
+    scenario = SingleAgentScenario()
+    if args.kl_method is not None:
+        scenario = replace(scenario, cost=replace(scenario.cost, kl_method=args.kl_method))
+    out_dir = args.out if args.out is not None else Path("recordings") / args.scenario
+    try:
+        outcome = run_single_agent_experiment(
+            scenario,
+            planners=args.planners,
+            lambdas=args.lambdas if args.lambdas is not None else list(DEFAULT_LAMBDAS),
+            runs=args.runs,
+            seed=args.seed,
+            out_dir=out_dir,
+            record=not args.no_record,
+        )
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    print(outcome.summary_markdown)
+    for label, path in outcome.files.items():
+        print(f"{label}: {path}")
+    if outcome.interrupted:
+        print("interrupted: the table and files above hold the runs that finished", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

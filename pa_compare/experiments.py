@@ -1,0 +1,86 @@
+"""One experiment end to end: sweep -> results table -> summary -> figure -> recording."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+from pa_compare.figures import single_agent_figure
+from pa_compare.results import markdown_table, summarise
+from pa_compare.scenarios.single_agent import SingleAgentScenario
+from pa_compare.sweep import SCENARIO_NAME, SINGLE_AGENT_METRICS, plan_runs, print_progress, run_sweep
+
+SUMMARY_COLUMNS: dict[str, str] = {
+    "reached_goal": "reached",
+    "time_to_goal_s": "time to goal (s)",
+    "final_belief_true_goal": "final belief",
+    "t_belief_0p5_s": "t belief 0.5 (s)",
+    "t_belief_0p8_s": "t belief 0.8 (s)",
+    "planning_effort": "PE (m^2)",
+    "planning_effort_aligned": "PE aligned (m^2)",
+    "mean_abs_acc": "mean abs acc (m/s^2)",
+    "mean_abs_ang_vel": "mean abs ang vel (rad/s)",
+    "path_length_m": "path (m)",
+}
+
+
+@dataclass(frozen=True)
+class ExperimentOutcome:
+    """What an experiment wrote: the summary text, the files by label, whether it was cut short."""
+
+    summary_markdown: str
+    files: dict[str, Path]
+    interrupted: bool
+
+
+def variant_label(planner: str, predictability_weight: float) -> str:
+    """A human label for a (planner, lambda) variant, e.g. ``mppi lambda=2.5``."""
+    return f"{planner} lambda={predictability_weight:g}"
+
+
+def run_single_agent_experiment(
+    scenario: SingleAgentScenario,
+    planners: Sequence[str],
+    lambdas: Sequence[float],
+    runs: int,
+    seed: int,
+    out_dir: Path,
+    record: bool = True,
+) -> ExperimentOutcome:
+    """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``.
+
+    Files: ``results.csv`` (a row per run, written as each finishes), ``summary.md``,
+    ``single-agent.png`` (first run of every variant) and, unless ``record`` is false,
+    ``single-agent.rrd`` (first run of every variant, side by side).
+    """
+    out_dir = Path(out_dir)
+    runs_to_do = plan_runs(planners, lambdas, runs, seed)
+    files = {"results": out_dir / "results.csv"}
+    sweep = run_sweep(scenario, runs_to_do, files["results"], progress=print_progress())
+    title = (
+        f"{SCENARIO_NAME}: {len(sweep.rows)} of {len(runs_to_do)} runs, base seed {seed}, "
+        f"KL {scenario.cost.kl_method}"
+    )
+    summary = markdown_table(summarise(sweep.rows, list(SINGLE_AGENT_METRICS)), SUMMARY_COLUMNS)
+    summary_text = f"# {title}\n\nmean +- std over runs\n\n{summary}"
+    files["summary"] = out_dir / "summary.md"
+    files["summary"].write_text(summary_text)
+    if sweep.first_logs:
+        logs = {variant_label(*key): log for key, log in sweep.first_logs.items()}
+        files["figure"] = single_agent_figure(logs, out_dir / f"{SCENARIO_NAME}.png", title=title)
+        if record:
+            from pa_compare.recording import record_single_agent_variants
+
+            metrics_by_variant = _first_rows(sweep.rows)
+            files["recording"] = record_single_agent_variants(
+                sweep.first_logs, metrics_by_variant, out_dir / f"{SCENARIO_NAME}.rrd", recording_id=SCENARIO_NAME
+            )
+    return ExperimentOutcome(summary_text, files, sweep.interrupted)
+
+
+def _first_rows(rows):
+    first = {}
+    for row in rows:
+        first.setdefault((row["planner"], float(row["lambda"])), row)
+    return first
