@@ -1,0 +1,71 @@
+"""Metrics on hand-built episodes whose values are known in closed form."""
+
+import numpy as np
+import pytest
+
+from pa_compare import metrics
+from pa_compare.types import EpisodeLog
+
+
+def make_log(states, controls, plan_states, beliefs, reached=True, dt=0.2):
+    steps = controls.shape[0]
+    horizon = plan_states.shape[1] - 1
+    return EpisodeLog(
+        dt_s=dt, goals=np.array([[20.0, 10.0], [20.0, -10.0]]), goal_names=("A", "B"), true_goal_index=1,
+        states=states, controls=controls, plan_states=plan_states, plan_costs=np.zeros(steps),
+        plan_statuses=("ok",) * steps, solve_times_s=np.full(steps, 1e-3),
+        rollouts=np.zeros((steps, 0, horizon + 1, 3)), rollout_weights=np.zeros((steps, 0)),
+        prediction_weights=np.full((steps, horizon, 2), 0.5), prediction_means=np.zeros((steps, horizon, 2, 2)),
+        prediction_covariances=np.tile(np.eye(2), (steps, horizon, 2, 1, 1)), beliefs=beliefs, reached_goal=reached,
+    )
+
+
+def straight_line_log(speed=1.5, steps=30, horizon=10, dt=0.2):
+    """Driving along +x at constant speed, each plan the continuation of the same straight line."""
+    x = speed * dt * np.arange(steps + 1 + horizon)
+    states = np.stack((x[: steps + 1], np.zeros(steps + 1), np.zeros(steps + 1)), axis=1)
+    plans = np.stack([np.stack((x[t : t + horizon + 1], np.zeros(horizon + 1), np.zeros(horizon + 1)), 1) for t in range(steps)])
+    beliefs = np.stack((1 - np.linspace(0.3, 1.0, steps + 1), np.linspace(0.3, 1.0, steps + 1)), 1)
+    return make_log(states, np.tile([speed, 0.0], (steps, 1)), plans, beliefs, dt=dt)
+
+
+def test_planning_effort_of_an_unchanging_plan():
+    log = straight_line_log(speed=1.5, horizon=10)
+    assert metrics.planning_effort_aligned(log) == pytest.approx(0.0, abs=1e-24)
+    # Index-aligned: every one of the H + 1 points is one step (v dt) ahead of its partner.
+    assert metrics.planning_effort(log) == pytest.approx(11 * (1.5 * 0.2) ** 2)
+
+
+def test_planning_effort_sees_a_replanned_step():
+    log = straight_line_log(speed=1.0, horizon=4)
+    plans = log.plan_states.copy()
+    plans[5, 1:, 1] += 0.5  # one plan swerves by 0.5 m at every future point
+    swerved = make_log(log.states, log.controls, plans, log.beliefs)
+    pairs = log.num_steps - 1
+    # Plan 5 differs from plans 4 and 6 at its 4 future points; each such pair costs 4 * 0.25 m^2,
+    # except that plan 4 vs 5 compares plan 5's points 0..3 with plan 4's points 1..4 (3 changed).
+    assert metrics.planning_effort_aligned(swerved) == pytest.approx((3 * 0.25 + 4 * 0.25) / pairs)
+
+
+def test_kinematic_metrics_and_path_length():
+    log = straight_line_log(speed=1.5, steps=30)
+    assert metrics.path_length_m(log) == pytest.approx(30 * 0.3)
+    assert metrics.mean_abs_acc(log) == 0.0
+    controls = log.controls.copy()
+    controls[::2, 0] = 1.0  # speeds alternate 1.0, 1.5: |dv| = 0.5 every step
+    controls[:, 1] = np.where(np.arange(30) % 3 == 0, -0.6, 0.3)
+    wobbly = make_log(log.states, controls, log.plan_states, log.beliefs)
+    assert metrics.mean_abs_acc(wobbly) == pytest.approx(0.5 / 0.2)
+    assert metrics.mean_abs_ang_vel(wobbly) == pytest.approx((10 * 0.6 + 20 * 0.3) / 30)
+
+
+def test_belief_times_and_goal_time():
+    log = straight_line_log(steps=30)  # belief in B goes linearly from 0.3 to 1.0 over 6 s
+    first_half = np.argmax(log.beliefs[:, 1] >= 0.5)
+    assert metrics.t_belief_0p5_s(log) == pytest.approx(0.2 * first_half)
+    assert 0.3 + 0.7 * (first_half - 1) / 30 < 0.5 <= 0.3 + 0.7 * first_half / 30
+    assert metrics.t_belief_0p8_s(log) == pytest.approx(0.2 * np.argmax(log.beliefs[:, 1] >= 0.8))
+    assert metrics.time_to_goal_s(log) == pytest.approx(6.0)
+    assert metrics.final_belief_true_goal(log) == pytest.approx(1.0)
+    never = make_log(log.states, log.controls, log.plan_states, log.beliefs[:, ::-1], reached=False)
+    assert np.isnan(metrics.t_belief_0p8_s(never)) and np.isnan(metrics.time_to_goal_s(never))
