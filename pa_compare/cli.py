@@ -2,7 +2,8 @@
 
     pa-compare list
     pa-compare run single-agent [--planners mppi] [--lambdas 0,2,5,10,15,20,40] [--runs N]
-                                [--seed S] [--out DIR] [--kl-method weighted] [--no-record]
+                                [--seed S] [--out DIR] [--kl-method weighted] [--config FILE]
+                                [--no-record]
 
 A run writes ``DIR/results.csv`` (one row per run, written as runs finish), ``DIR/summary.md``
 (mean +- std per variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the
@@ -17,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
+from pa_compare.config import apply_overrides, load_overrides
 from pa_compare.kl import MIXTURE_KL_METHODS
 from pa_compare.planning import available_planners
 
@@ -54,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, default=None, help="output folder (default recordings/SCENARIO)")
     run.add_argument("--kl-method", choices=MIXTURE_KL_METHODS, default=None,
                      help="mixture KL surrogate (default: the scenario's, 'weighted' for single-agent)")
+    run.add_argument("--config", type=Path, default=None,
+                     help="TOML file of scenario settings to override (see pa_compare/config.py)")
     run.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
     return parser
 
@@ -90,11 +94,13 @@ def _run(args: argparse.Namespace) -> int:
     from pa_compare.experiments import run_single_agent_experiment
     from pa_compare.scenarios.single_agent import DEFAULT_LAMBDAS, SingleAgentScenario
 
-    scenario = SingleAgentScenario()
-    if args.kl_method is not None:
-        scenario = replace(scenario, cost=replace(scenario.cost, kl_method=args.kl_method))
     out_dir = args.out if args.out is not None else Path("recordings") / args.scenario
     try:
+        scenario = SingleAgentScenario()
+        if args.config is not None:
+            scenario = apply_overrides(scenario, load_overrides(args.config))
+        if args.kl_method is not None:
+            scenario = replace(scenario, cost=replace(scenario.cost, kl_method=args.kl_method))
         outcome = run_single_agent_experiment(
             scenario,
             planners=args.planners,
@@ -104,7 +110,7 @@ def _run(args: argparse.Namespace) -> int:
             out_dir=out_dir,
             record=not args.no_record,
         )
-    except ValueError as error:
+    except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_USAGE
     print(outcome.summary_markdown)

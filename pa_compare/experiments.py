@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Sequence
 
 from pa_compare.figures import single_agent_figure
+from pa_compare.planning import make_planner
 from pa_compare.results import markdown_table, summarise
 from pa_compare.scenarios.single_agent import SingleAgentScenario
 from pa_compare.sweep import SCENARIO_NAME, SINGLE_AGENT_METRICS, plan_runs, print_progress, run_sweep
@@ -56,6 +57,8 @@ def run_single_agent_experiment(
     """
     out_dir = Path(out_dir)
     runs_to_do = plan_runs(planners, lambdas, runs, seed)
+    for name in planners:  # bad planner options fail here, before any run starts
+        make_planner(name, scenario.planner_spec(0.0, seed), **scenario.planner_options.get(name, {}))
     files = {"results": out_dir / "results.csv"}
     sweep = run_sweep(scenario, runs_to_do, files["results"], progress=print_progress())
     title = (
