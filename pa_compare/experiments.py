@@ -10,7 +10,7 @@ from pa_compare.figures import single_agent_figure
 from pa_compare.planning import make_planner
 from pa_compare.results import markdown_table, summarise
 from pa_compare.scenarios.single_agent import SingleAgentScenario
-from pa_compare.sweep import SCENARIO_NAME, SINGLE_AGENT_METRICS, plan_runs, print_progress, run_sweep
+from pa_compare.sweep import SCENARIO_NAME, SINGLE_AGENT_METRICS, SweepResult, plan_runs, print_progress, run_sweep
 
 SUMMARY_COLUMNS: dict[str, str] = {
     "reached_goal": "reached",
@@ -73,17 +73,21 @@ def run_single_agent_experiment(
         logs = {variant_label(*key): log for key, log in sweep.first_logs.items()}
         files["figure"] = single_agent_figure(logs, out_dir / f"{SCENARIO_NAME}.png", title=title)
         if record:
-            from pa_compare.recording import record_single_agent_variants
-
-            metrics_by_variant = _first_rows(sweep.rows)
-            files["recording"] = record_single_agent_variants(
-                sweep.first_logs, metrics_by_variant, out_dir / f"{SCENARIO_NAME}.rrd", recording_id=SCENARIO_NAME
-            )
+            files["recording"] = _record(sweep, out_dir / f"{SCENARIO_NAME}.rrd")
     return ExperimentOutcome(summary_text, files, sweep.interrupted)
 
 
-def _first_rows(rows):
-    first = {}
-    for row in rows:
-        first.setdefault((row["planner"], float(row["lambda"])), row)
-    return first
+def _record(sweep: SweepResult, path: Path) -> Path:
+    """One .rrd with the first run of every variant under its own entity prefix."""
+    # Imported here: rerun is only loaded when a recording is asked for.
+    from pa_compare.recording import EpisodeRecorder, variant_path
+
+    first_rows: dict[tuple[str, float], dict[str, object]] = {}
+    for row in sweep.rows:
+        first_rows.setdefault((str(row["planner"]), float(row["lambda"])), row)
+    recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
+    for (planner, lambda_value), log in sweep.first_logs.items():
+        row = first_rows[planner, lambda_value]
+        metrics = {name: float(row[name]) for name in SINGLE_AGENT_METRICS}
+        recorder.log_single_agent_episode(variant_path(planner, lambda_value), log, metrics)
+    return recorder.save(path)

@@ -1,0 +1,623 @@
+"""Rerun recordings of closed-loop episodes: the only module in ``pa_compare`` that imports rerun.
+
+One ``EpisodeRecorder`` wraps one explicit ``rerun.RecordingStream`` (never the global ``rr.init``
+stream, so parallel runs never interleave) and holds any number of *variants*, e.g. one per
+``(planner, lambda)``. Each variant lives under its own entity prefix, so one ``.rrd`` file shows
+the variants side by side: one 2-D view per variant plus shared time-series views.
+
+Entity layout of one variant ``V`` (e.g. ``mppi/lambda_2p5``, see ``variant_path``)::
+
+    V/scene                                   origin of V's 2-D view (screen frame, y down)
+    V/scene/world                             static Transform3D(scale=[1, -1, 1]): world, y up, m
+    V/scene/world/goals                       static: candidate goals, the true goal highlighted
+    V/scene/world/executed                    executed path so far             steps 0..T
+    V/scene/world/position                    current position                 steps 0..T
+    V/scene/world/heading                     current heading (arrow)          steps 0..T
+    V/scene/world/plan                        the plan made at this step       steps 0..T-1
+    V/scene/world/rollouts                    best rollouts, colour by weight  steps 0..T-1
+    V/scene/world/prediction/<goal>/mean      the observer's mode means        steps 0..T-1
+    V/scene/world/prediction/<goal>/ellipses  2-sigma covariance ellipses      steps 0..T-1
+    V/belief/<goal>                           observer belief per goal         steps 0..T
+    V/metrics/speed_mps                       executed v                       steps 0..T-1
+    V/metrics/abs_omega_radps                 executed |omega|                 steps 0..T-1
+    V/metrics/distance_to_true_goal_m         ||position - true goal||         steps 0..T
+    V/metrics/plan_cost                       total planned cost               steps 0..T-1
+    V/metrics/plan_change_m2                  time-aligned plan change         steps 1..T-1
+    V/summary                                 static markdown table of the final metrics
+    V/planner_status                          text log, only for steps whose status is not "ok"
+
+Step ``t`` is the planning step at simulation time ``t * dt_s``: the agent is at ``states[t]`` and
+plans, and the observer's belief is ``beliefs[t]``. State-based entities also have step ``T``
+(the final state), mirroring ``EpisodeLog``'s ``(T + 1)``-long ``states`` and ``beliefs``.
+Every entity is on two timelines: ``step`` (sequence) and ``sim_time`` (duration).
+
+The 2-D view's origin is ``V/scene`` rather than the flipped ``V/scene/world`` itself because a view
+ignores the transform logged on its own origin entity (rerun-io/rerun#8440): the flip must sit on a
+child of the origin.
+
+Determinism: the same inputs give recordings that ``rerun rrd compare`` reports equal. Wall-clock
+``log_time`` stamping is disabled; the automatic recording properties (their start time is the
+wall clock) are not sent; the chunk batcher cuts chunks by size and at an explicit flush after
+each variant, never on its wall-clock tick; times are whole nanoseconds computed here. The bytes
+still differ between runs: every row and chunk id is a time-based TUID, and the blueprint gets a
+random store id and random view ids; ``rerun rrd compare`` ignores those (and blueprints).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from pa_compare.types import EpisodeLog
+from pa_compare.validation import check_positive, check_positive_int
+
+APPLICATION_ID = "pa-compare"
+
+#: Series under ``V/metrics`` and what each shows, in blueprint order.
+STEP_METRICS: dict[str, str] = {
+    "speed_mps": "speed v (m/s)",
+    "abs_omega_radps": "|omega| (rad/s)",
+    "distance_to_true_goal_m": "distance to true goal (m)",
+    "plan_cost": "planned cost",
+    "plan_change_m2": "plan change (m^2)",
+}
+
+# One colour per variant (Tableau 10), reused in every view so a variant is recognisable.
+_VARIANT_COLOURS = np.array(
+    [
+        [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189],
+        [140, 86, 75], [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207],
+    ],
+    dtype=np.uint8,
+)
+# One colour per goal / prediction mode; the true goal is drawn larger and labelled.
+_GOAL_COLOURS = np.array(
+    [[66, 133, 244], [255, 152, 0], [156, 39, 176], [0, 150, 136], [233, 30, 99]], dtype=np.uint8
+)
+_TRUE_GOAL_COLOUR = np.array([46, 204, 64], dtype=np.uint8)
+# Viridis sampled at 0, 1/4, ..., 1: enough for a readable weight ramp without matplotlib.
+_VIRIDIS_ANCHORS = np.array(
+    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=float
+)
+_AGENT_COLOUR = np.array([20, 20, 20], dtype=np.uint8)
+_PLAN_COLOUR = np.array([220, 20, 60], dtype=np.uint8)
+_ENTITY_PART = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """How much of an episode goes into a recording.
+
+    Attributes:
+        max_rollouts: at most this many rollouts per step, the highest weights (SPEC 7: 32-64
+            keep files small; the episode log holds what the planner kept).
+        ellipse_sigma: covariance ellipses are drawn at this many standard deviations
+            (2 sigma holds ~86% of a 2-D Gaussian's mass).
+        ellipse_every_steps: draw ellipses at prediction steps ``k = every - 1, 2 every - 1, ...``
+            (0-based rows, i.e. every ``every * dt_s`` seconds ahead), not at all ``H``.
+        ellipse_points: vertices per ellipse (the strip is closed with one more).
+        heading_arrow_m: length of the heading arrow (m).
+    """
+
+    max_rollouts: int = 32
+    ellipse_sigma: float = 2.0
+    ellipse_every_steps: int = 5
+    ellipse_points: int = 32
+    heading_arrow_m: float = 0.8
+
+    def __post_init__(self) -> None:
+        if self.max_rollouts < 0:
+            raise ValueError(f"max_rollouts: must be >= 0, got {self.max_rollouts}")
+        check_positive("ellipse_sigma", self.ellipse_sigma)
+        check_positive_int("ellipse_every_steps", self.ellipse_every_steps)
+        check_positive_int("ellipse_points", self.ellipse_points)
+        check_positive("heading_arrow_m", self.heading_arrow_m)
+
+
+# --- names -----------------------------------------------------------------------------------
+
+
+def number_name(value: float) -> str:
+    """An entity-safe spelling of a number: ``2.5 -> "2p5"``, ``10.0 -> "10"``, ``-1 -> "m1"``.
+
+    Rerun escapes ``.``, ``=`` and spaces in entity paths, and blueprint filters then no longer
+    match what a reader types, so numbers are spelled without them.
+    """
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"value: must be finite, got {value}")
+    text = repr(value)
+    if text.endswith(".0"):
+        text = text[:-2]
+    return text.replace("-", "m").replace("+", "").replace(".", "p")
+
+
+def variant_path(planner: str, lambda_value: float) -> str:
+    """The entity prefix of one ``(planner, predictability weight)`` variant, e.g. ``mppi/lambda_2p5``."""
+    return check_variant(f"{planner}/lambda_{number_name(lambda_value)}")
+
+
+def check_variant(variant: str) -> str:
+    """Return ``variant`` if every ``/``-separated part is made of letters, digits, ``_`` and ``-``."""
+    parts = variant.split("/")
+    if not all(_ENTITY_PART.match(part) for part in parts):
+        raise ValueError(
+            f"variant: {variant!r} is not entity-safe; use '/'-separated parts of letters, digits, "
+            "'_' and '-' (e.g. variant_path('mppi', 2.5) == 'mppi/lambda_2p5')"
+        )
+    return variant
+
+
+# --- geometry and colour helpers (pure numpy, tested on their own) ---------------------------
+
+
+def covariance_ellipse_points(
+    means: np.ndarray, covariances: np.ndarray, n_sigma: float, num_points: int = 32
+) -> np.ndarray:
+    """Closed outlines of the ``n_sigma`` ellipses ``(p - m)^T S^-1 (p - m) = n_sigma^2``.
+
+    ``Ellipses2D`` is axis-aligned only, so rotated ellipses are drawn as line strips from the
+    eigen-decomposition ``S = V diag(l) V^T``: ``p = m + n_sigma V diag(sqrt(l)) [cos a, sin a]``.
+
+    Args:
+        means: ``(..., 2)`` centres (m).
+        covariances: ``(..., 2, 2)`` symmetric positive semi-definite covariances (m^2).
+        n_sigma: number of standard deviations.
+        num_points: vertices per ellipse.
+
+    Returns:
+        ``(..., num_points + 1, 2)`` float32 points; the last equals the first.
+    """
+    means = np.asarray(means, dtype=float)
+    eigenvalues, eigenvectors = np.linalg.eigh(np.asarray(covariances, dtype=float))
+    # Rounding can make a zero eigenvalue slightly negative.
+    semi_axes = n_sigma * np.sqrt(np.clip(eigenvalues, 0.0, None))  # (..., 2)
+    angles = np.linspace(0.0, 2.0 * np.pi, num_points + 1)
+    angles[-1] = 0.0  # close exactly, not up to rounding of 2 pi
+    unit = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (N + 1, 2)
+    # offsets[..., n, i] = sum_j V[..., i, j] * semi_axes[..., j] * unit[n, j]
+    offsets = np.einsum("...ij,...j,nj->...ni", eigenvectors, semi_axes, unit)
+    return (means[..., None, :] + offsets).astype(np.float32)
+
+
+def weight_colours(weights: np.ndarray) -> np.ndarray:
+    """``(R,)`` non-negative weights -> ``(R, 4)`` uint8 RGBA on a viridis ramp of ``w / max(w)``.
+
+    The best rollout is always yellow; normalising by the step's maximum keeps the ramp readable
+    when the weights of one step are all tiny.
+    """
+    weights = np.nan_to_num(np.asarray(weights, dtype=float), nan=0.0)
+    top = float(np.max(weights)) if weights.size else 0.0
+    level = weights / top if top > 0.0 else np.zeros_like(weights)
+    position = np.clip(level, 0.0, 1.0) * (len(_VIRIDIS_ANCHORS) - 1)
+    lower = np.minimum(np.floor(position).astype(int), len(_VIRIDIS_ANCHORS) - 2)
+    fraction = (position - lower)[:, None]
+    rgb = (1.0 - fraction) * _VIRIDIS_ANCHORS[lower] + fraction * _VIRIDIS_ANCHORS[lower + 1]
+    # Fainter for low weights, so the best rollouts stand out of the bundle.
+    alpha = 60.0 + 195.0 * np.clip(level, 0.0, 1.0)
+    return np.concatenate([rgb, alpha[:, None]], axis=-1).round().astype(np.uint8)
+
+
+def plan_change(plan_positions: np.ndarray) -> np.ndarray:
+    """Time-aligned change between consecutive plans, ``sum_k ||x_{k+1}^{t-1} - x_k^t||^2`` (m^2).
+
+    Args:
+        plan_positions: ``(T, H + 1, 2)`` planned positions per step.
+
+    Returns:
+        ``(T - 1,)``: entry ``t - 1`` is the change of plan ``t`` against plan ``t - 1`` over
+        their overlapping absolute times; its mean is ``metrics.planning_effort_aligned``.
+    """
+    positions = np.asarray(plan_positions, dtype=float)
+    return np.sum((positions[:-1, 1:] - positions[1:, :-1]) ** 2, axis=(-1, -2))
+
+
+def best_rollouts(rollouts: np.ndarray, weights: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` highest-weight complete rollouts of one step, lowest weight first.
+
+    Lowest first because later strips are drawn on top, so the best stay visible.
+
+    Args:
+        rollouts: ``(R, H + 1, 3)`` rollout states (rows padded with NaN are skipped).
+        weights: ``(R,)`` importance weights.
+
+    Returns:
+        ``(K, H + 1, 2)`` float32 positions and their ``(K,)`` weights, ``K <= count``.
+    """
+    complete = np.all(np.isfinite(rollouts[..., :2]), axis=(-1, -2))
+    candidates = np.flatnonzero(complete)
+    # Stable sort: equal weights keep the planner's order, so recordings are reproducible.
+    order = candidates[np.argsort(-weights[candidates], kind="stable")][:count][::-1]
+    return rollouts[order, :, :2].astype(np.float32), np.asarray(weights[order], dtype=float)
+
+
+def _duration_ns(times_s: np.ndarray) -> np.ndarray:
+    """Simulation times as whole nanoseconds, ``timedelta64[ns]``.
+
+    Rerun turns float seconds into nanoseconds by rounding in ``set_time`` but by truncation in
+    ``TimeColumn`` (0.7 s could become 699999999 ns), so the two APIs would disagree about the
+    same step. Rounding once here keeps rows and columns on the same instants.
+    """
+    return np.round(np.asarray(times_s, dtype=float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+# --- the recorder ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _RecordedVariant:
+    """What the blueprint needs to know about one logged variant."""
+
+    variant: str
+    goal_names: tuple[str, ...]
+    true_goal_name: str
+
+
+class EpisodeRecorder:
+    """One ``.rrd`` recording holding any number of episode variants side by side.
+
+    Data is buffered in memory by the stream until ``save`` writes it, because the default
+    blueprint names every variant's views and is only known once all variants are logged.
+
+    Example::
+
+        recorder = EpisodeRecorder("single-agent")
+        recorder.log_single_agent_episode(variant_path("mppi", 10.0), log, metrics)
+        recorder.save("recordings/single_agent.rrd")
+    """
+
+    def __init__(self, recording_id: str, config: RecordingConfig | None = None) -> None:
+        """Create the stream; nothing is spawned, served or written until ``save``.
+
+        Args:
+            recording_id: the recording's id; a fixed string (e.g. ``"single-agent"``) so the
+                same inputs give the same recording.
+            config: what to draw; defaults to ``RecordingConfig()``.
+        """
+        if not recording_id:
+            raise ValueError("recording_id: must be a non-empty string")
+        self.config = config if config is not None else RecordingConfig()
+        self._recording_id = recording_id
+        self._stream = _new_stream(recording_id)
+        self._variants: list[_RecordedVariant] = []
+        self._saved_to: Path | None = None
+
+    @property
+    def recording_id(self) -> str:
+        return self._recording_id
+
+    @property
+    def variants(self) -> tuple[str, ...]:
+        """The variants logged so far, in logging order."""
+        return tuple(recorded.variant for recorded in self._variants)
+
+    def log_single_agent_episode(self, variant: str, log: EpisodeLog, metrics: dict[str, float]) -> None:
+        """Log one single-agent episode under the entity prefix ``variant``.
+
+        Args:
+            variant: entity prefix, e.g. ``variant_path("mppi", 10.0)``; unique in this recording.
+            log: the episode.
+            metrics: final scalar metrics of the episode (e.g. ``pa_compare.metrics``), shown once
+                as a static table in dict order.
+        """
+        self._check_open()
+        check_variant(variant)
+        if variant in self.variants:
+            raise ValueError(f"variant: {variant!r} is already in this recording")
+        for name in log.goal_names:
+            if not _ENTITY_PART.match(name):
+                raise ValueError(f"goal_names: {name!r} is not entity-safe (letters, digits, '_', '-')")
+        colour = _VARIANT_COLOURS[len(self._variants) % len(_VARIANT_COLOURS)]
+        stream = self._stream
+        _log_static_scene(stream, variant, log)
+        _log_series_styles(stream, variant, log, colour)
+        _log_steps(stream, variant, log, self.config)
+        _send_series(stream, variant, log)
+        _log_summary(stream, variant, log, metrics)
+        # Cut this variant's chunks here, at a point fixed by the data rather than by a timer.
+        stream.flush()
+        self._variants.append(
+            _RecordedVariant(variant, tuple(log.goal_names), log.goal_names[log.true_goal_index])
+        )
+
+    def blueprint(self) -> rrb.Blueprint:
+        """The default layout: one 2-D view per variant in a row, time series below.
+
+        Everything sits in one top-level ``Vertical`` (several top-level containers would
+        become tabs).
+        """
+        if not self._variants:
+            raise ValueError("blueprint: no variant has been logged")
+        scenes = [
+            rrb.Spatial2DView(origin=f"/{recorded.variant}/scene", name=recorded.variant)
+            for recorded in self._variants
+        ]
+        belief = rrb.TimeSeriesView(
+            name="belief in the true goal",
+            contents=[f"/{r.variant}/belief/{r.true_goal_name}" for r in self._variants],
+        )
+        metric_views = [
+            rrb.TimeSeriesView(
+                name=title, contents=[f"/{r.variant}/metrics/{metric}" for r in self._variants]
+            )
+            for metric, title in STEP_METRICS.items()
+        ]
+        summaries = rrb.Tabs(
+            *[
+                rrb.TextDocumentView(origin=f"/{r.variant}/summary", name=r.variant)
+                for r in self._variants
+            ],
+            name="final metrics",
+        )
+        return rrb.Blueprint(
+            rrb.Vertical(
+                rrb.Horizontal(*scenes, name="scenes"),
+                rrb.Grid(belief, *metric_views, summaries, name="time series"),
+                row_shares=[3, 2],
+            ),
+            rrb.TimePanel(timeline="sim_time"),
+            collapse_panels=False,
+        )
+
+    def save(self, path: str | Path) -> Path:
+        """Write everything logged so far, with the default blueprint, to ``path`` (``.rrd``).
+
+        The file is complete when this returns; the recorder is closed afterwards (the stream's
+        buffer has moved into the file, a second save would write nothing).
+        """
+        self._check_open()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream.save(path, default_blueprint=self.blueprint())
+        self._stream.flush()
+        # Dropping the file sink writes the footer and closes the file.
+        self._stream.disconnect()
+        self._saved_to = path
+        return path
+
+    def _check_open(self) -> None:
+        if self._saved_to is not None:
+            raise RuntimeError(f"recorder: already saved to {self._saved_to}; create a new recorder")
+
+
+def _new_stream(recording_id: str) -> rr.RecordingStream:
+    """A stream whose content depends only on what is logged, never on the wall clock."""
+    stream = rr.RecordingStream(
+        application_id=APPLICATION_ID,
+        recording_id=recording_id,
+        # The automatic properties carry the wall-clock start time.
+        send_properties=False,
+        batcher_config=_deterministic_batching(),
+    )
+    stream.set_log_time_enabled(False)
+    stream.set_log_tick_enabled(False)
+    stream.send_recording_name(recording_id)
+    return stream
+
+
+def _deterministic_batching() -> rr.ChunkBatcherConfig:
+    """Chunk boundaries that depend on the data only.
+
+    The default batcher also flushes on a 200 ms wall-clock tick, so two identical runs cut their
+    chunks at different rows and ``rerun rrd compare`` reports different chunk counts. Without
+    the tick, chunks are cut by size (deterministic) and by the explicit flush after each variant.
+    """
+    config = rr.ChunkBatcherConfig.NEVER()
+    config.flush_num_bytes = 2 * 1024 * 1024  # the default size threshold keeps chunks bounded
+    return config
+
+
+# --- what one variant logs -------------------------------------------------------------------
+
+
+def _world(variant: str) -> str:
+    return f"{variant}/scene/world"
+
+
+def _log_static_scene(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> None:
+    """The y-up flip and the goals: static, they hold at every time."""
+    world = _world(variant)
+    stream.log(world, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+    goal_count = len(log.goal_names)
+    colours = _GOAL_COLOURS[np.arange(goal_count) % len(_GOAL_COLOURS)].copy()
+    colours[log.true_goal_index] = _TRUE_GOAL_COLOUR
+    radii = np.full(goal_count, 0.35, dtype=np.float32)
+    radii[log.true_goal_index] = 0.6
+    labels = [
+        f"{name} (true goal)" if index == log.true_goal_index else name
+        for index, name in enumerate(log.goal_names)
+    ]
+    stream.log(
+        f"{world}/goals",
+        rr.Points2D(
+            np.asarray(log.goals, dtype=np.float32), radii=radii, colors=colours, labels=labels,
+            show_labels=True, draw_order=5.0,
+        ),
+        static=True,
+    )
+
+
+def _log_series_styles(
+    stream: rr.RecordingStream, variant: str, log: EpisodeLog, colour: np.ndarray
+) -> None:
+    """Static line styles and legend names: the variant's colour in every shared plot."""
+    for index, name in enumerate(log.goal_names):
+        # Within a variant the goals are told apart by the goal palette; the true goal's line
+        # uses the variant colour because that is the one the shared belief view shows.
+        goal_colour = colour if index == log.true_goal_index else _GOAL_COLOURS[index % len(_GOAL_COLOURS)]
+        stream.log(
+            f"{variant}/belief/{name}",
+            rr.SeriesLines(colors=goal_colour, widths=2.0, names=f"{variant} P({name})"),
+            static=True,
+        )
+    for metric in STEP_METRICS:
+        stream.log(
+            f"{variant}/metrics/{metric}",
+            rr.SeriesLines(colors=colour, widths=2.0, names=variant),
+            static=True,
+        )
+
+
+def _ui(points: float) -> np.ndarray:
+    """A line radius in UI points: it stays readable at any zoom of a 20 m scene."""
+    return rr.components.Radius.ui_points(points)
+
+
+def _set_step(stream: rr.RecordingStream, step: int, time_ns: np.timedelta64) -> None:
+    stream.set_time("step", sequence=step)
+    stream.set_time("sim_time", duration=time_ns)
+
+
+def _log_steps(
+    stream: rr.RecordingStream, variant: str, log: EpisodeLog, config: RecordingConfig
+) -> None:
+    """Per step: where the agent is and has been, and what it planned and predicted."""
+    world = _world(variant)
+    times_ns = _duration_ns(log.times_s)
+    positions = np.asarray(log.states[:, :2], dtype=np.float32)  # (T + 1, 2)
+    headings = np.asarray(log.states[:, 2], dtype=float)
+    for step in range(log.num_steps + 1):
+        _set_step(stream, step, times_ns[step])
+        stream.log(
+            f"{world}/executed",
+            rr.LineStrips2D([positions[: step + 1]], colors=_AGENT_COLOUR, radii=_ui(1.5), draw_order=4.0),
+        )
+        stream.log(
+            f"{world}/position",
+            rr.Points2D(positions[step : step + 1], colors=_AGENT_COLOUR, radii=0.25, draw_order=6.0),
+        )
+        direction = config.heading_arrow_m * np.array([[np.cos(headings[step]), np.sin(headings[step])]])
+        stream.log(
+            f"{world}/heading",
+            rr.Arrows2D(
+                origins=positions[step : step + 1],
+                vectors=direction.astype(np.float32),
+                colors=_AGENT_COLOUR,
+                draw_order=6.0,
+            ),
+        )
+        if step < log.num_steps:
+            _log_plan(stream, world, log, step, config)
+            _log_prediction(stream, world, log, step, config)
+            if log.plan_statuses[step] != "ok":
+                stream.log(
+                    f"{variant}/planner_status",
+                    rr.TextLog(f"step {step}: {log.plan_statuses[step]}", level=rr.TextLogLevel.WARN),
+                )
+    stream.reset_time()
+
+
+def _log_plan(
+    stream: rr.RecordingStream, world: str, log: EpisodeLog, step: int, config: RecordingConfig
+) -> None:
+    """The plan of ``step`` and its best rollouts coloured by weight."""
+    plan = np.asarray(log.plan_states[step, :, :2], dtype=np.float32)  # (H + 1, 2)
+    stream.log(
+        f"{world}/plan",
+        rr.LineStrips2D([plan], colors=_PLAN_COLOUR, radii=_ui(2.0), draw_order=3.0),
+    )
+    if config.max_rollouts == 0 or log.rollouts.shape[1] == 0:
+        return
+    strips, weights = best_rollouts(log.rollouts[step], log.rollout_weights[step], config.max_rollouts)
+    stream.log(
+        f"{world}/rollouts",
+        rr.LineStrips2D(strips, colors=weight_colours(weights), radii=_ui(0.75), draw_order=1.0),
+    )
+
+
+def _log_prediction(
+    stream: rr.RecordingStream, world: str, log: EpisodeLog, step: int, config: RecordingConfig
+) -> None:
+    """Mode means and covariance ellipses of the observer's prediction at ``step``.
+
+    Line width and opacity grow with the mode's weight (the observer's belief), so the
+    wrong-belief mode visibly fades as the observer learns.
+    """
+    weights = np.asarray(log.prediction_weights[step], dtype=float)  # (H, G)
+    means = np.asarray(log.prediction_means[step], dtype=float)  # (H, G, 2)
+    covariances = np.asarray(log.prediction_covariances[step], dtype=float)  # (H, G, 2, 2)
+    horizon = means.shape[0]
+    rows = np.arange(config.ellipse_every_steps - 1, horizon, config.ellipse_every_steps)
+    for goal, name in enumerate(log.goal_names):
+        base = _GOAL_COLOURS[goal % len(_GOAL_COLOURS)]
+        weight = float(np.clip(weights[0, goal], 0.0, 1.0))
+        stream.log(
+            f"{world}/prediction/{name}/mean",
+            rr.LineStrips2D(
+                [means[:, goal].astype(np.float32)],
+                colors=_with_alpha(base, 0.2 + 0.8 * weight),
+                radii=_ui(0.5 + 3.5 * weight),
+                draw_order=2.0,
+            ),
+        )
+        outlines = covariance_ellipse_points(
+            means[rows, goal], covariances[rows, goal], config.ellipse_sigma, config.ellipse_points
+        )
+        alphas = 0.15 + 0.6 * np.clip(weights[rows, goal], 0.0, 1.0)
+        stream.log(
+            f"{world}/prediction/{name}/ellipses",
+            rr.LineStrips2D(
+                outlines,
+                colors=np.stack([_with_alpha(base, alpha) for alpha in alphas]),
+                radii=_ui(1.0),
+                draw_order=2.0,
+            ),
+        )
+
+
+def _with_alpha(rgb: np.ndarray, alpha: float) -> np.ndarray:
+    """``(3,)`` uint8 colour with opacity ``alpha`` in [0, 1] -> ``(4,)`` uint8."""
+    return np.append(rgb, np.uint8(round(255 * alpha))).astype(np.uint8)
+
+
+def _send_series(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> None:
+    """The time series, column-wise: one chunk each instead of one log call per step."""
+    steps = np.arange(log.num_steps + 1)
+    times_ns = _duration_ns(log.times_s)
+    state_steps, plan_steps, change_steps = steps, steps[:-1], steps[1:-1]
+    goal = np.asarray(log.goals[log.true_goal_index], dtype=float)
+    beliefs = [(f"belief/{name}", state_steps, log.beliefs[:, i]) for i, name in enumerate(log.goal_names)]
+    distances = np.linalg.norm(log.states[:, :2] - goal, axis=-1)
+    series = [
+        *beliefs,
+        ("metrics/speed_mps", plan_steps, log.controls[:, 0]),
+        ("metrics/abs_omega_radps", plan_steps, np.abs(log.controls[:, 1])),
+        ("metrics/distance_to_true_goal_m", state_steps, distances),
+        ("metrics/plan_cost", plan_steps, log.plan_costs),
+        ("metrics/plan_change_m2", change_steps, plan_change(log.plan_states[..., :2])),
+    ]
+    for name, series_steps, values in series:
+        if series_steps.size == 0:
+            continue
+        stream.send_columns(
+            f"{variant}/{name}",
+            indexes=[
+                rr.TimeColumn("step", sequence=series_steps),
+                rr.TimeColumn("sim_time", duration=times_ns[series_steps]),
+            ],
+            columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
+        )
+
+
+def _log_summary(
+    stream: rr.RecordingStream, variant: str, log: EpisodeLog, metrics: dict[str, float]
+) -> None:
+    """The episode's final metrics as one static markdown table, in the dict's order."""
+    lines = [
+        f"### {variant}",
+        "",
+        f"{log.num_steps} steps of {log.dt_s:g} s, true goal {log.goal_names[log.true_goal_index]}, "
+        f"reached: {'yes' if log.reached_goal else 'no'}",
+        "",
+        "| metric | value |",
+        "|---|---|",
+        *[f"| {name} | {float(value):.6g} |" for name, value in metrics.items()],
+    ]
+    document = rr.TextDocument("\n".join(lines), media_type="text/markdown")
+    stream.log(f"{variant}/summary", document, static=True)
