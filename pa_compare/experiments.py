@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Sequence
 
 from pa_compare.figures import single_agent_figure
+from pa_compare.metrics import WALL_CLOCK_METRICS
 from pa_compare.planning import make_planner
 from pa_compare.results import markdown_table, summarise
 from pa_compare.scenarios.single_agent import SingleAgentScenario
@@ -88,6 +89,6 @@ def _record(sweep: SweepResult, path: Path) -> Path:
     recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
     for (planner, lambda_value), log in sweep.first_logs.items():
         row = first_rows[planner, lambda_value]
-        metrics = {name: float(row[name]) for name in SINGLE_AGENT_METRICS}
+        metrics = {name: float(row[name]) for name in SINGLE_AGENT_METRICS if name not in WALL_CLOCK_METRICS}
         recorder.log_single_agent_episode(variant_path(planner, lambda_value), log, metrics)
     return recorder.save(path)

@@ -54,7 +54,7 @@ def path_length_m(log: EpisodeLog) -> float:
 
 def time_to_goal_s(log: EpisodeLog) -> float:
     """Time at which the true goal was reached (s); NaN if it was not."""
-    return float(log.num_steps * log.dt_s) if log.reached_goal else float("nan")
+    return float(log.times_s[-1]) if log.reached_goal else float("nan")
 
 
 def reached_goal(log: EpisodeLog) -> bool:
@@ -85,9 +85,13 @@ def planner_failures(log: EpisodeLog) -> int:
     return sum(status != "ok" for status in log.plan_statuses)
 
 
-def mean_solve_time_ms(log: EpisodeLog) -> float:
-    """Mean wall-clock planning time per step (ms); machine-dependent, never recorded."""
-    return float(1e3 * np.mean(log.solve_times_s))
+def median_solve_time_ms(log: EpisodeLog) -> float:
+    """Median wall-clock planning time per step (ms); machine-dependent, never recorded.
+
+    The median, because the first step also runs the warm-up iterations (and, in a fresh process,
+    loads the compiled kernels).
+    """
+    return float(1e3 * np.median(log.solve_times_s))
 
 
 SINGLE_AGENT_METRICS: dict[str, Callable[[EpisodeLog], float]] = {
@@ -102,8 +106,13 @@ SINGLE_AGENT_METRICS: dict[str, Callable[[EpisodeLog], float]] = {
     "t_belief_0p5_s": t_belief_0p5_s,
     "t_belief_0p8_s": t_belief_0p8_s,
     "planner_failures": planner_failures,
-    "mean_solve_time_ms": mean_solve_time_ms,
+    "median_solve_time_ms": median_solve_time_ms,
 }
+
+
+#: Metrics that measure the machine, not the behaviour: they differ between identical runs, so
+#: they are kept out of recordings (which must be reproducible) and out of determinism checks.
+WALL_CLOCK_METRICS: tuple[str, ...] = ("median_solve_time_ms",)
 
 
 def single_agent_metrics(log: EpisodeLog) -> dict[str, float]:

@@ -208,5 +208,5 @@ class EpisodeLog:
 
     @property
     def times_s(self) -> np.ndarray:
-        """``(T + 1,)`` simulation time of each state."""
-        return self.dt_s * np.arange(self.num_steps + 1)
+        """``(T + 1,)`` simulation time of each state (s), rounded to 1 ns so 126 * 0.2 prints 25.2."""
+        return np.round(self.dt_s * np.arange(self.num_steps + 1), 9)
