@@ -358,11 +358,20 @@ class EpisodeRecorder:
         return rrb.Blueprint(
             rrb.Vertical(
                 rrb.Horizontal(*scenes, name="scenes"),
-                rrb.Grid(belief, *metric_views, summaries, name="time series"),
+                # The belief is the experiment's headline, so it gets its own pane; the per-step
+                # metrics and the summaries share tabbed panes to stay legible next to it.
+                rrb.Horizontal(
+                    belief,
+                    rrb.Tabs(*metric_views, name="per-step metrics"),
+                    summaries,
+                    column_shares=[2, 2, 1],
+                    name="time series",
+                ),
                 row_shares=[3, 2],
             ),
             rrb.TimePanel(timeline="sim_time"),
-            collapse_panels=False,
+            rrb.BlueprintPanel(state="collapsed"),
+            rrb.SelectionPanel(state="collapsed"),
         )
 
     def save(self, path: str | Path) -> Path:
