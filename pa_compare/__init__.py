@@ -1,0 +1,1 @@
+"""pa-compare: predictability-aware multi-agent motion planning (see README.md)."""
