@@ -9,12 +9,15 @@ What is measured
     shift); for pytorch_mppi it is one call of ``MPPI.command``. Each planner is called repeatedly
     on the same state; a few warm-up calls (numba's cache load or compile, torch's first-call
     allocations) are excluded, and the median and 90th percentile of the timed calls are reported.
+    The timed calls run in five rounds that alternate between the two planners (back to back within
+    a round), because these shared 2-core machines have slow spells of a few hundred milliseconds.
 
 The identical problem
     Both planners see the same problem, built once here:
 
-    - unicycle ``x' = x + v cos(h) dt``, ``y' = y + v sin(h) dt``, ``h' = h + omega dt``, ``dt = 0.2 s``;
-      controls clipped to ``v in [0, 1.6]``, ``omega in [-1.3, 1.3]`` (pytorch_mppi ``u_min``/``u_max``);
+    - unicycle ``x' = x + v cos(h) dt``, ``y' = y + v sin(h) dt``, ``h' = h + omega dt``,
+      ``dt = 0.2 s``; controls clipped to ``v in [0, 1.6]``, ``omega in [-1.3, 1.3]``
+      (pytorch_mppi ``u_min``/``u_max``);
     - start ``[0, 0, 0]``, goal ``B = [20, -10]``;
     - prediction of the ego: two Gaussian modes moving at 1.0 m/s from the start toward
       ``A = [20, 10]`` and ``B``, weights (0.7, 0.3), covariance ``0.3^2 I``;
@@ -32,15 +35,21 @@ The identical problem
     float32 precision. Then both planners' nominal sequences after the warm-up calls are costed by
     the numpy evaluator and printed, and the first planned speed must be positive.
 
-    What still differs is each method's own: pytorch_mppi adds its information-theoretic perturbation
-    cost ``lambda_ U^T Sigma^-1 eps`` to every sample's cost and runs in float32; ours also keeps the
-    unperturbed nominal as a sample and runs in float64. The perturbation cost acts like a quadratic
-    control penalty of order ``lambda_ / sigma^2`` (here ~10 per unit speed squared), so from the
-    second iteration on pytorch_mppi minimises a different objective and settles on slower, costlier
-    plans. To show that this term, not the running cost, is the gap, the sanity check also prints
-    the plan of a second pytorch_mppi controller with that term zeroed (never timed). Ours runs its kernel on numba's thread pool
-    (all cores unless ``--numba-threads`` says otherwise); torch runs on one thread, as two are slower
-    on these machines (SPEC section 7). Both thread counts are printed and stored.
+    What still differs belongs to each method: pytorch_mppi adds its information-theoretic
+    perturbation cost ``lambda_ sum_t U_t^T Sigma^-1 eps_t`` to every sample's cost, fills the end
+    of the shifted sequence with zeros and runs in float32; ours also keeps the unperturbed nominal
+    as a sample, repeats the last control and runs in float64. The perturbation cost works like a
+    control penalty ``(lambda_ / 2) u^T Sigma^-1 u`` per step (here 5 per (m/s)^2); it is zero
+    while ``U = 0`` (the first call), but from then on pytorch_mppi settles on slower, costlier
+    plans. To show that this term, not the running cost, makes the gap, the sanity
+    check also prints the plan cost of a second pytorch_mppi controller with that term zeroed (it is
+    never timed).
+
+    Threads: ours runs its kernel on numba's thread pool (all cores unless ``--numba-threads`` says
+    otherwise); torch runs on one thread, as two are slower on these machines (SPEC section 7). Both
+    counts, and numba's threading layer, are printed and stored. On the 2-core machines the
+    two-thread kernel (``omp`` layer) can fall for seconds into ~8 ms per call; ``docs/benchmarks.md``
+    records how often, and ``--numba-threads 1`` measures the planner without it.
 
 How to run
     ``python benchmarks/mppi_step.py [--json PATH] [--repeats N] [--numba-threads N]``
@@ -92,8 +101,10 @@ PREDICTION_SPEED_M_S = 1.0
 PREDICTION_STD_M = 0.3
 PRIOR_WEIGHTS = (0.7, 0.3)  # (A, B)
 WARMUP_CALLS = 5
+TIMING_ROUNDS = 5
 TORCH_THREADS = 1
 SEED = 0
+COLUMN_WIDTHS = (8, 8, 9, 12, 16, 7)
 
 COST = CostConfig(predictability_weight=10.0, discount=0.6, planned_position_std_m=0.1, kl_method="weighted")
 BOUNDS = ControlBounds()
@@ -120,22 +131,31 @@ def plan_cost(problem: PlanningProblem, controls: np.ndarray) -> float:
     return float(total_cost(evaluate_cost_terms(states, controls, problem, COST)))
 
 
-def time_calls(step: Callable[[], Any], warmup: int, repeats: int) -> tuple[float, float]:
-    """Median and 90th-percentile milliseconds of ``repeats`` calls of ``step`` after ``warmup`` calls."""
-    for _ in range(warmup):
-        step()
-    durations = np.empty(repeats)
+def time_in_rounds(steps: dict[str, tuple[Callable[[], Any], int]]) -> dict[str, tuple[float, float]]:
+    """Median and 90th-percentile milliseconds per call for each ``name: (step, calls)``.
+
+    The calls of each step run back to back, split into ``TIMING_ROUNDS`` rounds that alternate
+    between the steps, so a slow spell of a shared machine falls on every planner alike instead of
+    on whichever happened to be running. The garbage collector is off while timing.
+    """
+    durations: dict[str, list[float]] = {name: [] for name in steps}
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for i in range(repeats):
-            started = time.perf_counter()
-            step()
-            durations[i] = time.perf_counter() - started
+        for round_index in range(TIMING_ROUNDS):
+            for name, (step, calls) in steps.items():
+                share = calls // TIMING_ROUNDS + (round_index < calls % TIMING_ROUNDS)
+                for _ in range(share):
+                    started = time.perf_counter()
+                    step()
+                    durations[name].append(time.perf_counter() - started)
     finally:
         if gc_was_enabled:
             gc.enable()
-    return float(np.median(durations) * 1e3), float(np.percentile(durations, 90) * 1e3)
+    return {
+        name: (float(np.median(values) * 1e3), float(np.percentile(values, 90) * 1e3))
+        for name, values in durations.items()
+    }
 
 
 # --- ours ---------------------------------------------------------------------------------------
@@ -171,23 +191,26 @@ class TorchProblem:
     def build(cls, problem: PlanningProblem, tables: PredictabilityTables) -> "TorchProblem":
         scale = tables.step_weights[:, None] * tables.weights  # (H, G)
         precisions = tables.precisions
-        quadratic = 0.5 * scale[:, None, :] * np.stack(
-            (precisions[..., 0, 0], precisions[..., 0, 1] + precisions[..., 1, 0], precisions[..., 1, 1]),
-            axis=1,
-        )
+        cross = precisions[..., 0, 1] + precisions[..., 1, 0]
+        coefficients = np.stack((precisions[..., 0, 0], cross, precisions[..., 1, 1]), axis=1)  # (H, 3, G)
+        quadratic = 0.5 * scale[:, None, :] * coefficients
         constant = np.sum(scale * tables.offsets, axis=1)
 
         def as_tensor(array: np.ndarray) -> "torch.Tensor":
             return torch.tensor(np.array(array, dtype=np.float32))  # a writable copy
 
-        return cls(as_tensor(problem.goal), as_tensor(tables.means), as_tensor(quadratic), as_tensor(constant))
+        return cls(*(as_tensor(array) for array in (problem.goal, tables.means, quadratic, constant)))
 
     def dynamics(self, state: "torch.Tensor", control: "torch.Tensor", t: int) -> "torch.Tensor":
         """Unicycle step: ``(K, 3)`` states, ``(K, 2)`` clipped controls -> ``(K, 3)``."""
         x, y, heading = state.unbind(1)
         speed, turn_rate = control.unbind(1)
         return torch.stack(
-            (x + speed * torch.cos(heading) * DT_S, y + speed * torch.sin(heading) * DT_S, heading + turn_rate * DT_S),
+            (
+                x + speed * torch.cos(heading) * DT_S,
+                y + speed * torch.sin(heading) * DT_S,
+                heading + turn_rate * DT_S,
+            ),
             dim=1,
         )
 
@@ -228,8 +251,23 @@ def check_same_cost(controller: "MPPI", problem: PlanningProblem, controls: np.n
     """
     controller.state = torch.as_tensor(problem.state, dtype=torch.float32)
     theirs, _, _ = controller._compute_rollout_costs(torch.as_tensor(controls, dtype=torch.float32))
-    ours = total_cost(evaluate_cost_terms(unicycle_rollout(problem.state, controls, DT_S), controls, problem, COST))
+    ours = np.array([plan_cost(problem, sequence) for sequence in controls])
     return float(np.max(np.abs(theirs.numpy() - ours) / np.abs(ours)))
+
+
+def plan_cost_without_perturbation_cost(
+    torch_problem: TorchProblem, problem: PlanningProblem, num_samples: int, horizon_steps: int
+) -> float:
+    """Plan cost after the warm-up calls of a pytorch_mppi controller without its perturbation cost.
+
+    Diagnostic only: it replaces the (private, version-pinned) per-sample action-cost function.
+    """
+    controller = make_pytorch_mppi(torch_problem, num_samples, horizon_steps)
+    controller._compute_action_cost = torch.zeros_like
+    state = torch.as_tensor(problem.state, dtype=torch.float32)
+    for _ in range(WARMUP_CALLS):
+        controller.command(state)
+    return plan_cost(problem, controller.U.numpy().astype(float))
 
 
 # --- the run ------------------------------------------------------------------------------------
@@ -261,8 +299,13 @@ def machine_description() -> dict[str, Any]:
         "numba_threads": numba.get_num_threads(),
         "torch": torch.__version__ if torch is not None else None,
         "torch_threads": torch.get_num_threads() if torch is not None else None,
-        "pytorch_mppi": package_version("pytorch_mppi"),
+        "pytorch_mppi": package_version("pytorch_mppi") if TORCH_IMPORT_ERROR is None else None,
     }
+
+
+def report_plan(name: str, problem: PlanningProblem, controls: np.ndarray) -> None:
+    cost = plan_cost(problem, controls)
+    print(f"  {name + ':':<13} first control {np.round(controls[0], 3)}, plan cost {cost:.2f}")
 
 
 def run_case(num_samples: int, horizon_steps: int, repeats: int) -> dict[str, Any]:
@@ -274,17 +317,14 @@ def run_case(num_samples: int, horizon_steps: int, repeats: int) -> dict[str, An
     ours = make_ours(num_samples, horizon_steps)
     for _ in range(WARMUP_CALLS):
         plan = ours.plan(problem)
-    print(f"  ours:         first control {np.round(plan.controls[0], 3)}, plan cost {plan.total_cost:.2f}")
+    report_plan("ours", problem, plan.controls)
     if not plan.controls[0, 0] > 0.0:
         raise RuntimeError("ours: the first planned speed is not positive; the plan is not sane")
-    ours_ms, ours_p90_ms = time_calls(lambda: ours.plan(problem), warmup=0, repeats=repeats)
-
-    result: dict[str, Any] = {
-        "samples": num_samples, "horizon": horizon_steps, "ours_ms": ours_ms, "ours_p90_ms": ours_p90_ms,
-        "pytorch_mppi_ms": None, "pytorch_mppi_p90_ms": None, "ratio": None,
-    }
+    steps = {"ours": (lambda: ours.plan(problem), repeats)}
+    result: dict[str, Any] = {"samples": num_samples, "horizon": horizon_steps}
     if TORCH_IMPORT_ERROR is not None:
-        return result
+        result["ours_ms"], result["ours_p90_ms"] = time_in_rounds(steps)["ours"]
+        return result | {"pytorch_mppi_ms": None, "pytorch_mppi_p90_ms": None, "ratio": None}
 
     torch_problem = TorchProblem.build(problem, tables)
     controller = make_pytorch_mppi(torch_problem, num_samples, horizon_steps)
@@ -297,28 +337,41 @@ def run_case(num_samples: int, horizon_steps: int, repeats: int) -> dict[str, An
     state = torch.as_tensor(problem.state, dtype=torch.float32)
     for _ in range(WARMUP_CALLS):
         action = controller.command(state)
-    nominal = controller.U.numpy().astype(float)
-    print(f"  pytorch_mppi: first control {np.round(nominal[0], 3)}, plan cost {plan_cost(problem, nominal):.2f}")
+    report_plan("pytorch_mppi", problem, controller.U.numpy().astype(float))
     if not float(action[0]) > 0.0:
         raise RuntimeError("pytorch_mppi: the first planned speed is not positive; the plan is not sane")
-    theirs_ms, theirs_p90_ms = time_calls(
-        lambda: controller.command(state), warmup=0, repeats=max(1, repeats // 4)
-    )
-    result.update(pytorch_mppi_ms=theirs_ms, pytorch_mppi_p90_ms=theirs_p90_ms, ratio=theirs_ms / ours_ms)
+    without = plan_cost_without_perturbation_cost(torch_problem, problem, num_samples, horizon_steps)
+    print(f"  pytorch_mppi without its perturbation cost: plan cost {without:.2f}")
+    steps["pytorch_mppi"] = (lambda: controller.command(state), max(1, repeats // 4))
+    timings = time_in_rounds(steps)
+    result["ours_ms"], result["ours_p90_ms"] = timings["ours"]
+    result["pytorch_mppi_ms"], result["pytorch_mppi_p90_ms"] = timings["pytorch_mppi"]
+    result["ratio"] = result["pytorch_mppi_ms"] / result["ours_ms"]
     return result
 
 
 def print_table(cases: list[dict[str, Any]]) -> None:
-    def cell(value: float | None, digits: int) -> str:
-        return "n/a" if value is None else f"{value:.{digits}f}"
+    def cell(value: float | None, digits: int, unit: str = "") -> str:
+        return "n/a" if value is None else f"{value:.{digits}f}{unit}"
 
-    header = f"{'samples':>8} {'horizon':>8} {'ours_ms':>9} {'ours_p90_ms':>12} {'pytorch_mppi_ms':>16} {'ratio':>7}"
-    print("\n" + header)
+    header = ("samples", "horizon", "ours_ms", "ours_p90_ms", "pytorch_mppi_ms", "ratio")
+    print("\n" + " ".join(f"{name:>{width}}" for name, width in zip(header, COLUMN_WIDTHS)))
     for case in cases:
         print(
-            f"{case['samples']:>8} {case['horizon']:>8} {cell(case['ours_ms'], 3):>9} "
-            f"{cell(case['ours_p90_ms'], 3):>12} {cell(case['pytorch_mppi_ms'], 2):>16} "
-            f"{cell(case['ratio'], 1) + ('x' if case['ratio'] is not None else ''):>7}"
+            " ".join(
+                f"{text:>{width}}"
+                for text, width in zip(
+                    (
+                        str(case["samples"]),
+                        str(case["horizon"]),
+                        cell(case["ours_ms"], 3),
+                        cell(case["ours_p90_ms"], 3),
+                        cell(case["pytorch_mppi_ms"], 2),
+                        cell(case["ratio"], 1, "x"),
+                    ),
+                    COLUMN_WIDTHS,
+                )
+            )
         )
 
 
@@ -341,23 +394,23 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(TORCH_THREADS)
 
     machine = machine_description()
-    print(
-        f"{machine['cpu']}, {machine['cores']} cores; python {machine['python']}, numpy {machine['numpy']}, "
-        f"numba {machine['numba']} ({machine['numba_threads']} threads), "
-        + (
-            f"torch {machine['torch']} ({machine['torch_threads']} thread), pytorch_mppi {machine['pytorch_mppi']}"
-            if TORCH_IMPORT_ERROR is None
-            else "torch/pytorch_mppi not available"
-        )
-    )
-    if TORCH_IMPORT_ERROR is not None:
+    print(f"{machine['cpu']}, {machine['cores']} cores; python {machine['python']}, numpy {machine['numpy']}")
+    print(f"ours: numba {machine['numba']}, {machine['numba_threads']} thread(s)")
+    if TORCH_IMPORT_ERROR is None:
         print(
-            f"note: the pytorch_mppi comparison needs `pip install -e '.[bench]'` ({TORCH_IMPORT_ERROR}); "
-            "measuring ours only, its fields are null"
+            f"pytorch_mppi {machine['pytorch_mppi']}: torch {machine['torch']}, float32, "
+            f"{machine['torch_threads']} thread(s)"
+        )
+    else:
+        print(
+            "note: the pytorch_mppi comparison needs `pip install -e '.[bench]'` "
+            f"({TORCH_IMPORT_ERROR}); measuring ours only, the pytorch_mppi fields are null"
         )
 
     cases = [run_case(samples, horizon, args.repeats) for samples, horizon in CASES]
+    machine["numba_threading_layer"] = numba.threading_layer()  # known once a parallel kernel has run
     print_table(cases)
+    print(f"(ratio = pytorch_mppi_ms / ours_ms; numba threading layer: {machine['numba_threading_layer']})")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as out:
             json.dump({"machine": machine, "cases": cases}, out, indent=2)

@@ -16,6 +16,7 @@ fused MPPI kernel (``planners/mppi_kernel.py``) is tested against it.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,8 +101,8 @@ class PredictabilityTables:
                 f"ego_prediction: covers {prediction.horizon_steps} steps, the plan needs {horizon_steps}"
             )
         steps = np.arange(1, horizon_steps + 1)
-        precisions, offsets = gaussian_kl_quadratic_form(
-            config.planned_covariance, prediction.covariances[:horizon_steps]
+        precisions, offsets = _cached_quadratic_form(
+            config.planned_covariance, np.ascontiguousarray(prediction.covariances[:horizon_steps])
         )
         return cls(
             step_weights=config.predictability_weight * config.discount**steps,
@@ -127,6 +128,27 @@ class PredictabilityTables:
         diff = positions[..., None, :] - self.means
         quadratic = np.einsum("...i,...ij,...j->...", diff, self.precisions, diff)
         return combine_mode_kls(self.offsets + 0.5 * quadratic, self.weights, method)
+
+
+def _cached_quadratic_form(cov_q: np.ndarray, covs_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``gaussian_kl_quadratic_form`` memoised on the covariances' values.
+
+    Predictions usually keep the same covariances from step to step (fixed or with a fixed growth
+    schedule), so a closed loop rebuilds the same precisions every step; the key is the exact bytes.
+    """
+    return _quadratic_form_from_bytes(cov_q.tobytes(), cov_q.shape, covs_p.tobytes(), covs_p.shape)
+
+
+@functools.lru_cache(maxsize=128)
+def _quadratic_form_from_bytes(cov_q_bytes, cov_q_shape, covs_bytes, covs_shape):
+    cov_q = np.frombuffer(cov_q_bytes).reshape(cov_q_shape)
+    covs_p = np.frombuffer(covs_bytes).reshape(covs_shape)
+    precisions, offsets = gaussian_kl_quadratic_form(cov_q, covs_p)
+    precisions, offsets = np.ascontiguousarray(precisions), np.ascontiguousarray(offsets)
+    # Shared between calls: read-only, so no caller can change another's tables.
+    precisions.flags.writeable = False
+    offsets.flags.writeable = False
+    return precisions, offsets
 
 
 def predictability_per_step(
