@@ -29,7 +29,14 @@ from pa_compare.dynamics import ControlBounds, unicycle_rollout
 from pa_compare.planning import PlannerSpec
 from pa_compare.types import Plan, PlanningProblem
 from pa_compare.validation import check_covariance, check_positive, check_positive_int
-from planners.mppi_kernel import KL_CODES, NOISE_STREAMS, importance_update, sample_and_cost, sample_controls
+from planners.mppi_kernel import (
+    KL_CODES,
+    NOISE_STREAMS,
+    importance_update,
+    sample_and_cost,
+    sample_controls,
+    uses_series_rotation,
+)
 
 BACKENDS = ("auto", "numba", "numpy")
 
@@ -87,7 +94,7 @@ class MPPIConfig:
 class _Iteration:
     """What the last MPPI iteration produced (internal)."""
 
-    controls: np.ndarray  # (M, H, 2) clipped sampled sequences
+    controls: np.ndarray  # (H, 2, M) clipped sampled sequences, structure of arrays
     weights: np.ndarray  # (M,) normalised importance weights
     effective_sample_size: float
 
@@ -103,8 +110,9 @@ class MPPIPlanner:
         self._noise_chol = np.linalg.cholesky(np.asarray(self.config.noise_covariance, dtype=float))
         self._low = np.asarray(self.config.bounds.low, dtype=float)
         self._high = np.asarray(self.config.bounds.high, dtype=float)
-        shape = (self.config.num_samples, self.config.horizon_steps, 2)
-        self._controls = np.empty(shape)
+        # Structure of arrays, (H, 2, M): the kernels' loops over samples run over contiguous memory.
+        self._controls = np.empty((self.config.horizon_steps, 2, self.config.num_samples))
+        self._rotation_by_series = uses_series_rotation(self._low, self._high, self.config.dt_s)
         self._costs = np.empty(self.config.num_samples)
         self._weights = np.empty(self.config.num_samples)
         self._backend = self.config.backend
@@ -171,7 +179,7 @@ class MPPIPlanner:
         else:
             centres, radii = np.ascontiguousarray(problem.obstacles.centres[:horizon]), problem.obstacles.radii
         return (
-            self.config.dt_s, problem.goal, self.cost.goal_weight,
+            self.config.dt_s, self._rotation_by_series, problem.goal, self.cost.goal_weight,
             np.asarray(self.cost.control_effort_weights, float),
             tables.step_weights, tables.weights, tables.means, tables.precisions, tables.offsets,
             KL_CODES.get(self.cost.kl_method, 0), centres, radii, self.cost.collision_weight,
@@ -187,9 +195,10 @@ class MPPIPlanner:
             # The same samples as the fused kernel, costed by the numpy evaluator, which also has
             # the KL methods without a kernel.
             sample_controls(self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls)
+            controls = self._controls.transpose(2, 0, 1)  # (M, H, 2) for the evaluator
             terms = evaluate_cost_terms(
-                unicycle_rollout(problem.state, self._controls, self.config.dt_s),
-                self._controls, problem, self.cost, rng=self._generators[0], tables=tables,
+                unicycle_rollout(problem.state, controls, self.config.dt_s),
+                controls, problem, self.cost, rng=self._generators[0], tables=tables,
             )
             self._costs[...] = total_cost(terms)
         nominal = np.empty_like(self._nominal)
@@ -206,7 +215,7 @@ class MPPIPlanner:
         # Partial selection, then an ordered sort of the few kept: O(M) instead of O(M log M).
         kept = np.argpartition(-last.weights, count - 1)[:count]
         order = kept[np.argsort(-last.weights[kept], kind="stable")]
-        states = unicycle_rollout(problem.state, last.controls[order], self.config.dt_s)
+        states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
         return states, last.weights[order].copy()
 
 

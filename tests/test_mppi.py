@@ -11,7 +11,15 @@ from pa_compare.dynamics import ControlBounds, unicycle_rollout
 from pa_compare.prediction.observer import GoalObserver, GoalObserverConfig
 from pa_compare.types import Obstacles, PlanningProblem, Prediction
 from planners.mppi import MPPIConfig, MPPIPlanner
-from planners.mppi_kernel import KL_CODES, importance_update, rollout_costs, sample_controls
+from planners.mppi_kernel import (
+    KL_CODES,
+    SERIES_ROTATION_MAX_ANGLE,
+    _cos_sin_small,
+    importance_update,
+    rollout_costs,
+    sample_controls,
+    uses_series_rotation,
+)
 
 GOAL_B = np.array([20.0, -10.0])
 
@@ -28,20 +36,22 @@ def obstacle_problem():
     return observer_problem(obstacles=Obstacles(centres, np.array([0.8, 1.2])))
 
 
-def kernel_costs(problem, controls, cost, horizon):
+def kernel_costs(problem, controls, cost, horizon, rotation_by_series=True):
+    """The kernel's costs of ``(M, H, 2)`` control sequences."""
     tables = PredictabilityTables.build(problem.ego_prediction, cost, horizon)
     costs = np.empty(controls.shape[0])
     rollout_costs(
-        problem.state, controls, 0.2, problem.goal, cost.goal_weight,
-        np.asarray(cost.control_effort_weights), tables.step_weights, tables.weights, tables.means,
-        tables.precisions, tables.offsets, KL_CODES[cost.kl_method],
+        problem.state, np.ascontiguousarray(controls.transpose(1, 2, 0)), 0.2, rotation_by_series,
+        problem.goal, cost.goal_weight, np.asarray(cost.control_effort_weights), tables.step_weights,
+        tables.weights, tables.means, tables.precisions, tables.offsets, KL_CODES[cost.kl_method],
         problem.obstacles.centres, problem.obstacles.radii, cost.collision_weight, costs,
     )
     return costs
 
 
+@pytest.mark.parametrize("rotation_by_series", [True, False])
 @pytest.mark.parametrize("kl_method", ["weighted", "variational"])
-def test_kernel_costs_equal_the_numpy_evaluator_with_every_term_active(kl_method):
+def test_kernel_costs_equal_the_numpy_evaluator_with_every_term_active(kl_method, rotation_by_series):
     problem = obstacle_problem()
     cost = CostConfig(control_effort_weights=(0.3, 0.7), collision_weight=50.0,
                       predictability_weight=4.0, kl_method=kl_method)
@@ -51,7 +61,8 @@ def test_kernel_costs_equal_the_numpy_evaluator_with_every_term_active(kl_method
     assert np.mean(terms["collision"] > 0) > 0.5  # most samples drive through an obstacle
     for name in ("goal", "control_effort", "predictability"):
         assert np.all(terms[name] > 0), name
-    np.testing.assert_allclose(kernel_costs(problem, controls, cost, 20), total_cost(terms), rtol=1e-11)
+    got = kernel_costs(problem, controls, cost, 20, rotation_by_series)
+    np.testing.assert_allclose(got, total_cost(terms), rtol=1e-11)
 
 
 def test_kernel_parity_test_detects_a_wrong_weight():
@@ -70,7 +81,7 @@ def test_importance_update_matches_a_softmax_and_survives_costs_of_1e6():
     costs[7] = np.nan  # a failed sample gets weight zero instead of poisoning the update
     controls = rng.normal(size=(300, 10, 2))
     weights, nominal = np.empty(300), np.empty((10, 2))
-    ess = importance_update(costs, controls, 5.0, weights, nominal)
+    ess = importance_update(costs, np.ascontiguousarray(controls.transpose(1, 2, 0)), 5.0, weights, nominal)
     finite = np.isfinite(costs)
     expected = np.zeros(300)
     expected[finite] = softmax(-costs[finite] / 5.0)
@@ -81,7 +92,7 @@ def test_importance_update_matches_a_softmax_and_survives_costs_of_1e6():
 
 def test_importance_update_of_equal_costs_has_full_effective_sample_size():
     weights, nominal = np.empty(50), np.empty((3, 2))
-    ess = importance_update(np.full(50, 3.0), np.ones((50, 3, 2)), 1.0, weights, nominal)
+    ess = importance_update(np.full(50, 3.0), np.ones((3, 2, 50)), 1.0, weights, nominal)
     assert ess == pytest.approx(50.0)
     np.testing.assert_allclose(weights, 1 / 50)
 
@@ -90,14 +101,24 @@ def test_samples_include_the_nominal_and_the_zero_action_and_respect_bounds():
     bounds = ControlBounds(low=(0.2, -1.0), high=(1.5, 1.0))
     nominal = np.tile([2.0, 0.5], (12, 1))  # outside the box on purpose
     generators = tuple(np.random.Generator(np.random.SFC64(s)) for s in range(4))
-    controls = np.empty((100, 12, 2))
+    controls = np.empty((12, 2, 100))
     sample_controls(nominal, np.linalg.cholesky(np.diag([0.3, 0.3])), generators,
                     np.asarray(bounds.low), np.asarray(bounds.high), controls)
+    controls = controls.transpose(2, 0, 1)  # (M, H, 2)
     np.testing.assert_array_equal(controls[0], bounds.clip(nominal))
     np.testing.assert_array_equal(controls[1], bounds.clip(np.zeros((12, 2))))
     assert np.all(controls >= np.asarray(bounds.low)) and np.all(controls <= np.asarray(bounds.high))
     spread = controls[2:, :, 1].std()
     assert 0.3 < spread < 0.6  # sqrt(0.3) = 0.55 before clipping at +-1
+
+
+def test_series_rotation_is_exact_to_rounding_on_its_whole_range():
+    angles = np.linspace(-SERIES_ROTATION_MAX_ANGLE, SERIES_ROTATION_MAX_ANGLE, 2001)
+    cos_sin = np.array([_cos_sin_small(angle) for angle in angles])
+    np.testing.assert_allclose(cos_sin[:, 0], np.cos(angles), rtol=0, atol=1e-15)  # a few ulp of Horner rounding
+    np.testing.assert_allclose(cos_sin[:, 1], np.sin(angles), rtol=0, atol=1e-15)  # a few ulp of Horner rounding
+    assert uses_series_rotation((0.0, -1.3), (1.6, 1.3), 0.2)
+    assert not uses_series_rotation((0.0, -3.0), (1.6, 3.0), 0.2)
 
 
 def make_planner(**overrides):
