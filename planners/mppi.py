@@ -18,10 +18,12 @@ the last control is repeated (it is never wrapped around to the end).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numba
 import numpy as np
 
 from pa_compare.costs import CostConfig, PredictabilityTables, evaluate_cost_terms, total_cost
@@ -58,6 +60,10 @@ class MPPIConfig:
         num_logged_rollouts: how many of the best samples the plan carries for recording.
         backend: ``numba`` (fused kernel), ``numpy`` (reference), or ``auto`` (numba when the KL
             method has a kernel).
+        num_threads: threads for the compiled kernel, or ``None`` for numba's default (all cores).
+            Results do not depend on it (fixed noise blocks). Use 1 when other processes share the
+            cores, e.g. one planner per worker process: an OpenMP worker that loses its core makes a
+            step wait for a whole scheduler slice (about 8 ms measured, docs/benchmarks.md).
     """
 
     num_samples: int = 800
@@ -71,6 +77,7 @@ class MPPIConfig:
     seed: int = 0
     num_logged_rollouts: int = 32
     backend: str = "auto"
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if check_positive_int("num_samples", self.num_samples) < 2:
@@ -86,6 +93,8 @@ class MPPIConfig:
         check_positive_int("iterations_per_step", self.iterations_per_step)
         if int(self.num_logged_rollouts) != self.num_logged_rollouts or self.num_logged_rollouts < 0:
             raise ValueError(f"num_logged_rollouts: must be an integer >= 0, got {self.num_logged_rollouts}")
+        if self.num_threads is not None:
+            check_positive_int("num_threads", self.num_threads)
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
 
@@ -144,10 +153,11 @@ class MPPIPlanner:
         kernel_cost_args = self._kernel_cost_arguments(problem, tables)
         status = "ok"
         last = None
-        for _ in range(iterations):
-            last = self._iterate(problem, tables, kernel_cost_args)
-            if last is None:
-                status = "every sample cost was NaN or infinite; kept the previous controls"
+        with _kernel_threads(config.num_threads):
+            for _ in range(iterations):
+                last = self._iterate(problem, tables, kernel_cost_args)
+                if last is None:
+                    status = "every sample cost was NaN or infinite; kept the previous controls"
         planned_controls = self._nominal.copy()
         planned_states = unicycle_rollout(problem.state, planned_controls, config.dt_s)
         rollouts, rollout_weights = self._best_rollouts(problem, last)
@@ -217,6 +227,20 @@ class MPPIPlanner:
         order = kept[np.argsort(-last.weights[kept], kind="stable")]
         states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
         return states, last.weights[order].copy()
+
+
+@contextlib.contextmanager
+def _kernel_threads(count: int | None):
+    """Run the kernels on ``count`` threads (capped at numba's pool), then restore the setting."""
+    if count is None:
+        yield
+        return
+    previous = numba.get_num_threads()
+    numba.set_num_threads(min(count, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
 
 
 def make_mppi(spec: PlannerSpec, **options: Any) -> MPPIPlanner:

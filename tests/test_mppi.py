@@ -138,6 +138,13 @@ def test_same_seed_same_plan_and_another_seed_another_plan():
     np.testing.assert_array_equal(first.plan(problem).controls, make_planner(seed=3).plan(problem).controls)
 
 
+def test_the_thread_count_does_not_change_the_plan():
+    problem = observer_problem()
+    plans = [make_planner(seed=2, num_threads=threads).plan(problem) for threads in (1, 2, None)]
+    for plan in plans[1:]:
+        np.testing.assert_array_equal(plan.controls, plans[0].controls)
+
+
 def test_numba_and_numpy_backends_agree_on_the_same_samples():
     problem = obstacle_problem()
     plans = [make_planner(seed=1, backend=backend).plan(problem) for backend in ("numba", "numpy")]
