@@ -28,7 +28,7 @@ from pa_compare.kl import (
     mixture_kl,
 )
 from pa_compare.types import PlanningProblem, Prediction
-from pa_compare.validation import check_discount, check_non_negative, check_positive
+from pa_compare.validation import check_discount, check_non_negative, check_positive, check_positive_int
 
 COST_TERMS: tuple[str, ...] = ("goal", "control_effort", "collision", "predictability")
 
@@ -68,11 +68,22 @@ class CostConfig:
         check_discount("discount", self.discount)
         check_positive("planned_position_std_m", self.planned_position_std_m)
         check_mixture_kl_method(self.kl_method)
+        check_positive_int("monte_carlo_samples", self.monte_carlo_samples)
 
     @property
     def planned_covariance(self) -> np.ndarray:
         """``(2, 2)`` Sigma_q."""
         return self.planned_position_std_m**2 * np.eye(2)
+
+
+def check_problem_horizon(problem: PlanningProblem, horizon_steps: int) -> None:
+    """Raise unless the problem's predictions cover ``horizon_steps`` planned steps."""
+    for name, covered in (
+        ("ego_prediction", None if problem.ego_prediction is None else problem.ego_prediction.horizon_steps),
+        ("obstacles", None if problem.obstacles is None else problem.obstacles.centres.shape[0]),
+    ):
+        if covered is not None and covered < horizon_steps:
+            raise ValueError(f"{name}: covers {covered} steps, the plan needs {horizon_steps}")
 
 
 @dataclass(frozen=True)
@@ -97,9 +108,7 @@ class PredictabilityTables:
     @classmethod
     def build(cls, prediction: Prediction, config: CostConfig, horizon_steps: int) -> "PredictabilityTables":
         if prediction.horizon_steps < horizon_steps:
-            raise ValueError(
-                f"ego_prediction: covers {prediction.horizon_steps} steps, the plan needs {horizon_steps}"
-            )
+            raise ValueError(f"ego_prediction: covers {prediction.horizon_steps} steps, the plan needs {horizon_steps}")
         steps = np.arange(1, horizon_steps + 1)
         precisions, offsets = _cached_quadratic_form(
             config.planned_covariance, np.ascontiguousarray(prediction.covariances[:horizon_steps])
@@ -198,6 +207,7 @@ def evaluate_cost_terms(
     """
     positions = states[..., 1:, :2]
     batch = positions.shape[:-2]
+    check_problem_horizon(problem, positions.shape[-2])
     goal = config.goal_weight * np.sum(np.linalg.norm(positions - problem.goal, axis=-1), axis=-1)
     effort = np.sum(controls**2 * np.asarray(config.control_effort_weights), axis=(-1, -2))
     collision = np.zeros(batch)

@@ -5,8 +5,8 @@ The unicycle (SPEC section 2) has state ``[x (m), y (m), heading (rad)]`` and co
 
     x' = x + v cos(heading) dt,   y' = y + v sin(heading) dt,   heading' = heading + omega dt.
 
-Headings are wrapped to ``(-pi, pi]`` only where they are compared (metrics), never inside a
-rollout, so a plan that turns through ``pi`` stays continuous.
+Headings are never wrapped: a plan that turns through ``pi`` stays continuous, and nothing here
+compares two headings directly.
 """
 
 from __future__ import annotations

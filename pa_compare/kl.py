@@ -10,7 +10,8 @@ Methods for a Gaussian ``q`` against a mixture ``p = sum_i w_i N_i``:
 
 - ``variational`` (default): ``-log sum_i w_i exp(-KL(q || N_i))``. Closed form and smooth. By
   Jensen's inequality on the log-sum-exp it is an upper bound on the true ``KL(q || p)`` and it is
-  exact for one mode. Like the true KL it has one minimum per mode.
+  exact for one mode. Like the true KL it has one minimum per mode when the modes are well
+  separated.
 - ``weighted``: ``sum_i w_i KL(q || N_i)``, a looser upper bound. With isotropic covariances it is a
   single quadratic bowl around the weighted mean of the modes; it is what the paper's public code
   computes in expectation, and the single-agent experiment uses it (see ``docs/design.md``).
@@ -77,8 +78,11 @@ def _inverse_and_logdet(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if cov.shape[-1] == 2:
         a, b, c, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 0], cov[..., 1, 1]
         det = a * d - b * c
-        inverse = np.stack((np.stack((d, -b), -1), np.stack((-c, a), -1)), -2) / det[..., None, None]
-        return inverse, np.log(det)
+        # Extreme scales (e.g. 1e-200 I) under- or overflow the plain determinant: LAPACK then.
+        if np.all(np.isfinite(det) & (det > 0)):
+            inverse = np.stack((np.stack((d, -b), -1), np.stack((-c, a), -1)), -2) / det[..., None, None]
+            if np.all(np.isfinite(inverse)):
+                return inverse, np.log(det)
     _, logdet = np.linalg.slogdet(cov)
     return np.linalg.inv(cov), logdet
 
@@ -88,12 +92,19 @@ def _quadratic(precision: np.ndarray, diff: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...ij,...j->...", diff, precision, diff)
 
 
+def _check_vector(name: str, value) -> np.ndarray:
+    value = check_finite(name, np.asarray(value, dtype=float))
+    if value.ndim == 0:
+        raise ValueError(f"{name}: expected shape (..., d), got a scalar")
+    return value
+
+
 def _check_gaussian_inputs(mean_q, cov_q, mean_p, cov_p):
-    mean_q = check_finite("mean_q", np.asarray(mean_q, dtype=float))
-    mean_p = check_finite("mean_p", np.asarray(mean_p, dtype=float))
+    mean_q = _check_vector("mean_q", mean_q)
+    mean_p = _check_vector("mean_p", mean_p)
     cov_q = check_covariance("cov_q", cov_q)
     cov_p = check_covariance("cov_p", cov_p)
-    dim = mean_q.shape[-1] if mean_q.ndim else None
+    dim = mean_q.shape[-1]
     for name, value in (("mean_p", mean_p), ("cov_q", cov_q), ("cov_p", cov_p)):
         if value.ndim == 0 or value.shape[-1] != dim:
             raise ValueError(f"{name}: last axis must have size d = {dim} like mean_q")
@@ -121,9 +132,11 @@ def gaussian_kl(
 
 
 def _check_mixture_inputs(mean_q, cov_q, weights, means_p, covs_p):
-    mean_q = check_finite("mean_q", np.asarray(mean_q, dtype=float))
+    mean_q = _check_vector("mean_q", mean_q)
     cov_q = check_covariance("cov_q", cov_q)
-    weights = check_weights("weights", weights)
+    weights = _check_vector("weights", check_weights("weights", weights))
+    # Accepted within a tolerance of summing to 1; renormalised so the KL never dips below 0.
+    weights = weights / weights.sum(axis=-1, keepdims=True)
     means_p = check_finite("means_p", np.asarray(means_p, dtype=float))
     covs_p = check_covariance("covs_p", covs_p)
     dim = mean_q.shape[-1]

@@ -55,8 +55,10 @@ class Prediction:
                 f"covariances: expected shape {(horizon, modes, 2, 2)}, got {covariances.shape}"
             )
         check_covariance("covariances", covariances)
+        # Accepted within a tolerance of summing to 1; renormalised so every KL sees exact weights.
+        weights = weights / weights.sum(axis=-1, keepdims=True)
         for name, value in (("weights", weights), ("means", means), ("covariances", covariances)):
-            value = np.array(value, dtype=float)
+            value = np.array(value, dtype=float, order="C")
             value.flags.writeable = False
             object.__setattr__(self, name, value)
 
@@ -99,10 +101,6 @@ class Obstacles:
             raise ValueError("radii: every clearance radius must be positive")
         object.__setattr__(self, "centres", centres)
         object.__setattr__(self, "radii", radii)
-
-    @classmethod
-    def none(cls, horizon_steps: int) -> "Obstacles":
-        return cls(np.zeros((horizon_steps, 0, 2)), np.zeros(0))
 
 
 @dataclass(frozen=True)

@@ -70,8 +70,16 @@ def check_discount(name: str, value: float) -> float:
     return value
 
 
+def check_integer(name: str, value: int, minimum: int) -> int:
+    """Raise unless ``value`` is a whole number >= ``minimum`` (``2.0`` passes, ``2.5`` and NaN do not)."""
+    is_whole = isinstance(value, (int, np.integer)) or (
+        isinstance(value, (float, np.floating)) and np.isfinite(value) and float(value).is_integer()
+    )
+    if isinstance(value, bool) or not is_whole or value < minimum:
+        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
 def check_positive_int(name: str, value: int) -> int:
     """Raise unless ``value`` is an integer >= 1."""
-    if isinstance(value, bool) or int(value) != value or value < 1:
-        raise ValueError(f"{name}: must be an integer >= 1, got {value}")
-    return int(value)
+    return check_integer(name, value, 1)

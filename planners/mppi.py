@@ -26,11 +26,17 @@ from typing import Any
 import numba
 import numpy as np
 
-from pa_compare.costs import CostConfig, PredictabilityTables, evaluate_cost_terms, total_cost
+from pa_compare.costs import (
+    CostConfig,
+    PredictabilityTables,
+    check_problem_horizon,
+    evaluate_cost_terms,
+    total_cost,
+)
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
 from pa_compare.planning import PlannerSpec
 from pa_compare.types import Plan, PlanningProblem
-from pa_compare.validation import check_covariance, check_positive, check_positive_int
+from pa_compare.validation import check_covariance, check_integer, check_positive, check_positive_int
 from planners.mppi_kernel import (
     KL_CODES,
     NOISE_STREAMS,
@@ -60,10 +66,10 @@ class MPPIConfig:
         num_logged_rollouts: how many of the best samples the plan carries for recording.
         backend: ``numba`` (fused kernel), ``numpy`` (reference), or ``auto`` (numba when the KL
             method has a kernel).
-        num_threads: threads for the compiled kernel, or ``None`` for numba's default (all cores).
-            Results do not depend on it (fixed noise blocks). Use 1 when other processes share the
-            cores, e.g. one planner per worker process: an OpenMP worker that loses its core makes a
-            step wait for a whole scheduler slice (about 8 ms measured, docs/benchmarks.md).
+        num_threads: threads for the compiled kernel (``None``: numba's default, all cores). Results
+            do not depend on it (fixed noise blocks). One by default: two threads are ~25% faster on
+            an idle 2-core machine, but when another process holds a core an OpenMP worker makes a
+            step wait a whole scheduler slice, about 8 ms (docs/benchmarks.md).
     """
 
     num_samples: int = 800
@@ -77,7 +83,7 @@ class MPPIConfig:
     seed: int = 0
     num_logged_rollouts: int = 32
     backend: str = "auto"
-    num_threads: int | None = None
+    num_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if check_positive_int("num_samples", self.num_samples) < 2:
@@ -91,8 +97,8 @@ class MPPIConfig:
         check_covariance("noise_covariance", covariance)
         check_positive_int("warmup_iterations", self.warmup_iterations)
         check_positive_int("iterations_per_step", self.iterations_per_step)
-        if int(self.num_logged_rollouts) != self.num_logged_rollouts or self.num_logged_rollouts < 0:
-            raise ValueError(f"num_logged_rollouts: must be an integer >= 0, got {self.num_logged_rollouts}")
+        check_integer("num_logged_rollouts", self.num_logged_rollouts, 0)
+        check_integer("seed", self.seed, 0)
         if self.num_threads is not None:
             check_positive_int("num_threads", self.num_threads)
         if self.backend not in BACKENDS:
@@ -148,16 +154,24 @@ class MPPIPlanner:
     def plan(self, problem: PlanningProblem) -> Plan:
         started = time.perf_counter()
         config = self.config
+        check_problem_horizon(problem, config.horizon_steps)
         tables = self._predictability_tables(problem)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         kernel_cost_args = self._kernel_cost_arguments(problem, tables)
-        status = "ok"
-        last = None
+        failures = 0
+        last = None  # the last iteration that produced an update
         with _kernel_threads(config.num_threads):
             for _ in range(iterations):
-                last = self._iterate(problem, tables, kernel_cost_args)
-                if last is None:
-                    status = "every sample cost was NaN or infinite; kept the previous controls"
+                iteration = self._iterate(problem, tables, kernel_cost_args)
+                if iteration is None:
+                    failures += 1
+                else:
+                    last = iteration
+        status = "ok"
+        if failures:
+            status = (
+                f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped"
+            )
         planned_controls = self._nominal.copy()
         planned_states = unicycle_rollout(problem.state, planned_controls, config.dt_s)
         rollouts, rollout_weights = self._best_rollouts(problem, last)
@@ -182,23 +196,29 @@ class MPPIPlanner:
         return PredictabilityTables.build(problem.ego_prediction, self.cost, self.config.horizon_steps)
 
     def _kernel_cost_arguments(self, problem: PlanningProblem, tables: PredictabilityTables) -> tuple:
-        """The cost arguments of ``sample_and_cost``, fixed for one planning call."""
+        """The cost arguments of ``sample_and_cost``, fixed for one planning call.
+
+        Every array goes in C-contiguous and read-only: numba compiles one specialisation per
+        layout and writeability, so mixed inputs (e.g. the disabled tables at lambda = 0 and the
+        cached read-only ones at lambda > 0) would compile the kernel twice.
+        """
         horizon = self.config.horizon_steps
         if problem.obstacles is None:
             centres, radii = np.zeros((horizon, 0, 2)), np.zeros(0)
         else:
-            centres, radii = np.ascontiguousarray(problem.obstacles.centres[:horizon]), problem.obstacles.radii
+            centres, radii = problem.obstacles.centres[:horizon], problem.obstacles.radii
+        frozen = _read_only
         return (
-            self.config.dt_s, self._rotation_by_series, problem.goal, self.cost.goal_weight,
-            np.asarray(self.cost.control_effort_weights, float),
-            tables.step_weights, tables.weights, tables.means, tables.precisions, tables.offsets,
-            KL_CODES.get(self.cost.kl_method, 0), centres, radii, self.cost.collision_weight,
+            self.config.dt_s, self._rotation_by_series, frozen(problem.goal), self.cost.goal_weight,
+            frozen(self.cost.control_effort_weights), frozen(tables.step_weights), frozen(tables.weights),
+            frozen(tables.means), frozen(tables.precisions), frozen(tables.offsets),
+            KL_CODES.get(self.cost.kl_method, 0), frozen(centres), frozen(radii), self.cost.collision_weight,
         )
 
     def _iterate(self, problem: PlanningProblem, tables: PredictabilityTables, kernel_cost_args: tuple) -> _Iteration | None:
         if self._backend == "numba":
             sample_and_cost(
-                problem.state, self._nominal, self._noise_chol, self._generators, self._low, self._high,
+                _read_only(problem.state), self._nominal, self._noise_chol, self._generators, self._low, self._high,
                 *kernel_cost_args, self._controls, self._costs,
             )
         else:
@@ -227,6 +247,13 @@ class MPPIPlanner:
         order = kept[np.argsort(-last.weights[kept], kind="stable")]
         states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
         return states, last.weights[order].copy()
+
+
+def _read_only(values) -> np.ndarray:
+    """A C-contiguous float64 read-only view (the caller's array keeps its own flags)."""
+    array = np.ascontiguousarray(values, dtype=float).view()
+    array.flags.writeable = False
+    return array
 
 
 @contextlib.contextmanager

@@ -74,6 +74,8 @@ class SingleAgentScenario:
             )
         check_positive("goal_tolerance_m", self.goal_tolerance_m)
         check_positive("max_time_s", self.max_time_s)
+        if self.max_steps < 1:
+            raise ValueError(f"max_time_s: {self.max_time_s} s is shorter than one step of {self.dt_s} s")
         self.observer_config()  # validates goals, prior and the observer numbers
 
     @property
