@@ -20,7 +20,7 @@ from typing import Sequence
 
 from pa_compare.config import apply_overrides, load_overrides
 from pa_compare.kl import MIXTURE_KL_METHODS
-from pa_compare.planning import available_planners
+from pa_compare.planning import available_planners, check_planner_names
 
 SCENARIOS: dict[str, str] = {
     "single-agent": "one unicycle, goals A/B, observer with a wrong prior (paper Sec. 5.3)",
@@ -83,12 +83,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.scenario not in SCENARIOS:
         print(f"error: unknown scenario {args.scenario!r}; valid scenarios: {', '.join(SCENARIOS)}", file=sys.stderr)
         return EXIT_USAGE
-    unknown = sorted(set(args.planners) - set(available_planners()))
-    if unknown:
-        print(
-            f"error: unknown planner(s) {', '.join(unknown)}; valid planners: {', '.join(sorted(available_planners()))}",
-            file=sys.stderr,
-        )
+    try:
+        check_planner_names(args.planners)
+    except KeyError as error:
+        print(f"error: {error.args[0]}", file=sys.stderr)
         return EXIT_USAGE
     # Imported here so that `pa-compare list` and usage errors answer without compiling kernels.
     from pa_compare.experiments import run_single_agent_experiment
@@ -98,7 +96,10 @@ def _run(args: argparse.Namespace) -> int:
     try:
         scenario = SingleAgentScenario()
         if args.config is not None:
-            scenario = apply_overrides(scenario, load_overrides(args.config))
+            overrides = load_overrides(args.config)
+            if "predictability_weight" in overrides.get("cost", {}):
+                raise ValueError("cost.predictability_weight: set by --lambdas, not by the config file")
+            scenario = apply_overrides(scenario, overrides)
         if args.kl_method is not None:
             scenario = replace(scenario, cost=replace(scenario.cost, kl_method=args.kl_method))
         outcome = run_single_agent_experiment(
@@ -112,6 +113,9 @@ def _run(args: argparse.Namespace) -> int:
         )
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyError as error:
+        print(f"error: {error.args[0]}", file=sys.stderr)
         return EXIT_USAGE
     print(outcome.summary_markdown)
     for label, path in outcome.files.items():

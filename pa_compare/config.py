@@ -41,9 +41,15 @@ def apply_overrides(config: Config, overrides: Mapping[str, Any], where: str = "
                 raise ValueError(f"{path}: expected a table of settings")
             changes[key] = apply_overrides(current, value, where=f"{path}.")
         elif isinstance(current, dict):
+            # A table of tables, e.g. planner_options.mppi: merged entry by entry.
             if not isinstance(value, Mapping):
                 raise ValueError(f"{path}: expected a table")
-            changes[key] = {**current, **{name: {**current.get(name, {}), **entry} for name, entry in value.items()}}
+            merged = dict(current)
+            for name, entry in value.items():
+                if not isinstance(entry, Mapping):
+                    raise ValueError(f"{path}.{name}: expected a table of settings")
+                merged[name] = {**current.get(name, {}), **entry}
+            changes[key] = merged
         elif isinstance(current, tuple):
             changes[key] = _as_tuple(value)
         else:

@@ -7,11 +7,11 @@ from pathlib import Path
 from typing import Sequence
 
 from pa_compare.figures import single_agent_figure
-from pa_compare.metrics import WALL_CLOCK_METRICS
-from pa_compare.planning import make_planner
+from pa_compare.metrics import SINGLE_AGENT_METRICS, WALL_CLOCK_METRICS
+from pa_compare.planning import check_planner_names, make_planner
 from pa_compare.results import markdown_table, summarise
 from pa_compare.scenarios.single_agent import SingleAgentScenario
-from pa_compare.sweep import SCENARIO_NAME, SINGLE_AGENT_METRICS, SweepResult, plan_runs, print_progress, run_sweep
+from pa_compare.sweep import SCENARIO_NAME, SweepResult, plan_runs, print_progress, run_sweep
 
 SUMMARY_COLUMNS: dict[str, str] = {
     "reached_goal": "reached",
@@ -58,6 +58,8 @@ def run_single_agent_experiment(
     """
     out_dir = Path(out_dir)
     runs_to_do = plan_runs(planners, lambdas, runs, seed)
+    # Options for a planner that is not installed are a typo, not something to ignore.
+    check_planner_names(scenario.planner_options)
     for name in planners:  # bad planner options fail here, before any run starts
         make_planner(name, scenario.planner_spec(0.0, seed), **scenario.planner_options.get(name, {}))
     files = {"results": out_dir / "results.csv"}

@@ -19,20 +19,39 @@ import numpy as np
 from pa_compare.types import EpisodeLog
 
 
+def plan_changes(plan_positions: np.ndarray) -> np.ndarray:
+    """Index-aligned change between consecutive plans, ``sum_{k=0..H} ||x_k^t - x_k^{t+1}||^2``.
+
+    Args:
+        plan_positions: ``(T, H + 1, 2)`` planned positions per step (m).
+
+    Returns:
+        ``(T - 1,)`` in m^2; entry ``t`` compares plan ``t + 1`` with plan ``t``.
+    """
+    return np.sum((plan_positions[:-1] - plan_positions[1:]) ** 2, axis=(-1, -2))
+
+
+def plan_changes_aligned(plan_positions: np.ndarray) -> np.ndarray:
+    """Time-aligned change between consecutive plans, ``sum_{k=0..H-1} ||x_{k+1}^t - x_k^{t+1}||^2``.
+
+    The same as ``plan_changes`` but over the overlapping absolute times: ``(T, H + 1, 2)`` ->
+    ``(T - 1,)`` in m^2, zero for a plan that is simply executed.
+    """
+    return np.sum((plan_positions[:-1, 1:] - plan_positions[1:, :-1]) ** 2, axis=(-1, -2))
+
+
 def planning_effort(log: EpisodeLog) -> float:
     """Index-aligned planning effort (m^2), the paper's formula."""
-    positions = log.plan_states[..., :2]
-    if positions.shape[0] < 2:
+    if log.num_steps < 2:
         return float("nan")
-    return float(np.mean(np.sum((positions[:-1] - positions[1:]) ** 2, axis=(-1, -2))))
+    return float(np.mean(plan_changes(log.plan_states[..., :2])))
 
 
 def planning_effort_aligned(log: EpisodeLog) -> float:
     """Time-aligned planning effort (m^2): zero for a plan that never changes."""
-    positions = log.plan_states[..., :2]
-    if positions.shape[0] < 2:
+    if log.num_steps < 2:
         return float("nan")
-    return float(np.mean(np.sum((positions[:-1, 1:] - positions[1:, :-1]) ** 2, axis=(-1, -2))))
+    return float(np.mean(plan_changes_aligned(log.plan_states[..., :2])))
 
 
 def mean_abs_acc(log: EpisodeLog) -> float:

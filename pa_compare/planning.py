@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Iterable, Protocol
 
 from pa_compare.costs import CostConfig
 from pa_compare.dynamics import ControlBounds
@@ -70,11 +70,17 @@ def available_planners() -> dict[str, PlannerFactory]:
     return {entry.name: entry for entry in entry_points(group=ENTRY_POINT_GROUP)}  # type: ignore[misc]
 
 
+def check_planner_names(names: Iterable[str]) -> None:
+    """Raise ``KeyError`` naming the unknown ones and listing the valid planners."""
+    registry = available_planners()
+    unknown = sorted(set(names) - set(registry))
+    if unknown:
+        valid = ", ".join(sorted(registry)) or "(none installed)"
+        raise KeyError(f"unknown planner(s) {', '.join(unknown)}; valid planners: {valid}")
+
+
 def make_planner(name: str, spec: PlannerSpec, **options: Any) -> Planner:
     """Build the planner registered as ``name``; unknown names raise listing the valid ones."""
-    registry = available_planners()
-    if name not in registry:
-        valid = ", ".join(sorted(registry)) or "(none installed)"
-        raise KeyError(f"unknown planner {name!r}; valid planners: {valid}")
-    factory = registry[name].load()  # type: ignore[attr-defined]
+    check_planner_names([name])
+    factory = available_planners()[name].load()  # type: ignore[attr-defined]
     return factory(spec, **options)

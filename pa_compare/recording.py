@@ -54,6 +54,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pa_compare.metrics import plan_changes_aligned
 from pa_compare.types import EpisodeLog
 from pa_compare.validation import check_positive, check_positive_int
 
@@ -204,20 +205,6 @@ def weight_colours(weights: np.ndarray) -> np.ndarray:
     return np.concatenate([rgb, alpha[:, None]], axis=-1).round().astype(np.uint8)
 
 
-def plan_change(plan_positions: np.ndarray) -> np.ndarray:
-    """Time-aligned change between consecutive plans, ``sum_k ||x_{k+1}^{t-1} - x_k^t||^2`` (m^2).
-
-    Args:
-        plan_positions: ``(T, H + 1, 2)`` planned positions per step.
-
-    Returns:
-        ``(T - 1,)``: entry ``t - 1`` is the change of plan ``t`` against plan ``t - 1`` over
-        their overlapping absolute times; its mean is ``metrics.planning_effort_aligned``.
-    """
-    positions = np.asarray(plan_positions, dtype=float)
-    return np.sum((positions[:-1, 1:] - positions[1:, :-1]) ** 2, axis=(-1, -2))
-
-
 def best_rollouts(rollouts: np.ndarray, weights: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     """The ``count`` highest-weight complete rollouts of one step, lowest weight first.
 
@@ -255,7 +242,6 @@ class _RecordedVariant:
     """What the blueprint needs to know about one logged variant."""
 
     variant: str
-    goal_names: tuple[str, ...]
     true_goal_name: str
 
 
@@ -323,7 +309,7 @@ class EpisodeRecorder:
         # Cut this variant's chunks here, at a point fixed by the data rather than by a timer.
         stream.flush()
         self._variants.append(
-            _RecordedVariant(variant, tuple(log.goal_names), log.goal_names[log.true_goal_index])
+            _RecordedVariant(variant, log.goal_names[log.true_goal_index])
         )
 
     def blueprint(self) -> rrb.Blueprint:
@@ -599,7 +585,7 @@ def _send_series(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> N
         ("metrics/abs_omega_radps", plan_steps, np.abs(log.controls[:, 1])),
         ("metrics/distance_to_true_goal_m", state_steps, distances),
         ("metrics/plan_cost", plan_steps, log.plan_costs),
-        ("metrics/plan_change_m2", change_steps, plan_change(log.plan_states[..., :2])),
+        ("metrics/plan_change_m2", change_steps, plan_changes_aligned(log.plan_states[..., :2])),
     ]
     for name, series_steps, values in series:
         if series_steps.size == 0:

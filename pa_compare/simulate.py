@@ -80,8 +80,8 @@ def simulate_single_agent(
 def _stack_rollouts(plans: list[Plan]) -> np.ndarray:
     """``(T, R, H + 1, 3)``; steps that logged fewer rollouts are padded with NaN."""
     count = max(plan.rollouts.shape[0] for plan in plans)
-    horizon = plans[0].states.shape[0]
-    out = np.full((len(plans), count, horizon, 3), np.nan, dtype=np.float32)
+    states_per_rollout = plans[0].states.shape[0]  # H + 1
+    out = np.full((len(plans), count, states_per_rollout, 3), np.nan, dtype=np.float32)
     for t, plan in enumerate(plans):
         out[t, : plan.rollouts.shape[0]] = plan.rollouts
     return out

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Callable, Sequence, TextIO
 
 from pa_compare.metrics import SINGLE_AGENT_METRICS, single_agent_metrics
-from pa_compare.planning import available_planners, make_planner
+from pa_compare.planning import check_planner_names, make_planner
 from pa_compare.results import KEY_COLUMNS, ResultsWriter
 from pa_compare.scenarios.single_agent import SingleAgentScenario
 from pa_compare.simulate import simulate_single_agent
@@ -36,11 +36,7 @@ class Run:
 
 def plan_runs(planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int) -> list[Run]:
     """Every (planner, lambda, run) combination; run ``i`` uses seed ``seed + i``."""
-    unknown = sorted(set(planners) - set(available_planners()))
-    if unknown:
-        raise KeyError(
-            f"unknown planner(s) {', '.join(unknown)}; valid planners: {', '.join(sorted(available_planners()))}"
-        )
+    check_planner_names(planners)
     if runs < 1:
         raise ValueError(f"runs: must be >= 1, got {runs}")
     for value in lambdas:

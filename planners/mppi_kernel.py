@@ -77,7 +77,7 @@ def sample_and_cost(
     num_samples = costs_out.shape[0]
     num_blocks = len(generators)
     for block in numba.prange(num_blocks):
-        lo, hi = block * num_samples // num_blocks, (block + 1) * num_samples // num_blocks
+        lo, hi = _block_bounds(block, num_blocks, num_samples)
         x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, kl_weights.shape[1])
         for k in range(nominal.shape[0]):
             _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
@@ -96,7 +96,7 @@ def sample_controls(nominal, noise_chol, generators, low, high, controls_out):
     num_samples = controls_out.shape[2]
     num_blocks = len(generators)
     for block in numba.prange(num_blocks):
-        lo, hi = block * num_samples // num_blocks, (block + 1) * num_samples // num_blocks
+        lo, hi = _block_bounds(block, num_blocks, num_samples)
         for k in range(nominal.shape[0]):
             _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
 
@@ -110,7 +110,7 @@ def rollout_costs(
     """The cost half of ``sample_and_cost`` for given ``controls`` ``(H, 2, M)`` (same arguments)."""
     num_samples = costs_out.shape[0]
     for block in numba.prange(NOISE_STREAMS):
-        lo, hi = block * num_samples // NOISE_STREAMS, (block + 1) * num_samples // NOISE_STREAMS
+        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
         x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, kl_weights.shape[1])
         for k in range(controls.shape[0]):
             _advance_and_cost_step(
@@ -152,6 +152,12 @@ def importance_update(costs, controls, temperature, weights_out, nominal_out):
                 acc += weights_out[m] * controls[k, channel, m]
             nominal_out[k, channel] = acc
     return 1.0 / squares
+
+
+@numba.njit(cache=True, inline="always")
+def _block_bounds(block, num_blocks, num_samples):
+    """Samples ``[lo, hi)`` of block ``block``: fixed by the counts alone, never by the threads."""
+    return block * num_samples // num_blocks, (block + 1) * num_samples // num_blocks
 
 
 @numba.njit(cache=True, inline="always")

@@ -65,3 +65,14 @@ def test_an_interrupted_sweep_keeps_every_finished_run(tmp_path, monkeypatch):
     rows = read_results(tmp_path / "results.csv")
     assert [(row["lambda"], row["seed"]) for row in rows] == [(0.0, 0.0), (0.0, 1.0)]
     assert len(result.rows) == 2
+
+
+def test_kl_method_flag_changes_the_surrogate(tmp_path):
+    code = cli.main(["run", "single-agent", "--lambdas", "10", "--kl-method", "variational",
+                     "--out", str(tmp_path), "--no-record"])
+    assert code == 0
+    assert "KL variational" in (tmp_path / "summary.md").read_text()
+    weighted = tmp_path / "weighted"
+    assert cli.main(["run", "single-agent", "--lambdas", "10", "--out", str(weighted), "--no-record"]) == 0
+    rows = read_results(tmp_path / "results.csv"), read_results(weighted / "results.csv")
+    assert rows[0][0]["t_belief_0p5_s"] != rows[1][0]["t_belief_0p5_s"]

@@ -33,6 +33,20 @@ def test_bad_overrides_are_named(overrides, message):
         apply_overrides(SingleAgentScenario(), overrides)
 
 
+@pytest.mark.parametrize(
+    "text, message",
+    [("[planner_options.mpi]\ntemperature = 1.0\n", "unknown planner(s) mpi; valid planners: mppi"),
+     ("[cost]\npredictability_weight = 3.0\n", "cost.predictability_weight: set by --lambdas"),
+     ("[planner_options]\nmppi = 3\n", "planner_options.mppi: expected a table of settings")],
+)
+def test_cli_rejects_config_entries_that_would_be_ignored(tmp_path, capsys, text, message):
+    config = tmp_path / "config.toml"
+    config.write_text(text)
+    assert cli.main(["run", "single-agent", "--config", str(config), "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
 def test_cli_reads_a_config_file_and_rejects_bad_planner_options(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[planner_options.mppi]\nsamples = 10\n")

@@ -127,6 +127,18 @@ def test_monte_carlo_matches_closed_form_for_one_mode_and_is_seeded():
     assert first == pytest.approx(gaussian_kl(m_q, s_q, m_p, s_p), rel=0.02)
 
 
+def test_extreme_covariance_scales_stay_finite():
+    # 1e-200 I passes the positive-definiteness check but its plain 2x2 determinant underflows.
+    for scale in (1e-200, 1e-300, 1e150):
+        got = gaussian_kl(np.zeros(2), scale * np.eye(2), np.zeros(2), 2 * scale * np.eye(2))
+        assert got == pytest.approx(np.log(2.0) - 0.5, rel=1e-12)  # KL of N(0, s I) to N(0, 2 s I)
+
+
+def test_nearly_normalised_weights_are_renormalised():
+    args = (np.zeros(2), np.eye(2), np.array([0.5, 0.5 - 5e-7]), np.zeros((2, 2)), np.tile(np.eye(2), (2, 1, 1)))
+    assert mixture_kl(*args, method="weighted") == pytest.approx(0.0, abs=1e-15)
+
+
 def test_variational_ignores_zero_weight_modes():
     means = np.array([[0.0, 0.0], [50.0, 0.0]])
     covs = np.broadcast_to(np.eye(2), (2, 2, 2))
@@ -155,6 +167,7 @@ def test_small_sigma_q_limit_is_the_negative_log_density_minus_entropy():
         ({"cov_q": np.array([[1.0, 2.0], [2.0, 1.0]])}, "cov_q"),
         ({"mean_q": np.array([np.nan, 0.0])}, "mean_q"),
         ({"mean_p": np.zeros(3)}, "mean_p"),
+        ({"mean_q": np.float64(0.0)}, "mean_q"),
     ],
 )
 def test_gaussian_kl_rejects_bad_input_naming_the_argument(kwargs, field):
@@ -173,6 +186,8 @@ def test_gaussian_kl_rejects_bad_input_naming_the_argument(kwargs, field):
         ({"covs_p": np.array([np.eye(2), -np.eye(2)])}, "covs_p"),
         ({"means_p": np.zeros((2, 3))}, "means_p"),
         ({"method": "exact"}, "variational, weighted, monte_carlo"),
+        ({"mean_q": 0.0}, "mean_q"),
+        ({"weights": 1.0}, "weights"),
     ],
 )
 def test_mixture_kl_rejects_bad_input_naming_the_argument(kwargs, field):

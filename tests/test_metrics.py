@@ -42,9 +42,13 @@ def test_planning_effort_sees_a_replanned_step():
     plans[5, 1:, 1] += 0.5  # one plan swerves by 0.5 m at every future point
     swerved = make_log(log.states, log.controls, plans, log.beliefs)
     pairs = log.num_steps - 1
-    # Plan 5 differs from plans 4 and 6 at its 4 future points; each such pair costs 4 * 0.25 m^2,
-    # except that plan 4 vs 5 compares plan 5's points 0..3 with plan 4's points 1..4 (3 changed).
+    # Time-aligned: plan 4 vs 5 compares plan 5's points 0..3 (3 of them swerved) with plan 4's
+    # points 1..4, and plan 5 vs 6 compares plan 5's points 1..4 (all 4 swerved) with plan 6's 0..3.
     assert metrics.planning_effort_aligned(swerved) == pytest.approx((3 * 0.25 + 4 * 0.25) / pairs)
+    # Index-aligned: the unchanged plans still differ by one step (1 m * 0.2 s) at each of the
+    # 5 points; the swerve adds 0.25 m^2 at 4 points in both pairs that involve plan 5.
+    assert metrics.planning_effort(log) == pytest.approx(5 * 0.2**2)
+    assert metrics.planning_effort(swerved) == pytest.approx(5 * 0.2**2 + 2 * 4 * 0.25 / pairs)
 
 
 def test_kinematic_metrics_and_path_length():
@@ -61,10 +65,9 @@ def test_kinematic_metrics_and_path_length():
 
 def test_belief_times_and_goal_time():
     log = straight_line_log(steps=30)  # belief in B goes linearly from 0.3 to 1.0 over 6 s
-    first_half = np.argmax(log.beliefs[:, 1] >= 0.5)
-    assert metrics.t_belief_0p5_s(log) == pytest.approx(0.2 * first_half)
-    assert 0.3 + 0.7 * (first_half - 1) / 30 < 0.5 <= 0.3 + 0.7 * first_half / 30
-    assert metrics.t_belief_0p8_s(log) == pytest.approx(0.2 * np.argmax(log.beliefs[:, 1] >= 0.8))
+    # b_t = 0.3 + 0.7 t / 30 reaches 0.5 at t = 8.57 (first step 9, 1.8 s) and 0.8 at t = 21.4 (4.4 s).
+    assert metrics.t_belief_0p5_s(log) == pytest.approx(1.8)
+    assert metrics.t_belief_0p8_s(log) == pytest.approx(4.4)
     assert metrics.time_to_goal_s(log) == pytest.approx(6.0)
     assert metrics.final_belief_true_goal(log) == pytest.approx(1.0)
     never = make_log(log.states, log.controls, log.plan_states, log.beliefs[:, ::-1], reached=False)

@@ -2,6 +2,7 @@
 
 from dataclasses import replace
 
+import numba
 import numpy as np
 import pytest
 from scipy.special import softmax
@@ -138,6 +139,7 @@ def test_same_seed_same_plan_and_another_seed_another_plan():
     np.testing.assert_array_equal(first.plan(problem).controls, make_planner(seed=3).plan(problem).controls)
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs at least two cores to compare thread counts")
 def test_the_thread_count_does_not_change_the_plan():
     problem = observer_problem()
     plans = [make_planner(seed=2, num_threads=threads).plan(problem) for threads in (1, 2, None)]
@@ -202,6 +204,10 @@ def test_huge_costs_still_give_a_finite_plan():
         (lambda: MPPIConfig(noise_covariance=((1.0, 2.0), (2.0, 1.0))), "noise_covariance"),
         (lambda: MPPIConfig(horizon_steps=0), "horizon_steps"),
         (lambda: MPPIConfig(backend="gpu"), "backend"),
+        (lambda: MPPIConfig(num_samples=float("nan")), "num_samples"),
+        (lambda: MPPIConfig(seed=-1), "seed"),
+        (lambda: MPPIConfig(num_threads=0), "num_threads"),
+        (lambda: CostConfig(monte_carlo_samples=0), "monte_carlo_samples"),
         (lambda: Prediction(np.array([0.5, 0.6]), np.zeros((3, 2, 2)), np.tile(np.eye(2), (3, 2, 1, 1))), "weights"),
         (lambda: Prediction.gaussian(np.zeros((3, 2)), np.tile(-np.eye(2), (3, 1, 1))), "covariances"),
     ],
@@ -213,5 +219,24 @@ def test_bad_input_raises_naming_the_field(build, field):
 
 def test_prediction_shorter_than_the_horizon_is_rejected():
     short = Prediction.gaussian(np.zeros((5, 2)), np.tile(np.eye(2), (5, 1, 1)))
-    with pytest.raises(ValueError, match="ego_prediction"):
+    with pytest.raises(ValueError, match="ego_prediction: covers 5 steps, the plan needs 20"):
         make_planner().plan(PlanningProblem(np.zeros(3), GOAL_B, short))
+
+
+def test_obstacles_shorter_than_the_horizon_are_rejected_before_the_kernel_runs():
+    # The kernel does not bounds-check; reading past 3 predicted steps would read stray memory.
+    obstacles = Obstacles(np.zeros((3, 1, 2)), np.array([1.0]))
+    with pytest.raises(ValueError, match="obstacles: covers 3 steps, the plan needs 20"):
+        make_planner().plan(observer_problem(obstacles=obstacles))
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # the point of the test
+def test_a_failed_iteration_is_reported_and_skipped():
+    planner = make_planner(seed=0)
+    plan = planner.plan(observer_problem())
+    assert plan.status == "ok"
+    infinite = PlanningProblem(np.zeros(3), np.array([1e308, 1e308]))  # every distance overflows
+    before = planner.nominal_controls
+    failed = planner.plan(infinite)
+    assert failed.status.startswith("1 of 1 iterations had no finite sample cost")
+    np.testing.assert_array_equal(failed.controls, before)  # no update: the warm start was kept

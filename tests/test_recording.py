@@ -21,7 +21,6 @@ from pa_compare.recording import (  # noqa: E402
     EpisodeRecorder,
     RecordingConfig,
     covariance_ellipse_points,
-    plan_change,
     variant_path,
     weight_colours,
 )
@@ -163,15 +162,6 @@ def test_weight_colours_rank_rollouts_on_the_ramp():
     np.testing.assert_array_equal(colours[0], [68, 1, 84, 60])  # zero weight: dark and faint
     assert np.all(np.diff(colours[:, 3].astype(int)) > 0)  # opacity grows with weight
     assert weight_colours(np.zeros(3)).shape == (3, 4)
-
-
-def test_plan_change_is_zero_for_an_executed_plan_and_averages_to_the_metric(episodes):
-    straight = np.stack([np.stack([np.arange(t, t + 5), np.zeros(5)], axis=-1) for t in range(4)])
-    np.testing.assert_allclose(plan_change(straight), 0.0)
-    for log in episodes.values():
-        changes = plan_change(log.plan_states[..., :2])
-        assert changes.shape == (log.num_steps - 1,)
-        assert np.mean(changes) == pytest.approx(metrics.planning_effort_aligned(log), rel=1e-12)
 
 
 # --- what the file holds ---------------------------------------------------------------------

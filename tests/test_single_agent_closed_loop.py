@@ -19,7 +19,7 @@ SEEDS = (0, 1)
 def episodes():
     scenario = SingleAgentScenario()
     logs = {}
-    for lambda_value in (0.0, 10.0, 40.0):
+    for lambda_value in (0.0, 10.0, 15.0, 20.0, 40.0):
         for seed in SEEDS:
             planner = make_planner("mppi", scenario.planner_spec(lambda_value, seed), **scenario.planner_options["mppi"])
             logs[lambda_value, seed] = simulate_single_agent(scenario, planner)
@@ -53,6 +53,20 @@ def test_the_belief_in_b_rises_more_slowly_with_lambda_10(episodes, seed):
     # Pointwise over the first episode's duration, the slow belief never gets ahead.
     steps = fast.num_steps + 1
     assert np.all(slow.beliefs[:steps, 1] <= fast.beliefs[:steps, 1] + 1e-3)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_lambda_15_still_reaches_b_but_later_than_lambda_10(episodes, seed):
+    assert episodes[15.0, seed].reached_goal
+    assert episodes[15.0, seed].num_steps > episodes[10.0, seed].num_steps + 25  # over 5 s later
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_lambda_20_stalls_between_the_goals_with_the_belief_held_down(episodes, seed):
+    log = episodes[20.0, seed]
+    assert not log.reached_goal
+    assert abs(log.states[-1, 1]) < 4.0  # near the bisector, far from both goals (y = +-10)
+    assert log.beliefs[:, 1].max() < 0.5  # the observer was never convinced
 
 
 def test_same_seed_gives_the_same_episode(episodes):

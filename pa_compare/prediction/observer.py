@@ -8,7 +8,8 @@ goal), with a fixed covariance ``prediction_std_m^2 I`` at every step.
 Belief update (paper eq. 9): after each step the belief is multiplied by the likelihood of the newly
 observed position under each mode's one-step-ahead prediction made at the previous step,
 ``N(x_t; mu^g_{t-1,1}, likelihood_std_m^2 I)``, and renormalised. The update runs in log space with
-the maximum subtracted, so a belief never underflows to exactly zero and can always recover.
+the maximum subtracted, so a belief that starts above zero never underflows to exactly zero and can
+always recover (a zero prior stays zero: the goal is ruled out).
 
 Two standard deviations, on purpose: ``prediction_std_m`` is the width of the prediction ``p`` that
 the planner's KL sees, ``likelihood_std_m`` the observer's tolerance when scoring an observation.
