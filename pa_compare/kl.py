@@ -16,7 +16,8 @@ Methods for a Gaussian ``q`` against a mixture ``p = sum_i w_i N_i``:
   single quadratic bowl around the weighted mean of the modes; it is what the paper's public code
   computes in expectation, and the single-agent experiment uses it (see ``docs/design.md``).
 - ``monte_carlo``: ``E_q[log q(x) - log p(x)]`` estimated from samples of ``q`` with a log-sum-exp
-  mixture density. Unbiased for the true KL; used to check the closed forms.
+  mixture density. Unbiased for the true KL; used to check the closed forms. All batch entries share
+  the same standard normal draws (common random numbers).
 
 Small-``Sigma_q`` limit: as ``Sigma_q -> 0`` the KL equals ``-log p(m_q)`` minus the entropy of ``q``,
 so up to a constant that does not depend on the plan it is the negative log-likelihood of the
@@ -241,7 +242,10 @@ def _monte_carlo_kl(mean_q, cov_q, weights, means_p, covs_p, num_samples, rng) -
     mean_q = np.broadcast_to(mean_q, batch + (dim,))
     cov_q = np.broadcast_to(cov_q, batch + (dim, dim))
     chol = np.linalg.cholesky(cov_q)
-    standard = rng.standard_normal((num_samples,) + batch + (dim,))
+    # Common random numbers: every batch entry uses the same standard draws, so estimates for
+    # different planned positions differ by the positions, not by sampling luck (each entry is
+    # still an unbiased estimate).
+    standard = rng.standard_normal((num_samples,) + (1,) * len(batch) + (dim,))
     samples = mean_q + np.einsum("...ij,s...j->s...i", chol, standard)
     log_q = gaussian_log_density(samples, mean_q, cov_q)
     log_p = mixture_log_density(samples, weights, means_p, covs_p)
