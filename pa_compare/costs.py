@@ -28,7 +28,13 @@ from pa_compare.kl import (
     mixture_kl,
 )
 from pa_compare.types import PlanningProblem, Prediction
-from pa_compare.validation import check_discount, check_non_negative, check_positive, check_positive_int
+from pa_compare.validation import (
+    check_covariance,
+    check_discount,
+    check_non_negative,
+    check_positive,
+    check_positive_int,
+)
 
 COST_TERMS: tuple[str, ...] = ("goal", "control_effort", "collision", "predictability")
 
@@ -44,6 +50,8 @@ class CostConfig:
         predictability_weight: lambda of the paper, >= 0.
         discount: gamma in (0, 1]; step ``k`` (1-based) is weighted ``gamma^k``.
         planned_position_std_m: ``Sigma_q = std^2 I``, the narrow Gaussian around each planned position.
+        planned_position_covariance: a full ``(2, 2)`` Sigma_q (m^2) instead of ``std^2 I``; with
+            an anisotropic prediction its orientation changes the KL, not only a constant.
         kl_method: mixture KL surrogate, one of ``variational``, ``weighted``, ``monte_carlo``.
         monte_carlo_samples: samples per KL evaluation for ``monte_carlo``.
     """
@@ -54,6 +62,7 @@ class CostConfig:
     predictability_weight: float = 0.0
     discount: float = 0.6
     planned_position_std_m: float = 0.1
+    planned_position_covariance: tuple[tuple[float, float], tuple[float, float]] | None = None
     kl_method: str = "variational"
     monte_carlo_samples: int = 64
 
@@ -67,12 +76,19 @@ class CostConfig:
         check_non_negative("predictability_weight", self.predictability_weight)
         check_discount("discount", self.discount)
         check_positive("planned_position_std_m", self.planned_position_std_m)
+        if self.planned_position_covariance is not None:
+            covariance = np.asarray(self.planned_position_covariance, dtype=float)
+            if covariance.shape != (2, 2):
+                raise ValueError(f"planned_position_covariance: expected shape (2, 2), got {covariance.shape}")
+            check_covariance("planned_position_covariance", covariance)
         check_mixture_kl_method(self.kl_method)
         check_positive_int("monte_carlo_samples", self.monte_carlo_samples)
 
     @property
     def planned_covariance(self) -> np.ndarray:
         """``(2, 2)`` Sigma_q."""
+        if self.planned_position_covariance is not None:
+            return np.asarray(self.planned_position_covariance, dtype=float)
         return self.planned_position_std_m**2 * np.eye(2)
 
 

@@ -55,7 +55,8 @@ def kernel_costs(problem, controls, cost, horizon, rotation_by_series=True):
 def test_kernel_costs_equal_the_numpy_evaluator_with_every_term_active(kl_method, rotation_by_series):
     problem = obstacle_problem()
     cost = CostConfig(control_effort_weights=(0.3, 0.7), collision_weight=50.0,
-                      predictability_weight=4.0, kl_method=kl_method)
+                      predictability_weight=4.0, kl_method=kl_method,
+                      planned_position_covariance=((0.02, 0.005), (0.005, 0.01)))
     rng = np.random.default_rng(0)
     controls = ControlBounds().clip(rng.normal([0.8, 0.0], [0.6, 0.8], size=(256, 20, 2)))
     terms = evaluate_cost_terms(unicycle_rollout(problem.state, controls, 0.2), controls, problem, cost)
@@ -208,6 +209,7 @@ def test_huge_costs_still_give_a_finite_plan():
         (lambda: MPPIConfig(seed=-1), "seed"),
         (lambda: MPPIConfig(num_threads=0), "num_threads"),
         (lambda: CostConfig(monte_carlo_samples=0), "monte_carlo_samples"),
+        (lambda: CostConfig(planned_position_covariance=((1.0, 2.0), (2.0, 1.0))), "planned_position_covariance"),
         (lambda: Prediction(np.array([0.5, 0.6]), np.zeros((3, 2, 2)), np.tile(np.eye(2), (3, 2, 1, 1))), "weights"),
         (lambda: Prediction.gaussian(np.zeros((3, 2)), np.tile(-np.eye(2), (3, 1, 1))), "covariances"),
     ],
