@@ -242,3 +242,15 @@ def test_a_failed_iteration_is_reported_and_skipped():
     failed = planner.plan(infinite)
     assert failed.status.startswith("1 of 1 iterations had no finite sample cost")
     np.testing.assert_array_equal(failed.controls, before)  # no update: the warm start was kept
+
+
+def test_many_iterations_converge_to_the_known_optimum_of_a_straight_run():
+    # Goal dead ahead, beyond reach: full speed straight on is optimal for every step's distance.
+    goal = np.array([40.0, 0.0])
+    config = MPPIConfig(num_samples=800, temperature=0.5, warmup_iterations=40, seed=0)
+    plan = MPPIPlanner(config, CostConfig()).plan(PlanningProblem(np.zeros(3), goal))
+    optimal_controls = np.tile([1.6, 0.0], (20, 1))
+    optimal = evaluate_cost_terms(unicycle_rollout(np.zeros(3), optimal_controls, 0.2), optimal_controls,
+                                  PlanningProblem(np.zeros(3), goal), CostConfig())
+    assert plan.total_cost <= 1.005 * total_cost(optimal)
+    assert np.mean(plan.controls[:10, 0]) > 1.5
