@@ -45,11 +45,11 @@ The identical problem
     check also prints the plan cost of a second pytorch_mppi controller with that term zeroed (it is
     never timed).
 
-    Threads: ours runs its kernel on numba's thread pool (all cores unless ``--numba-threads`` says
-    otherwise); torch runs on one thread, as two are slower on these machines (SPEC section 7). Both
-    counts, and numba's threading layer, are printed and stored. On the 2-core machines the
-    two-thread kernel (``omp`` layer) can fall for seconds into ~8 ms per call; ``docs/benchmarks.md``
-    records how often, and ``--numba-threads 1`` measures the planner without it.
+    Threads: ours runs its kernel on ``MPPIConfig.num_threads`` threads, the planner's default (one)
+    unless ``--numba-threads`` says otherwise; torch runs on one thread, as two are slower on these
+    machines (SPEC section 7). Both counts, and numba's threading layer, are printed and stored. On
+    the 2-core machines a two-thread kernel (``omp`` layer) waits about 8 ms whenever another process
+    holds the second core; ``docs/benchmarks.md`` records it.
 
 How to run
     ``python benchmarks/mppi_step.py [--json PATH] [--repeats N] [--numba-threads N]``
@@ -161,11 +161,11 @@ def time_in_rounds(steps: dict[str, tuple[Callable[[], Any], int]]) -> dict[str,
 # --- ours ---------------------------------------------------------------------------------------
 
 
-def make_ours(num_samples: int, horizon_steps: int) -> MPPIPlanner:
+def make_ours(num_samples: int, horizon_steps: int, threads: int) -> MPPIPlanner:
     config = MPPIConfig(
         num_samples=num_samples, horizon_steps=horizon_steps, dt_s=DT_S, temperature=TEMPERATURE,
         noise_covariance=((NOISE_VARIANCE, 0.0), (0.0, NOISE_VARIANCE)), bounds=BOUNDS,
-        warmup_iterations=1, seed=SEED,
+        warmup_iterations=1, seed=SEED, num_threads=threads,
     )
     return MPPIPlanner(config, COST)
 
@@ -308,13 +308,13 @@ def report_plan(name: str, problem: PlanningProblem, controls: np.ndarray) -> No
     print(f"  {name + ':':<13} first control {np.round(controls[0], 3)}, plan cost {cost:.2f}")
 
 
-def run_case(num_samples: int, horizon_steps: int, repeats: int) -> dict[str, Any]:
+def run_case(num_samples: int, horizon_steps: int, repeats: int, threads: int) -> dict[str, Any]:
     problem = make_problem(horizon_steps)
     tables = PredictabilityTables.build(problem.ego_prediction, COST, horizon_steps)
     zero_cost = plan_cost(problem, BOUNDS.clip(np.zeros((horizon_steps, 2))))
     print(f"\n{num_samples} samples x {horizon_steps} steps (cost of the zero-action plan: {zero_cost:.2f})")
 
-    ours = make_ours(num_samples, horizon_steps)
+    ours = make_ours(num_samples, horizon_steps, threads)
     for _ in range(WARMUP_CALLS):
         plan = ours.plan(problem)
     report_plan("ours", problem, plan.controls)
@@ -383,13 +383,15 @@ def main(argv: list[str] | None = None) -> int:
         help="timed calls of ours (default 200); pytorch_mppi gets N // 4",
     )
     parser.add_argument(
-        "--numba-threads", type=int, metavar="N", help="numba threads for ours (default: numba's, all cores)"
+        "--numba-threads", type=int, metavar="N", default=MPPIConfig().num_threads,
+        help=f"kernel threads for ours (default: the planner's default, {MPPIConfig().num_threads})",
     )
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats: must be >= 1")
-    if args.numba_threads is not None:
-        numba.set_num_threads(args.numba_threads)
+    if not 1 <= args.numba_threads <= numba.config.NUMBA_NUM_THREADS:
+        parser.error(f"--numba-threads: must be in [1, {numba.config.NUMBA_NUM_THREADS}]")
+    numba.set_num_threads(args.numba_threads)  # so the machine description reports it
     if torch is not None:
         torch.set_num_threads(TORCH_THREADS)
 
@@ -407,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
             f"({TORCH_IMPORT_ERROR}); measuring ours only, the pytorch_mppi fields are null"
         )
 
-    cases = [run_case(samples, horizon, args.repeats) for samples, horizon in CASES]
+    cases = [run_case(samples, horizon, args.repeats, args.numba_threads) for samples, horizon in CASES]
     machine["numba_threading_layer"] = numba.threading_layer()  # known once a parallel kernel has run
     print_table(cases)
     print(f"(ratio = pytorch_mppi_ms / ours_ms; numba threading layer: {machine['numba_threading_layer']})")
