@@ -107,7 +107,7 @@ class MPPIConfig:
 
 @dataclass
 class _Iteration:
-    """What the last MPPI iteration produced (internal)."""
+    """What one MPPI iteration produced (internal; views of the planner's reused buffers)."""
 
     controls: np.ndarray  # (H, 2, M) clipped sampled sequences, structure of arrays
     weights: np.ndarray  # (M,) normalised importance weights
@@ -167,6 +167,9 @@ class MPPIPlanner:
                     failures += 1
                 else:
                     last = iteration
+        # The sample buffers are reused: after a failed final iteration they no longer hold the
+        # samples that ``last``'s weights belong to, so no rollouts are logged for this step.
+        final_samples = iteration
         status = "ok"
         if failures:
             status = (
@@ -174,7 +177,7 @@ class MPPIPlanner:
             )
         planned_controls = self._nominal.copy()
         planned_states = unicycle_rollout(problem.state, planned_controls, config.dt_s)
-        rollouts, rollout_weights = self._best_rollouts(problem, last)
+        rollouts, rollout_weights = self._best_rollouts(problem, final_samples)
         breakdown = evaluate_cost_terms(planned_states, planned_controls, problem, self.cost, tables=tables)
         # Warm start for the next step: drop the executed control, repeat the last one.
         self._nominal = np.concatenate((self._nominal[1:], self._nominal[-1:]), axis=0)
