@@ -20,7 +20,7 @@ from typing import Sequence
 
 from pa_compare.config import apply_overrides, load_overrides
 from pa_compare.kl import MIXTURE_KL_METHODS
-from pa_compare.planning import available_planners, check_planner_names
+from pa_compare.planning import available_planners
 
 SCENARIOS: dict[str, str] = {
     "single-agent": "one unicycle, goals A/B, observer with a wrong prior (paper Sec. 5.3)",
@@ -83,12 +83,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.scenario not in SCENARIOS:
         print(f"error: unknown scenario {args.scenario!r}; valid scenarios: {', '.join(SCENARIOS)}", file=sys.stderr)
         return EXIT_USAGE
-    try:
-        check_planner_names(args.planners)
-    except KeyError as error:
-        print(f"error: {error.args[0]}", file=sys.stderr)
-        return EXIT_USAGE
-    # Imported here so that `pa-compare list` and usage errors answer without compiling kernels.
+    # Imported here so that `pa-compare list` answers without loading the experiment's modules.
     from pa_compare.experiments import run_single_agent_experiment
     from pa_compare.scenarios.single_agent import DEFAULT_LAMBDAS, SingleAgentScenario
 
@@ -111,11 +106,10 @@ def _run(args: argparse.Namespace) -> int:
             out_dir=out_dir,
             record=not args.no_record,
         )
-    except (ValueError, OSError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyError as error:
-        print(f"error: {error.args[0]}", file=sys.stderr)
+    except (ValueError, OSError, KeyError) as error:
+        # A KeyError's str() adds quotes around the message; print the message itself.
+        message = error.args[0] if isinstance(error, KeyError) else error
+        print(f"error: {message}", file=sys.stderr)
         return EXIT_USAGE
     print(outcome.summary_markdown)
     for label, path in outcome.files.items():

@@ -77,10 +77,7 @@ class CostConfig:
         check_discount("discount", self.discount)
         check_positive("planned_position_std_m", self.planned_position_std_m)
         if self.planned_position_covariance is not None:
-            covariance = np.asarray(self.planned_position_covariance, dtype=float)
-            if covariance.shape != (2, 2):
-                raise ValueError(f"planned_position_covariance: expected shape (2, 2), got {covariance.shape}")
-            check_covariance("planned_position_covariance", covariance)
+            check_covariance("planned_position_covariance", self.planned_position_covariance, shape=(2, 2))
         check_mixture_kl_method(self.kl_method)
         check_positive_int("monte_carlo_samples", self.monte_carlo_samples)
 
@@ -92,14 +89,17 @@ class CostConfig:
         return self.planned_position_std_m**2 * np.eye(2)
 
 
+def _check_covers(name: str, covered_steps: int, horizon_steps: int) -> None:
+    if covered_steps < horizon_steps:
+        raise ValueError(f"{name}: covers {covered_steps} steps, the plan needs {horizon_steps}")
+
+
 def check_problem_horizon(problem: PlanningProblem, horizon_steps: int) -> None:
     """Raise unless the problem's predictions cover ``horizon_steps`` planned steps."""
-    for name, covered in (
-        ("ego_prediction", None if problem.ego_prediction is None else problem.ego_prediction.horizon_steps),
-        ("obstacles", None if problem.obstacles is None else problem.obstacles.centres.shape[0]),
-    ):
-        if covered is not None and covered < horizon_steps:
-            raise ValueError(f"{name}: covers {covered} steps, the plan needs {horizon_steps}")
+    if problem.ego_prediction is not None:
+        _check_covers("ego_prediction", problem.ego_prediction.horizon_steps, horizon_steps)
+    if problem.obstacles is not None:
+        _check_covers("obstacles", problem.obstacles.centres.shape[0], horizon_steps)
 
 
 @dataclass(frozen=True)
@@ -123,8 +123,7 @@ class PredictabilityTables:
 
     @classmethod
     def build(cls, prediction: Prediction, config: CostConfig, horizon_steps: int) -> "PredictabilityTables":
-        if prediction.horizon_steps < horizon_steps:
-            raise ValueError(f"ego_prediction: covers {prediction.horizon_steps} steps, the plan needs {horizon_steps}")
+        _check_covers("ego_prediction", prediction.horizon_steps, horizon_steps)
         steps = np.arange(1, horizon_steps + 1)
         precisions, offsets = _cached_quadratic_form(
             config.planned_covariance, np.ascontiguousarray(prediction.covariances[:horizon_steps])

@@ -85,12 +85,9 @@ def _record(sweep: SweepResult, path: Path) -> Path:
     # Imported here: rerun is only loaded when a recording is asked for.
     from pa_compare.recording import EpisodeRecorder, variant_path
 
-    first_rows: dict[tuple[str, float], dict[str, object]] = {}
-    for row in sweep.rows:
-        first_rows.setdefault((str(row["planner"]), float(row["lambda"])), row)
     recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
     for (planner, lambda_value), log in sweep.first_logs.items():
-        row = first_rows[planner, lambda_value]
+        row = sweep.first_rows[planner, lambda_value]
         metrics = {name: float(row[name]) for name in SINGLE_AGENT_METRICS if name not in WALL_CLOCK_METRICS}
         recorder.log_single_agent_episode(variant_path(planner, lambda_value), log, metrics)
     return recorder.save(path)

@@ -67,10 +67,11 @@ def run_episode(scenario: SingleAgentScenario, run: Run) -> tuple[dict[str, obje
 
 @dataclass
 class SweepResult:
-    """What a sweep produced: every finished row, and the first run's log of every variant."""
+    """What a sweep produced: every finished row, and the first run's log and row of every variant."""
 
     rows: list[dict[str, object]] = field(default_factory=list)
     first_logs: dict[tuple[str, float], EpisodeLog] = field(default_factory=dict)
+    first_rows: dict[tuple[str, float], dict[str, object]] = field(default_factory=dict)
     interrupted: bool = False
 
 
@@ -95,7 +96,9 @@ def run_sweep(
                 row, log = run_episode(scenario, run)
                 writer.write(row)
                 result.rows.append(row)
-                result.first_logs.setdefault((run.planner, run.predictability_weight), log)
+                variant = (run.planner, run.predictability_weight)
+                result.first_logs.setdefault(variant, log)
+                result.first_rows.setdefault(variant, row)
                 if progress is not None:
                     progress(index + 1, len(runs), run, row, time.perf_counter() - started)
         except KeyboardInterrupt:

@@ -19,13 +19,16 @@ def check_finite(name: str, value: np.ndarray) -> np.ndarray:
     return value
 
 
-def check_covariance(name: str, covariance: np.ndarray) -> np.ndarray:
+def check_covariance(name: str, covariance: np.ndarray, shape: tuple[int, ...] | None = None) -> np.ndarray:
     """Raise unless every trailing ``(d, d)`` block is symmetric positive definite.
 
     Args:
         covariance: ``(..., d, d)``.
+        shape: the exact shape required, if any (e.g. ``(2, 2)`` for one planar covariance).
     """
     covariance = check_finite(name, np.asarray(covariance, dtype=float))
+    if shape is not None and covariance.shape != tuple(shape):
+        raise ValueError(f"{name}: expected shape {tuple(shape)}, got {covariance.shape}")
     if covariance.ndim < 2 or covariance.shape[-1] != covariance.shape[-2]:
         raise ValueError(f"{name}: expected shape (..., d, d), got {covariance.shape}")
     if not np.allclose(covariance, np.swapaxes(covariance, -1, -2), rtol=1e-9, atol=1e-12):

@@ -91,10 +91,7 @@ class MPPIConfig:
         check_positive_int("horizon_steps", self.horizon_steps)
         check_positive("dt_s", self.dt_s)
         check_positive("temperature", self.temperature)
-        covariance = np.asarray(self.noise_covariance, dtype=float)
-        if covariance.shape != (2, 2):
-            raise ValueError(f"noise_covariance: expected shape (2, 2), got {covariance.shape}")
-        check_covariance("noise_covariance", covariance)
+        check_covariance("noise_covariance", self.noise_covariance, shape=(2, 2))
         check_positive_int("warmup_iterations", self.warmup_iterations)
         check_positive_int("iterations_per_step", self.iterations_per_step)
         check_integer("num_logged_rollouts", self.num_logged_rollouts, 0)
@@ -157,12 +154,13 @@ class MPPIPlanner:
         check_problem_horizon(problem, config.horizon_steps)
         tables = self._predictability_tables(problem)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
+        kernel_state = _read_only(problem.state)
         kernel_cost_args = self._kernel_cost_arguments(problem, tables)
         failures = 0
         last = None  # the last iteration that produced an update
         with _kernel_threads(config.num_threads):
             for _ in range(iterations):
-                iteration = self._iterate(problem, tables, kernel_cost_args)
+                iteration = self._iterate(problem, tables, kernel_state, kernel_cost_args)
                 if iteration is None:
                     failures += 1
                 else:
@@ -218,10 +216,12 @@ class MPPIPlanner:
             KL_CODES.get(self.cost.kl_method, 0), frozen(centres), frozen(radii), self.cost.collision_weight,
         )
 
-    def _iterate(self, problem: PlanningProblem, tables: PredictabilityTables, kernel_cost_args: tuple) -> _Iteration | None:
+    def _iterate(
+        self, problem: PlanningProblem, tables: PredictabilityTables, kernel_state: np.ndarray, kernel_cost_args: tuple
+    ) -> _Iteration | None:
         if self._backend == "numba":
             sample_and_cost(
-                _read_only(problem.state), self._nominal, self._noise_chol, self._generators, self._low, self._high,
+                kernel_state, self._nominal, self._noise_chol, self._generators, self._low, self._high,
                 *kernel_cost_args, self._controls, self._costs,
             )
         else:
