@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from pa_compare.dynamics import ControlBounds
+from pa_compare.prediction.game import GameConfig
 from pa_compare.validation import check_finite, check_non_negative, check_positive, check_positive_int
 
 TABLE_1_SCENARIOS: tuple[str, ...] = ("swap-sym", "swap-unsym", "double-cross")
@@ -80,27 +81,6 @@ def _default_planner_options() -> dict[str, dict[str, Any]]:
 
 
 @dataclass(frozen=True)
-class GameSettings:
-    """Settings of the game-theoretic prediction model used by a swapping scenario.
-
-    See ``pa_compare.prediction.game.GameConfig`` for the meaning of each field; this copy lives in
-    the scenario so a TOML file can override it (``[game]``).
-    """
-
-    separation_m: float = 1.4
-    goal_weight: float = 1.0
-    speed_weight: float = 0.05
-    turn_rate_weight: float = 0.5
-    acceleration_weight: float = 1.0
-    turn_acceleration_weight: float = 0.5
-    slack_penalty: float = 200.0
-    rotation_reward: float = 2.0
-    rotation_range_m: float = 3.0
-    prediction_std_m: float = 0.2
-    max_iterations: int = 60
-
-
-@dataclass(frozen=True)
 class SwapScenario:
     """Geometry, timing, costs and prediction settings of one multi-agent swapping scenario.
 
@@ -138,7 +118,7 @@ class SwapScenario:
     discount: float = 0.9
     planned_position_std_m: float = 0.1
     kl_method: str = "variational"
-    game: GameSettings = GameSettings()
+    game: GameConfig = GameConfig()
     planner_options: dict[str, dict[str, Any]] = field(default_factory=_default_planner_options)
 
     def __post_init__(self) -> None:
