@@ -25,6 +25,7 @@ from typing import Any
 
 import numba
 import numpy as np
+from scipy.signal import savgol_filter
 
 from pa_compare.costs import (
     CostConfig,
@@ -70,6 +71,16 @@ class MPPIConfig:
             do not depend on it (fixed noise blocks). One by default: two threads are ~25% faster on
             an idle 2-core machine, but when another process holds a core an OpenMP worker makes a
             step wait a whole scheduler slice, about 8 ms (docs/benchmarks.md).
+        temperature_relative_to_cost_spread: if true, the softmax temperature of every iteration is
+            ``temperature * (median J - min J)`` over that iteration's samples, so ``temperature`` is
+            a dimensionless fraction of the cost spread. A stiff term (a large predictability weight)
+            widens the spread and would otherwise concentrate all weight on a few samples, which
+            makes the controls jitter (SPEC section 8). Off by default (absolute temperature).
+        control_smoothing_window: if > 0, the nominal controls are smoothed along the horizon with a
+            Savitzky-Golay filter of this (odd) window after every update, then clipped into the
+            bounds; MPPI's sampling noise otherwise sets a floor on the executed acceleration.
+            0 (default) switches smoothing off.
+        control_smoothing_order: polynomial order of that filter (< the window).
     """
 
     num_samples: int = 800
@@ -84,6 +95,9 @@ class MPPIConfig:
     num_logged_rollouts: int = 32
     backend: str = "auto"
     num_threads: int | None = 1
+    temperature_relative_to_cost_spread: bool = False
+    control_smoothing_window: int = 0
+    control_smoothing_order: int = 2
 
     def __post_init__(self) -> None:
         if check_positive_int("num_samples", self.num_samples) < 2:
@@ -98,6 +112,21 @@ class MPPIConfig:
         check_integer("seed", self.seed, 0)
         if self.num_threads is not None:
             check_positive_int("num_threads", self.num_threads)
+        check_integer("control_smoothing_window", self.control_smoothing_window, 0)
+        check_integer("control_smoothing_order", self.control_smoothing_order, 0)
+        if self.control_smoothing_window:
+            if self.control_smoothing_window % 2 == 0:
+                raise ValueError(f"control_smoothing_window: must be odd, got {self.control_smoothing_window}")
+            if self.control_smoothing_window > self.horizon_steps:
+                raise ValueError(
+                    f"control_smoothing_window: {self.control_smoothing_window} exceeds horizon_steps "
+                    f"{self.horizon_steps}"
+                )
+            if self.control_smoothing_order >= self.control_smoothing_window:
+                raise ValueError(
+                    f"control_smoothing_order: must be < control_smoothing_window "
+                    f"({self.control_smoothing_window}), got {self.control_smoothing_order}"
+                )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
 
@@ -235,11 +264,27 @@ class MPPIPlanner:
             )
             self._costs[...] = total_cost(terms)
         nominal = np.empty_like(self._nominal)
-        ess = importance_update(self._costs, self._controls, self.config.temperature, self._weights, nominal)
+        ess = importance_update(self._costs, self._controls, self._temperature(), self._weights, nominal)
         if ess == 0.0:
             return None
+        if self.config.control_smoothing_window:
+            nominal = self.config.bounds.clip(
+                savgol_filter(
+                    nominal, self.config.control_smoothing_window, self.config.control_smoothing_order,
+                    axis=0, mode="interp",
+                )
+            )
         self._nominal = nominal
         return _Iteration(self._controls, self._weights, ess)
+
+    def _temperature(self) -> float:
+        """The softmax temperature of this iteration (absolute, or relative to the cost spread)."""
+        if not self.config.temperature_relative_to_cost_spread:
+            return self.config.temperature
+        finite = self._costs[np.isfinite(self._costs)]
+        spread = float(np.median(finite) - np.min(finite)) if finite.size else 0.0
+        # All samples equally good (or none finite): any temperature gives the same weights.
+        return self.config.temperature * spread if spread > 0.0 else self.config.temperature
 
     def _best_rollouts(self, problem: PlanningProblem, last: _Iteration | None):
         count = min(self.config.num_logged_rollouts, self.config.num_samples)
