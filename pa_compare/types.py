@@ -208,3 +208,71 @@ class EpisodeLog:
     def times_s(self) -> np.ndarray:
         """``(T + 1,)`` simulation time of each state (s), rounded to 1 ns so 126 * 0.2 prints 25.2."""
         return np.round(self.dt_s * np.arange(self.num_steps + 1), 9)
+
+
+@dataclass(frozen=True)
+class MultiAgentEpisodeLog:
+    """Everything one multi-agent closed-loop episode produced, as arrays over time steps.
+
+    ``T`` executed steps, ``N`` agents, planning and game horizon ``H``, ``R`` logged rollouts.
+    An agent that has arrived is parked: it keeps its position, its controls are zero, and its
+    "plan" repeats its state; per-agent metrics use only the steps before its arrival.
+
+    Attributes:
+        scenario: the scenario's name.
+        dt_s: step length (s).
+        goals: ``(N, 2)`` goals (m); agent_radius_m: body radius (m); goal_tolerance_m: arrival radius.
+        states: ``(T + 1, N, 3)`` executed joint states; controls: ``(T, N, 2)`` executed controls.
+        plan_states: ``(T, N, H + 1, 3)`` each agent's plan at each step.
+        plan_costs: ``(T, N)`` total planned cost (NaN for parked agents).
+        plan_statuses: ``T`` tuples of ``N`` planner statuses (``"ok"``, or ``"parked"``).
+        solve_times_s: ``(T, N)`` wall-clock planning time (kept out of recordings).
+        rollouts: ``(T, N, R, H + 1, 3)`` float32 best rollouts; rollout_weights: ``(T, N, R)``.
+        game_states: ``(T, N, H + 1, 3)`` the game's equilibrium at each step (shared by all agents).
+        game_prediction_std_m: std of every game prediction (m); covariance ``std^2 I``.
+        game_statuses: ``T`` game solver statuses; game_iterations: ``(T,)``; game_solve_times_s: ``(T,)``.
+        arrival_steps: ``(N,)`` the step whose state first lies within tolerance of the goal, -1 if never.
+    """
+
+    scenario: str
+    dt_s: float
+    goals: np.ndarray
+    agent_radius_m: float
+    goal_tolerance_m: float
+    states: np.ndarray
+    controls: np.ndarray
+    plan_states: np.ndarray
+    plan_costs: np.ndarray
+    plan_statuses: tuple[tuple[str, ...], ...]
+    solve_times_s: np.ndarray
+    rollouts: np.ndarray
+    rollout_weights: np.ndarray
+    game_states: np.ndarray
+    game_prediction_std_m: float
+    game_statuses: tuple[str, ...]
+    game_iterations: np.ndarray
+    game_solve_times_s: np.ndarray
+    arrival_steps: np.ndarray
+
+    @property
+    def num_steps(self) -> int:
+        return self.controls.shape[0]
+
+    @property
+    def num_agents(self) -> int:
+        return self.goals.shape[0]
+
+    @property
+    def times_s(self) -> np.ndarray:
+        """``(T + 1,)`` simulation time of each state (s), rounded to 1 ns."""
+        return np.round(self.dt_s * np.arange(self.num_steps + 1), 9)
+
+    @property
+    def reached_goal(self) -> np.ndarray:
+        """``(N,)`` whether each agent arrived."""
+        return self.arrival_steps >= 0
+
+    def active_steps(self, agent: int) -> int:
+        """How many steps ``agent`` planned and moved before it arrived (all of them if it never did)."""
+        arrival = int(self.arrival_steps[agent])
+        return self.num_steps if arrival < 0 else min(arrival, self.num_steps)
