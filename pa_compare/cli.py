@@ -4,6 +4,8 @@
     pa-compare run single-agent [--planners mppi] [--lambdas 0,2,5,10,15,20,40] [--runs N]
                                 [--seed S] [--out DIR] [--kl-method weighted] [--config FILE]
                                 [--no-record]
+    pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1 [--lambdas 0,2.5,5] [--runs 50]
+                                [--seed S] [--out DIR] [--config FILE] [--no-record] [--record-all]
 
 A run writes ``DIR/results.csv`` (one row per run, written as runs finish), ``DIR/summary.md``
 (mean +- std per variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the
@@ -24,6 +26,14 @@ from pa_compare.planning import available_planners
 
 SCENARIOS: dict[str, str] = {
     "single-agent": "one unicycle, goals A/B, observer with a wrong prior (paper Sec. 5.3)",
+}
+# Multi-agent swapping tasks (paper Sec. 5.4.1); "table-1" runs the paper's three tasks together.
+MULTI_AGENT_SCENARIOS: dict[str, str] = {
+    "swap-sym": "four unicycles on a 15 m square swap with the opposite corner (paper Table 1)",
+    "swap-unsym": "four unicycles, two crossing swaps of unequal length (paper Table 1)",
+    "double-cross": "four unicycles, two horizontal and two vertical crossings (paper Table 1)",
+    "circle-N": "N = 2..8 unicycles on a circle swap with the antipode (scaling), e.g. circle-6",
+    "table-1": "swap-sym, swap-unsym and double-cross together: the paper's Table 1",
 }
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -59,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", type=Path, default=None,
                      help="TOML file of scenario settings to override (see pa_compare/config.py)")
     run.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
+    run.add_argument("--record-all", action="store_true",
+                     help="multi-agent scenarios: also write one .rrd per run (DIR/runs/)")
     return parser
 
 
@@ -71,7 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _list() -> int:
     print("scenarios:")
-    for name, description in SCENARIOS.items():
+    for name, description in {**SCENARIOS, **MULTI_AGENT_SCENARIOS}.items():
         print(f"  {name:<14} {description}")
     print("planners:")
     for name in sorted(available_planners()):
@@ -80,8 +92,13 @@ def _list() -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from pa_compare.scenarios.swapping import is_swap_scenario
+
+    if args.scenario == "table-1" or is_swap_scenario(args.scenario):
+        return _run_multi_agent(args)
     if args.scenario not in SCENARIOS:
-        print(f"error: unknown scenario {args.scenario!r}; valid scenarios: {', '.join(SCENARIOS)}", file=sys.stderr)
+        valid = ", ".join([*SCENARIOS, *MULTI_AGENT_SCENARIOS])
+        print(f"error: unknown scenario {args.scenario!r}; valid scenarios: {valid}", file=sys.stderr)
         return EXIT_USAGE
     # Imported here so that `pa-compare list` answers without loading the experiment's modules.
     from pa_compare.experiments import run_single_agent_experiment
@@ -108,6 +125,46 @@ def _run(args: argparse.Namespace) -> int:
         )
     except (ValueError, OSError, KeyError) as error:
         # A KeyError's str() adds quotes around the message; print the message itself.
+        message = error.args[0] if isinstance(error, KeyError) else error
+        print(f"error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+    print(outcome.summary_markdown)
+    for label, path in outcome.files.items():
+        print(f"{label}: {path}")
+    if outcome.interrupted:
+        print("interrupted: the table and files above hold the runs that finished", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def _run_multi_agent(args: argparse.Namespace) -> int:
+    """``pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1``."""
+    from pa_compare.experiments_multi import print_multi_progress, run_multi_agent_experiment
+    from pa_compare.scenarios.swapping import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario
+
+    names = TABLE_1_SCENARIOS if args.scenario == "table-1" else (args.scenario,)
+    out_dir = args.out if args.out is not None else Path("recordings") / args.scenario
+    try:
+        scenarios = {}
+        for name in names:
+            scenario = make_swap_scenario(name)
+            if args.config is not None:
+                scenario = apply_overrides(scenario, load_overrides(args.config))
+            if args.kl_method is not None:
+                scenario = replace(scenario, kl_method=args.kl_method)
+            scenarios[name] = scenario
+        outcome = run_multi_agent_experiment(
+            scenarios,
+            lambdas=args.lambdas if args.lambdas is not None else list(DEFAULT_LAMBDAS),
+            runs=args.runs,
+            seed=args.seed,
+            out_dir=out_dir,
+            planners=args.planners,
+            record=not args.no_record,
+            record_all=args.record_all,
+            progress=print_multi_progress(),
+        )
+    except (ValueError, OSError, KeyError) as error:
         message = error.args[0] if isinstance(error, KeyError) else error
         print(f"error: {message}", file=sys.stderr)
         return EXIT_USAGE
