@@ -12,7 +12,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pa_compare.prediction.game import GameConfig, GamePredictionModel
+from pa_compare.prediction.game import (
+    GameConfig,
+    GamePredictionModel,
+    VariableLayout,
+    shift_constraints,
+    shift_variables,
+)
 from pa_compare.scenarios.swapping import make_swap_scenario
 
 HORIZON, DT = 20, 0.2
@@ -211,6 +217,25 @@ def test_warm_start_is_the_shifted_previous_solution_and_saves_iterations(swap_s
         np.testing.assert_array_equal(controls[-1], cold.controls[agent, -1])
     warm = model.solve(cold.states[:, 1])
     assert warm.status == "ok" and warm.iterations < cold.iterations
+    # The primal-dual warm start reaches a KKT point too.
+    residuals = kkt_residuals(model, cold.states[:, 1], warm)
+    assert np.all(residuals["stationarity"] < 1e-5) and residuals["separation_violation"] < 1e-6
+
+
+def test_shifting_drops_the_first_step_of_every_block_and_repeats_the_last():
+    layout = VariableLayout(num_agents=2, horizon_steps=3, pairs=((0, 1),))
+    values = np.arange(layout.num_variables, dtype=float)
+    shifted = shift_variables(values, layout)
+    for block, width in ((slice(0, 9), 3), (slice(9, 15), 2), (slice(15, 24), 3), (slice(24, 30), 2), (slice(30, 33), 1)):
+        before, after = values[block].reshape(-1, width), shifted[block].reshape(-1, width)
+        np.testing.assert_array_equal(after[:-1], before[1:])
+        np.testing.assert_array_equal(after[-1], before[-1])
+    rows = np.arange(layout.num_constraints, dtype=float)
+    shifted_rows = shift_constraints(rows, layout)
+    for block, width in ((slice(0, 9), 3), (slice(9, 18), 3), (slice(18, 21), 1)):
+        before, after = rows[block].reshape(-1, width), shifted_rows[block].reshape(-1, width)
+        np.testing.assert_array_equal(after[:-1], before[1:])
+        np.testing.assert_array_equal(after[-1], before[-1])
 
 
 def test_a_failed_solve_returns_the_shifted_previous_solution_and_says_so():

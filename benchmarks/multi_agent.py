@@ -1,0 +1,128 @@
+"""Multi-agent timings: the game prediction, the MPPI control cycle of circle-N, a full Table 1.
+
+What is measured
+    1. ``game``: wall-clock time of one warm-started game solve (4 agents of ``swap-sym``, 20 steps,
+       the joint NLP of ``pa_compare.prediction.game``) from the states a closed loop produces: a
+       seeded ``swap-sym`` episode at lambda = 2.5 is run and every step's solve time is taken from
+       its log, except the first (cold) solve, which is reported on its own. Median and p90.
+    2. ``control_cycle``: for ``circle-N``, N = 2, 4, 8, the wall-clock time per step that all N
+       agents' MPPI planners take together (the sum of the N ``plan`` calls of one step, excluding the
+       game solve, which is reported next to it), median and p90 over a short closed loop after
+       the first step (whose warm-up iterations would dominate).
+    3. ``table_1``: the wall time of the whole Table 1 reproduction, 3 tasks x 3 lambdas x R runs
+       (R = 50 by default), through ``pa_compare.experiments_multi.run_multi_agent_experiment``
+       without recordings, and the resulting trend table.
+
+``--quick`` (CI): fewer steps and R = 1, in well under 2 minutes.
+
+How to run
+    ``python benchmarks/multi_agent.py [--quick] [--runs R] [--skip-table] [--json PATH]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mppi_step import machine_description  # noqa: E402
+
+from pa_compare.episodes_multi import Run, make_agent_planners, run_multi_agent_episode  # noqa: E402
+from pa_compare.experiments_multi import run_multi_agent_experiment  # noqa: E402
+from pa_compare.scenarios.swapping import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario  # noqa: E402
+from pa_compare.simulate_multi import simulate_multi_agent  # noqa: E402
+
+
+def _stats_ms(seconds) -> dict[str, float]:
+    values = 1e3 * np.asarray(seconds, dtype=float)
+    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)),
+            "max_ms": float(np.max(values)), "count": int(values.size)}
+
+
+def bench_game(max_time_s: float) -> dict:
+    scenario = make_swap_scenario("swap-sym", max_time_s=max_time_s)
+    _, log = run_multi_agent_episode(Run("swap-sym", "mppi", 2.5, seed=0, run_index=0), scenario)
+    return {
+        "cold_ms": float(1e3 * log.game_solve_times_s[0]),
+        "warm": _stats_ms(log.game_solve_times_s[1:]),
+        "iterations_median": float(np.median(log.game_iterations[1:])),
+        "fallbacks": int(sum(status != "ok" for status in log.game_statuses)),
+    }
+
+
+def bench_control_cycle(agents: int, max_time_s: float) -> dict:
+    scenario = make_swap_scenario(f"circle-{agents}", max_time_s=max_time_s)
+    planners = make_agent_planners(scenario, "mppi", 2.5, run_seed=0)
+    log = simulate_multi_agent(scenario, planners, scenario.initial_states(0))
+    cycle = log.solve_times_s[1:].sum(axis=1)  # parked agents contribute 0
+    return {"agents": agents, "steps": int(log.num_steps), "mppi_cycle": _stats_ms(cycle),
+            "game": _stats_ms(log.game_solve_times_s[1:])}
+
+
+def bench_table_1(runs: int) -> dict:
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory() as folder:
+        outcome = run_multi_agent_experiment(
+            list(TABLE_1_SCENARIOS), DEFAULT_LAMBDAS, runs, seed=0, out_dir=Path(folder), record=False,
+        )
+    wall = time.perf_counter() - started
+    table = {}
+    for row in outcome.rows:
+        key = f"{row['scenario']} lambda={row['lambda']:g}"
+        table.setdefault(key, []).append(row)
+    means = {
+        key: {name: float(np.nanmean([float(r[name]) for r in rows])) for name in
+              ("planning_effort", "planning_effort_aligned", "mean_abs_acc", "mean_abs_ang_vel", "collision",
+               "success", "ccw_pass_fraction")}
+        for key, rows in table.items()
+    }
+    return {"runs_per_variant": runs, "episodes": len(outcome.rows), "wall_s": wall,
+            "seconds_per_episode": wall / max(len(outcome.rows), 1), "means": means}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="few steps and one run per variant (CI)")
+    parser.add_argument("--runs", type=int, default=None, help="Table 1 runs per (task, lambda); default 50, 1 quick")
+    parser.add_argument("--skip-table", action="store_true", help="leave out the full Table 1 timing")
+    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    args = parser.parse_args(argv)
+    runs = args.runs if args.runs is not None else (1 if args.quick else 50)
+    report = {"machine": machine_description(), "quick": args.quick}
+    report["game"] = bench_game(max_time_s=6.0 if args.quick else 30.0)
+    game = report["game"]
+    print(f"game solve, 4 agents x 20 steps: cold {game['cold_ms']:.1f} ms, warm median "
+          f"{game['warm']['median_ms']:.1f} ms, p90 {game['warm']['p90_ms']:.1f} ms, max {game['warm']['max_ms']:.1f} ms "
+          f"({game['warm']['count']} solves, median {game['iterations_median']:.0f} iterations, "
+          f"{game['fallbacks']} fallbacks)")
+    report["control_cycle"] = [bench_control_cycle(n, 3.0 if args.quick else 10.0) for n in (2, 4, 8)]
+    print("\n| agents | steps | MPPI cycle median (ms) | p90 (ms) | game median (ms) | game p90 (ms) |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for case in report["control_cycle"]:
+        cycle, solve = case["mppi_cycle"], case["game"]
+        print(f"| {case['agents']} | {case['steps']} | {cycle['median_ms']:.2f} | {cycle['p90_ms']:.2f} | "
+              f"{solve['median_ms']:.1f} | {solve['p90_ms']:.1f} |")
+    if not args.skip_table:
+        report["table_1"] = bench_table_1(runs)
+        table = report["table_1"]
+        print(f"\nTable 1, {table['episodes']} episodes ({runs} per task and lambda): {table['wall_s']:.1f} s "
+              f"({table['seconds_per_episode']:.2f} s per episode)")
+        print("| variant | PE | PE aligned | Acc | Ang | collision | success | CCW |")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|")
+        for key, means in table["means"].items():
+            print(f"| {key} | " + " | ".join(f"{value:.3f}" for value in means.values()) + " |")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
