@@ -124,10 +124,19 @@ def _run(args: argparse.Namespace) -> int:
             record=not args.no_record,
         )
     except (ValueError, OSError, KeyError) as error:
-        # A KeyError's str() adds quotes around the message; print the message itself.
-        message = error.args[0] if isinstance(error, KeyError) else error
-        print(f"error: {message}", file=sys.stderr)
-        return EXIT_USAGE
+        return _usage_error(error)
+    return _report(outcome)
+
+
+def _usage_error(error: Exception) -> int:
+    # A KeyError's str() adds quotes around the message; print the message itself.
+    message = error.args[0] if isinstance(error, KeyError) else error
+    print(f"error: {message}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def _report(outcome) -> int:
+    """Print an experiment's summary and files; the exit status says whether it was interrupted."""
     print(outcome.summary_markdown)
     for label, path in outcome.files.items():
         print(f"{label}: {path}")
@@ -165,16 +174,8 @@ def _run_multi_agent(args: argparse.Namespace) -> int:
             progress=print_multi_progress(),
         )
     except (ValueError, OSError, KeyError) as error:
-        message = error.args[0] if isinstance(error, KeyError) else error
-        print(f"error: {message}", file=sys.stderr)
-        return EXIT_USAGE
-    print(outcome.summary_markdown)
-    for label, path in outcome.files.items():
-        print(f"{label}: {path}")
-    if outcome.interrupted:
-        print("interrupted: the table and files above hold the runs that finished", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    return 0
+        return _usage_error(error)
+    return _report(outcome)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from pa_compare.planning import check_planner_names
 from pa_compare.results import KEY_COLUMNS, ResultsWriter, markdown_table, summarise
 from pa_compare.scenarios.swapping import SwapScenario, make_swap_scenario
 from pa_compare.types import MultiAgentEpisodeLog
+from pa_compare.validation import check_non_negative, check_positive_int
 
 RESULT_COLUMNS: tuple[str, ...] = KEY_COLUMNS + tuple(MULTI_AGENT_METRICS)
 
@@ -80,11 +81,9 @@ def plan_multi_agent_runs(
     first episode: planner names and options, lambdas, and every run's perturbed start layout.
     """
     check_planner_names(planners)
-    if runs < 1:
-        raise ValueError(f"runs: must be >= 1, got {runs}")
+    check_positive_int("runs", runs)
     for value in lambdas:
-        if not value >= 0:
-            raise ValueError(f"lambdas: every predictability weight must be >= 0, got {value}")
+        check_non_negative("lambdas", value)
     for scenario in scenarios.values():
         check_planner_names(scenario.planner_options)
         for planner in planners:

@@ -245,7 +245,31 @@ class _RecordedVariant:
     true_goal_name: str
 
 
-class EpisodeRecorder:
+class _SavingRecorder:
+    """What every recorder shares: ``save`` once (subclasses own ``_stream``, ``_saved_to``, ``blueprint``)."""
+
+    _stream: rr.RecordingStream
+    _saved_to: Path | None
+
+    def blueprint(self) -> rrb.Blueprint:
+        raise NotImplementedError
+
+    def save(self, path: str | Path) -> Path:
+        """Write everything logged so far, with the default blueprint, to ``path`` (``.rrd``).
+
+        The file is complete when this returns; the recorder is closed afterwards (the stream's
+        buffer has moved into the file, a second save would write nothing).
+        """
+        self._check_open()
+        self._saved_to = _save_stream(self._stream, path, self.blueprint())
+        return self._saved_to
+
+    def _check_open(self) -> None:
+        if self._saved_to is not None:
+            raise RuntimeError(f"recorder: already saved to {self._saved_to}; create a new recorder")
+
+
+class EpisodeRecorder(_SavingRecorder):
     """One ``.rrd`` recording holding any number of episode variants side by side.
 
     Data is buffered in memory by the stream until ``save`` writes it, because the default
@@ -360,25 +384,17 @@ class EpisodeRecorder:
             rrb.SelectionPanel(state="collapsed"),
         )
 
-    def save(self, path: str | Path) -> Path:
-        """Write everything logged so far, with the default blueprint, to ``path`` (``.rrd``).
 
-        The file is complete when this returns; the recorder is closed afterwards (the stream's
-        buffer has moved into the file, a second save would write nothing).
-        """
-        self._check_open()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream.save(path, default_blueprint=self.blueprint())
-        self._stream.flush()
-        # Dropping the file sink writes the footer and closes the file.
-        self._stream.disconnect()
-        self._saved_to = path
-        return path
 
-    def _check_open(self) -> None:
-        if self._saved_to is not None:
-            raise RuntimeError(f"recorder: already saved to {self._saved_to}; create a new recorder")
+def _save_stream(stream: rr.RecordingStream, path: str | Path, blueprint: rrb.Blueprint) -> Path:
+    """Write ``stream``'s buffer with ``blueprint`` to ``path`` and close the file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stream.save(path, default_blueprint=blueprint)
+    stream.flush()
+    # Dropping the file sink writes the footer and closes the file.
+    stream.disconnect()
+    return path
 
 
 def _new_stream(recording_id: str) -> rr.RecordingStream:
@@ -661,7 +677,7 @@ def predicted_pair_turns(game_states: np.ndarray) -> np.ndarray:
     return np.sum(np.arctan2(cross, np.sum(before * after, axis=-1)), axis=-1)
 
 
-class MultiAgentRecorder:
+class MultiAgentRecorder(_SavingRecorder):
     """One ``.rrd`` holding multi-agent episodes, one entity prefix per variant.
 
     Example::
@@ -685,8 +701,7 @@ class MultiAgentRecorder:
 
     def log_multi_agent_episode(self, variant: str, log, metrics: dict[str, float]) -> None:
         """Log one ``MultiAgentEpisodeLog`` under ``variant`` (unique in this recording)."""
-        if self._saved_to is not None:
-            raise RuntimeError(f"recorder: already saved to {self._saved_to}; create a new recorder")
+        self._check_open()
         check_variant(variant)
         if variant in self.variants:
             raise ValueError(f"variant: {variant!r} is already in this recording")
@@ -730,19 +745,6 @@ class MultiAgentRecorder:
             rrb.BlueprintPanel(state="collapsed"),
             rrb.SelectionPanel(state="collapsed"),
         )
-
-    def save(self, path: str | Path) -> Path:
-        """Write everything logged so far with the default blueprint; the recorder is closed afterwards."""
-        if self._saved_to is not None:
-            raise RuntimeError(f"recorder: already saved to {self._saved_to}; create a new recorder")
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream.save(path, default_blueprint=self.blueprint())
-        self._stream.flush()
-        self._stream.disconnect()
-        self._saved_to = path
-        return path
-
 
 def _log_multi_steps(stream, world: str, log, colours: np.ndarray, config: RecordingConfig) -> None:
     """Per step: bodies, paths, plans, rollouts, the shared game prediction and the passing links."""
