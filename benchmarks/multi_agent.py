@@ -3,8 +3,8 @@
 What is measured
     1. ``game``: wall-clock time of one warm-started game solve (4 agents of ``swap-sym``, 20 steps,
        the joint NLP of ``pa_compare.prediction.game``) from the states a closed loop produces: a
-       seeded ``swap-sym`` episode at lambda = 2.5 is run and every step's solve time is taken from
-       its log, except the first (cold) solve, which is reported on its own. Median and p90.
+       seeded ``swap-sym`` episode at lambda = 0 and one at lambda = 2.5 are run and every step's solve
+       time is taken from the log, except the first (cold) solve, reported on its own. Median and p90.
     2. ``control_cycle``: for ``circle-N``, N = 2, 4, 8, the wall-clock time per step that all N
        agents' MPPI planners take together (the sum of the N ``plan`` calls of one step, excluding the
        game solve, which is reported next to it), median and p90 over a short closed loop after
@@ -45,10 +45,11 @@ def _stats_ms(seconds) -> dict[str, float]:
             "max_ms": float(np.max(values)), "count": int(values.size)}
 
 
-def bench_game(max_time_s: float) -> dict:
+def bench_game(max_time_s: float, predictability_weight: float) -> dict:
     scenario = make_swap_scenario("swap-sym", max_time_s=max_time_s)
-    _, log = run_multi_agent_episode(Run("swap-sym", "mppi", 2.5, seed=0, run_index=0), scenario)
+    _, log = run_multi_agent_episode(Run("swap-sym", "mppi", predictability_weight, seed=0, run_index=0), scenario)
     return {
+        "lambda": predictability_weight,
         "cold_ms": float(1e3 * log.game_solve_times_s[0]),
         "warm": _stats_ms(log.game_solve_times_s[1:]),
         "iterations_median": float(np.median(log.game_iterations[1:])),
@@ -95,12 +96,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     runs = args.runs if args.runs is not None else (1 if args.quick else 50)
     report = {"machine": machine_description(), "quick": args.quick}
-    report["game"] = bench_game(max_time_s=6.0 if args.quick else 30.0)
-    game = report["game"]
-    print(f"game solve, 4 agents x 20 steps: cold {game['cold_ms']:.1f} ms, warm median "
-          f"{game['warm']['median_ms']:.1f} ms, p90 {game['warm']['p90_ms']:.1f} ms, max {game['warm']['max_ms']:.1f} ms "
-          f"({game['warm']['count']} solves, median {game['iterations_median']:.0f} iterations, "
-          f"{game['fallbacks']} fallbacks)")
+    # The game sees harder states when the agents ignore its prediction (lambda = 0): both are timed.
+    report["game"] = [bench_game(6.0 if args.quick else 30.0, value) for value in (0.0, 2.5)]
+    for game in report["game"]:
+        print(f"game solve, 4 agents x 20 steps, swap-sym lambda={game['lambda']:g}: cold {game['cold_ms']:.1f} ms, "
+              f"warm median {game['warm']['median_ms']:.1f} ms, p90 {game['warm']['p90_ms']:.1f} ms, max "
+              f"{game['warm']['max_ms']:.1f} ms ({game['warm']['count']} solves, median "
+              f"{game['iterations_median']:.0f} iterations, {game['fallbacks']} fallbacks)")
     report["control_cycle"] = [bench_control_cycle(n, 3.0 if args.quick else 10.0) for n in (2, 4, 8)]
     print("\n| agents | steps | MPPI cycle median (ms) | p90 (ms) | game median (ms) | game p90 (ms) |")
     print("|---:|---:|---:|---:|---:|---:|")

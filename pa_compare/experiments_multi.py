@@ -188,7 +188,7 @@ def table_1_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
     summary = summarise(rows, list(MULTI_AGENT_METRICS))
     parts = [f"# {title}\n", "mean +- std over runs; PE is the paper's index-aligned formula, PE aligned the",
              "time-aligned variant (zero for a plan that never changes); see docs/design.md.\n"]
-    for scenario in dict.fromkeys(entry["scenario"] for entry in summary):
+    for scenario in dict.fromkeys(row["scenario"] for row in rows):  # in run order, like the paper's table
         entries = [entry for entry in summary if entry["scenario"] == scenario]
         parts.append(f"## {scenario}\n\n{markdown_table(entries, TABLE_1_COLUMNS)}")
     parts.append("## Paper, Table 1 (for reference; trends, not digits, are expected to match)\n")
