@@ -83,7 +83,8 @@ def _stack_rollouts(plans: list[Plan]) -> np.ndarray:
     states_per_rollout = plans[0].states.shape[0]  # H + 1
     out = np.full((len(plans), count, states_per_rollout, 3), np.nan, dtype=np.float32)
     for t, plan in enumerate(plans):
-        out[t, : plan.rollouts.shape[0]] = plan.rollouts
+        if plan.rollouts.shape[0]:  # gradient planners log none (their default is (0, 0, 3))
+            out[t, : plan.rollouts.shape[0]] = plan.rollouts
     return out
 
 
