@@ -114,12 +114,11 @@ class _NLP:
             defects.append((states[k + 1, :] - step).T)
         self.num_controls = 2 * horizon
         self.num_constraints = 3 * horizon
-        problem = {
-            "x": ca.vertcat(ca.vec(controls), ca.vec(states_free)),
-            "p": ca.vertcat(*parameters),
-            "f": sum(terms.values()),
-            "g": ca.vertcat(*defects),
-        }
+        # Kept for tests and for users who want the NLP's pieces (e.g. its derivatives).
+        self.decision = ca.vertcat(ca.vec(controls), ca.vec(states_free))
+        self.parameter_vector = ca.vertcat(*parameters)
+        self.objective = sum(terms.values())
+        problem = {"x": self.decision, "p": self.parameter_vector, "f": self.objective, "g": ca.vertcat(*defects)}
         base = {
             "print_level": 0,
             "sb": "yes",

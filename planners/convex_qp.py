@@ -31,6 +31,7 @@ of the QP's controls, costed by the numpy evaluator. The QP is written with ``cv
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -187,14 +188,17 @@ class ConvexQPPlanner:
         """One QP about ``reference`` controls: ``(controls, "ok")`` or ``(None, "failed: ...")``."""
         self._set_parameters(qp, problem, reference, tables)
         try:
-            qp.problem.solve(
-                solver=cp.OSQP,
-                warm_start=True,
-                eps_abs=self.config.osqp_tolerance,
-                eps_rel=self.config.osqp_tolerance,
-                max_iter=self.config.osqp_max_iterations,
-                polishing=True,
-            )
+            with warnings.catch_warnings():
+                # cvxpy warns on OSQP's "optimal_inaccurate"; the status below decides what it means.
+                warnings.simplefilter("ignore", UserWarning)
+                qp.problem.solve(
+                    solver=cp.OSQP,
+                    warm_start=True,
+                    eps_abs=self.config.osqp_tolerance,
+                    eps_rel=self.config.osqp_tolerance,
+                    max_iter=self.config.osqp_max_iterations,
+                    polishing=True,
+                )
         except cp.error.SolverError as error:
             return None, f"failed: {error}".splitlines()[0]
         if qp.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
