@@ -64,12 +64,9 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
-import platform
 import sys
 import time
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any, Callable
 
 import numba
@@ -79,6 +76,7 @@ from pa_compare.costs import CostConfig, PredictabilityTables, evaluate_cost_ter
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
 from pa_compare.types import PlanningProblem, Prediction
 from planners.mppi import MPPIConfig, MPPIPlanner
+from machine import describe, package_version  # benchmarks/machine.py (the script's own folder is on sys.path)
 
 try:
     import torch
@@ -274,27 +272,8 @@ def plan_cost_without_perturbation_cost(
 
 
 def machine_description() -> dict[str, Any]:
-    cpu_model = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    cpu_model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-
-    def package_version(name: str) -> str | None:
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return None
-
     return {
-        "cpu": cpu_model,
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
+        **describe(("numpy",)),
         "numba": numba.__version__,
         "numba_threads": numba.get_num_threads(),
         "torch": torch.__version__ if torch is not None else None,

@@ -24,6 +24,9 @@ SUMMARY_COLUMNS: dict[str, str] = {
     "mean_abs_acc": "mean abs acc (m/s^2)",
     "mean_abs_ang_vel": "mean abs ang vel (rad/s)",
     "path_length_m": "path (m)",
+    "planner_failures": "failed steps",
+    "median_solve_time_ms": "solve median (ms)",
+    "p90_solve_time_ms": "solve p90 (ms)",
 }
 
 

@@ -113,6 +113,11 @@ def median_solve_time_ms(log: EpisodeLog) -> float:
     return float(1e3 * np.median(log.solve_times_s))
 
 
+def p90_solve_time_ms(log: EpisodeLog) -> float:
+    """90th percentile of the wall-clock planning time per step (ms): the slow steps a controller must budget for."""
+    return float(1e3 * np.percentile(log.solve_times_s, 90))
+
+
 SINGLE_AGENT_METRICS: dict[str, Callable[[EpisodeLog], float]] = {
     "planning_effort": planning_effort,
     "planning_effort_aligned": planning_effort_aligned,
@@ -126,12 +131,13 @@ SINGLE_AGENT_METRICS: dict[str, Callable[[EpisodeLog], float]] = {
     "t_belief_0p8_s": t_belief_0p8_s,
     "planner_failures": planner_failures,
     "median_solve_time_ms": median_solve_time_ms,
+    "p90_solve_time_ms": p90_solve_time_ms,
 }
 
 
 #: Metrics that measure the machine, not the behaviour: they differ between identical runs, so
 #: they are kept out of recordings (which must be reproducible) and out of determinism checks.
-WALL_CLOCK_METRICS: tuple[str, ...] = ("median_solve_time_ms",)
+WALL_CLOCK_METRICS: tuple[str, ...] = ("median_solve_time_ms", "p90_solve_time_ms")
 
 
 def single_agent_metrics(log: EpisodeLog) -> dict[str, float]:

@@ -73,8 +73,8 @@ class ConvexQPConfig:
     iterations_per_step: int = 1
     convergence_tolerance: float = 1e-6
     trust_region_speed: float = 0.5
-    trust_region_turn_rate: float = 0.5
-    trust_region_heading: float = 0.5
+    trust_region_turn_rate: float = 0.2
+    trust_region_heading: float = 0.1
     proximal_weight: float = 0.05
     osqp_tolerance: float = 1e-4
     osqp_max_iterations: int = 10_000

@@ -9,6 +9,8 @@ import pytest
 from rerun.chunk import RrdReader
 
 from pa_compare.experiments import run_single_agent_experiment
+from pa_compare.metrics import WALL_CLOCK_METRICS
+from pa_compare.results import read_results
 from pa_compare.scenarios.single_agent import SingleAgentScenario
 
 SHORT = SingleAgentScenario(max_time_s=2.0)
@@ -46,7 +48,29 @@ def test_the_same_configuration_gives_the_same_recording(tmp_path):
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stdout + result.stderr
-    rows = [line.split(",")[:-1] for line in first.files["results"].read_text().splitlines()]
-    again = [line.split(",")[:-1] for line in second.files["results"].read_text().splitlines()]
-    assert rows[0][-1] == "planner_failures"  # the dropped last column is the wall-clock solve time
-    assert rows == again
+    assert without_wall_clock(first.files["results"]) == without_wall_clock(second.files["results"])
+
+
+def without_wall_clock(path):
+    """The results table without the columns that time the machine."""
+    lines = [line.split(",") for line in path.read_text().splitlines()]
+    kept = [i for i, name in enumerate(lines[0]) if name not in WALL_CLOCK_METRICS]
+    assert len(kept) == len(lines[0]) - len(WALL_CLOCK_METRICS)
+    return [[line[i] for i in kept] for line in lines]
+
+
+def test_one_table_and_one_recording_compare_every_planner_and_lambda(tmp_path):
+    planners = ["mppi", "casadi_mpc", "convex_qp"]
+    outcome = run_single_agent_experiment(SHORT, planners, [0.0, 2.5], runs=1, seed=0, out_dir=tmp_path)
+    rows = read_results(outcome.files["results"])
+    assert sorted((row["planner"], row["lambda"]) for row in rows) == sorted(
+        (planner, value) for planner in planners for value in (0.0, 2.5)
+    )
+    assert all(row["median_solve_time_ms"] > 0 and row["p90_solve_time_ms"] >= row["median_solve_time_ms"] for row in rows)
+    assert all(row["planner_failures"] == 0 for row in rows)
+    paths = entity_paths(outcome.files["recording"])
+    for planner in planners:
+        for variant in (f"{planner}/lambda_0", f"{planner}/lambda_2p5"):
+            assert f"/{variant}/scene/world/plan" in paths
+    summary = outcome.files["summary"].read_text()
+    assert all(f"| {planner} | 2.5 | 1 |" in summary for planner in planners)
