@@ -1,1 +1,1 @@
-"""The legibility baseline (McPherson & Sastry style); see the project issues. Not implemented yet."""
+"""The legibility baseline after McPherson & Sastry (IROS 2021): observer, objective, planner."""

@@ -10,6 +10,9 @@ positions ``p_k``) is the sum of four terms:
 - ``predictability``: ``lambda * sum_{k=1..H} gamma^k KL(N(p_k, Sigma_q) || p_k(x))``, with ``p_k`` the
   shared prediction model's prediction of the ego at step ``k`` (paper eq. 5).
 
+plus any extra ``StageCostTerm`` listed in ``CostConfig.stage_terms`` (e.g. legibility), each under its
+own name.
+
 ``evaluate_cost_terms`` is the single numpy evaluator: every reported cost comes from it, and the
 fused MPPI kernel (``planners/mppi_kernel.py``) is tested against it.
 """
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -39,6 +43,29 @@ from pa_compare.validation import (
 COST_TERMS: tuple[str, ...] = ("goal", "control_effort", "collision", "predictability")
 
 
+@runtime_checkable
+class StageCostTerm(Protocol):
+    """An extra cost term over planned positions p_1..p_H (e.g. legibility).
+
+    One term, two forms that must agree: ``numpy`` for the sampling planners and the evaluator,
+    ``symbolic`` for gradient planners (CasADi). ``name`` is its key in cost breakdowns and must not
+    clash with ``COST_TERMS``.
+    """
+
+    name: str
+
+    def numpy(self, positions: np.ndarray) -> np.ndarray:
+        """positions (..., H, 2) in m (p_1..p_H, step k = 1..H along the last-but-one axis) -> (..., H) cost per step."""
+        ...
+
+    def symbolic(self, position, step: int):
+        """CasADi: position is a (2, 1) casadi SX/MX column, step k in 1..H -> scalar casadi expression.
+
+        Written with casadi operations only (casadi.sqrt, casadi.logsumexp/log/exp...) so it expands.
+        """
+        ...
+
+
 @dataclass(frozen=True)
 class CostConfig:
     """Weights and settings of the cost terms (module docstring gives the formulas).
@@ -54,6 +81,8 @@ class CostConfig:
             an anisotropic prediction its orientation changes the KL, not only a constant.
         kl_method: mixture KL surrogate, one of ``variational``, ``weighted``, ``monte_carlo``.
         monte_carlo_samples: samples per KL evaluation for ``monte_carlo``.
+        stage_terms: extra ``StageCostTerm`` objects added to every step's cost, each reported under
+            its ``name``.
     """
 
     goal_weight: float = 1.0
@@ -65,6 +94,7 @@ class CostConfig:
     planned_position_covariance: tuple[tuple[float, float], tuple[float, float]] | None = None
     kl_method: str = "variational"
     monte_carlo_samples: int = 64
+    stage_terms: tuple[StageCostTerm, ...] = ()
 
     def __post_init__(self) -> None:
         check_non_negative("goal_weight", self.goal_weight)
@@ -80,6 +110,7 @@ class CostConfig:
             check_covariance("planned_position_covariance", self.planned_position_covariance, shape=(2, 2))
         check_mixture_kl_method(self.kl_method)
         check_positive_int("monte_carlo_samples", self.monte_carlo_samples)
+        check_stage_terms(self.stage_terms)
 
     @property
     def planned_covariance(self) -> np.ndarray:
@@ -87,6 +118,25 @@ class CostConfig:
         if self.planned_position_covariance is not None:
             return np.asarray(self.planned_position_covariance, dtype=float)
         return self.planned_position_std_m**2 * np.eye(2)
+
+
+def check_stage_terms(terms) -> None:
+    """Raise unless ``terms`` is a tuple of ``StageCostTerm`` with unique names outside ``COST_TERMS``."""
+    if not isinstance(terms, tuple):
+        raise ValueError(f"stage_terms: expected a tuple of StageCostTerm, got {type(terms).__name__}")
+    names = []
+    for term in terms:
+        if not isinstance(term, StageCostTerm):
+            raise ValueError(f"stage_terms: {term!r} has no name, numpy() and symbolic() (StageCostTerm)")
+        if term.name in COST_TERMS or term.name in names:
+            taken = ", ".join(COST_TERMS + tuple(names))
+            raise ValueError(f"stage_terms: name {term.name!r} is already taken (taken: {taken})")
+        names.append(term.name)
+
+
+def stage_term_costs(positions: np.ndarray, config: CostConfig) -> dict[str, np.ndarray]:
+    """Each stage term's cost summed over the horizon: positions ``(..., H, 2)`` -> ``{name: (...)}``."""
+    return {term.name: np.sum(term.numpy(positions), axis=-1) for term in config.stage_terms}
 
 
 def _check_covers(name: str, covered_steps: int, horizon_steps: int) -> None:
@@ -218,7 +268,7 @@ def evaluate_cost_terms(
         tables: the predictability constants for ``problem`` if already built (saves rebuilding).
 
     Returns:
-        ``{term: (...)}`` for each name in ``COST_TERMS``.
+        ``{term: (...)}`` for each name in ``COST_TERMS``, then one entry per stage term.
     """
     positions = states[..., 1:, :2]
     batch = positions.shape[:-2]
@@ -236,9 +286,11 @@ def evaluate_cost_terms(
         steps = np.arange(1, positions.shape[-2] + 1)
         per_step = predictability_per_step(positions, problem.ego_prediction, config, rng, tables)
         predictability = config.predictability_weight * np.sum(config.discount**steps * per_step, axis=-1)
-    return {"goal": goal, "control_effort": effort, "collision": collision, "predictability": predictability}
+    terms = {"goal": goal, "control_effort": effort, "collision": collision, "predictability": predictability}
+    terms.update(stage_term_costs(positions, config))
+    return terms
 
 
 def total_cost(terms: dict[str, np.ndarray]) -> np.ndarray:
-    """Sum of the terms returned by ``evaluate_cost_terms``."""
-    return sum(terms[name] for name in COST_TERMS)
+    """Sum of the terms returned by ``evaluate_cost_terms`` (the built-in ones and every stage term)."""
+    return sum(terms.values())

@@ -24,6 +24,8 @@ SUMMARY_COLUMNS: dict[str, str] = {
     "mean_abs_acc": "mean abs acc (m/s^2)",
     "mean_abs_ang_vel": "mean abs ang vel (rad/s)",
     "path_length_m": "path (m)",
+    "max_lateral_swing_m": "swing from distractor (m)",
+    "dragan_legibility_score": "Dragan legibility",
 }
 
 

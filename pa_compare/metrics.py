@@ -8,6 +8,14 @@ Planning effort, two variants (both in m^2, averaged over consecutive plan pairs
 - ``planning_effort_aligned``: the same sum over the overlapping absolute times,
   ``sum_{k=0..H-1} ||x_{k+1}^t - x_k^{t+1}||^2``. It is zero for a plan that is simply executed and
   measures only how much the plan changed.
+
+Legibility metrics, scored with the episode's own observer beliefs (the same observer for every
+planner, whatever it optimised):
+
+- ``max_lateral_swing_m``: how far the path moves away from the distractor goal, measured
+  perpendicular to the straight line start -> true goal (0 if it never leaves the distractor's side).
+- ``dragan_legibility_score``: Dragan & Srinivasa's ``int P(true | path to t) f(t) dt / int f(t) dt``
+  with ``f(t) = T - t`` (early belief counts most), in [0, 1].
 """
 
 from __future__ import annotations
@@ -99,6 +107,44 @@ def t_belief_0p8_s(log: EpisodeLog) -> float:
     return time_to_belief(log, 0.8)
 
 
+def distractor_index(log: EpisodeLog) -> int:
+    """The wrong goal the observer believed most at the start (ties: the lowest index)."""
+    initial = np.array(log.beliefs[0], dtype=float)
+    initial[log.true_goal_index] = -np.inf
+    return int(np.argmax(initial))
+
+
+def lateral_offsets_m(log: EpisodeLog) -> np.ndarray:
+    """``(T + 1,)`` signed distance (m) of each executed position from the line start -> true goal,
+    positive on the side away from the distractor goal (``distractor_index``)."""
+    start = log.states[0, :2]
+    along = log.goals[log.true_goal_index] - start
+    normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+    distractor_side = np.sign(np.dot(log.goals[distractor_index(log)] - start, normal))
+    if distractor_side == 0:
+        raise ValueError("goals: the distractor lies on the line start -> true goal; no side is away from it")
+    return -distractor_side * ((log.states[:, :2] - start) @ normal)
+
+
+def max_lateral_swing_m(log: EpisodeLog) -> float:
+    """Largest distance (m) the path moved away from the distractor, across the line start -> true goal."""
+    return float(max(0.0, np.max(lateral_offsets_m(log))))
+
+
+def dragan_legibility_score(log: EpisodeLog) -> float:
+    """Dragan's legibility: the belief in the true goal averaged over time with weight ``f(t) = T - t``.
+
+    Trapezoidal in time over the executed steps; 1 for an observer certain from the start, the
+    initial belief for one that never changes its mind.
+    """
+    times = log.times_s
+    if times[-1] == 0:
+        return float("nan")
+    weights = times[-1] - times
+    weighted = log.beliefs[:, log.true_goal_index] * weights
+    return float(np.trapezoid(weighted, times) / np.trapezoid(weights, times))
+
+
 def planner_failures(log: EpisodeLog) -> int:
     """Number of steps whose planner status was not ``ok``."""
     return sum(status != "ok" for status in log.plan_statuses)
@@ -124,6 +170,8 @@ SINGLE_AGENT_METRICS: dict[str, Callable[[EpisodeLog], float]] = {
     "final_belief_true_goal": final_belief_true_goal,
     "t_belief_0p5_s": t_belief_0p5_s,
     "t_belief_0p8_s": t_belief_0p8_s,
+    "max_lateral_swing_m": max_lateral_swing_m,
+    "dragan_legibility_score": dragan_legibility_score,
     "planner_failures": planner_failures,
     "median_solve_time_ms": median_solve_time_ms,
 }

@@ -19,10 +19,19 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Callable, Iterable, Protocol
 
+import numpy as np
+
 from pa_compare.costs import CostConfig
 from pa_compare.dynamics import ControlBounds
 from pa_compare.types import Plan, PlanningProblem
-from pa_compare.validation import check_positive, check_positive_int
+from pa_compare.validation import (
+    check_finite,
+    check_index,
+    check_positive,
+    check_positive_int,
+    check_separation,
+    check_weights,
+)
 
 ENTRY_POINT_GROUP = "pa_compare.planners"
 
@@ -40,6 +49,39 @@ class Planner(Protocol):
 
 
 @dataclass(frozen=True)
+class CandidateGoals:
+    """The goals an observer may attribute to the agent, for planners that reason about the observer.
+
+    Attributes:
+        positions: ``(G, 2)`` candidate goals (m).
+        true_goal_index: the goal the agent is tasked with.
+        prior: ``(G,)`` the observer's initial belief.
+        start_position: ``(2,)`` where the observer first saw the agent (m).
+        goal_tolerance_m: reaching radius; goals must be further apart than this.
+    """
+
+    positions: tuple[tuple[float, float], ...]
+    true_goal_index: int
+    prior: tuple[float, ...]
+    start_position: tuple[float, float]
+    goal_tolerance_m: float
+
+    def __post_init__(self) -> None:
+        positions = check_finite("goals", np.asarray(self.positions, dtype=float))
+        if positions.ndim != 2 or positions.shape[1] != 2 or positions.shape[0] < 2:
+            raise ValueError(f"goals: expected shape (G, 2) with G >= 2, got {positions.shape}")
+        check_index("true_goal_index", self.true_goal_index, positions.shape[0])
+        prior = check_weights("prior", np.asarray(self.prior, dtype=float))
+        if prior.shape != (positions.shape[0],):
+            raise ValueError(f"prior: expected {positions.shape[0]} entries (one per goal), got {prior.shape}")
+        if np.asarray(self.start_position, dtype=float).shape != (2,):
+            raise ValueError("start_position: expected two numbers (x, y)")
+        check_finite("start_position", np.asarray(self.start_position, dtype=float))
+        check_positive("goal_tolerance_m", self.goal_tolerance_m)
+        check_separation("goals", positions, self.goal_tolerance_m)
+
+
+@dataclass(frozen=True)
 class PlannerSpec:
     """What a scenario asks of any planner: the cost, the horizon, the step and the bounds.
 
@@ -49,6 +91,8 @@ class PlannerSpec:
         dt_s: step length (s).
         bounds: control box.
         seed: the planner's random seed (sampling planners).
+        candidate_goals: the goals an observer may attribute to the agent, when the scenario has
+            them (observer-aware planners such as the legibility baseline need them).
     """
 
     cost: CostConfig
@@ -56,6 +100,7 @@ class PlannerSpec:
     dt_s: float = 0.2
     bounds: ControlBounds = ControlBounds()
     seed: int = 0
+    candidate_goals: CandidateGoals | None = None
 
     def __post_init__(self) -> None:
         check_positive_int("horizon_steps", self.horizon_steps)
@@ -77,6 +122,14 @@ def check_planner_names(names: Iterable[str]) -> None:
     if unknown:
         valid = ", ".join(sorted(registry)) or "(none installed)"
         raise KeyError(f"unknown planner(s) {', '.join(unknown)}; valid planners: {valid}")
+
+
+def uses_predictability_weight(name: str) -> bool:
+    """Whether planner ``name`` reads lambda; a factory that ignores it says so with the attribute
+    ``uses_predictability_weight = False`` (e.g. the legibility baseline), and a sweep runs it once."""
+    check_planner_names([name])
+    factory = available_planners()[name].load()  # type: ignore[attr-defined]
+    return bool(getattr(factory, "uses_predictability_weight", True))
 
 
 def make_planner(name: str, spec: PlannerSpec, **options: Any) -> Planner:

@@ -86,3 +86,27 @@ def check_integer(name: str, value: int, minimum: int) -> int:
 def check_positive_int(name: str, value: int) -> int:
     """Raise unless ``value`` is an integer >= 1."""
     return check_integer(name, value, 1)
+
+
+def check_index(name: str, value: int, count: int) -> int:
+    """Raise unless ``value`` is an integer index into ``count`` items."""
+    if count < 1:
+        raise ValueError(f"{name}: there is nothing to index (0 items)")
+    is_whole = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    if not is_whole or not 0 <= value < count:
+        raise ValueError(f"{name}: must be an integer in [0, {count - 1}], got {value!r}")
+    return int(value)
+
+
+def check_separation(name: str, points: np.ndarray, minimum_m: float) -> np.ndarray:
+    """Raise unless every pair of the ``(N, 2)`` ``points`` is more than ``minimum_m`` apart."""
+    points = check_finite(name, np.asarray(points, dtype=float))
+    gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    np.fill_diagonal(gaps, np.inf)
+    if points.shape[0] > 1 and gaps.min() <= minimum_m:
+        i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+        raise ValueError(
+            f"{name}: entries {min(i, j)} and {max(i, j)} are {gaps[i, j]:.3g} m apart, not more than "
+            f"the goal tolerance {minimum_m:g} m, so reaching one would count as reaching the other"
+        )
+    return points

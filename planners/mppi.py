@@ -6,7 +6,9 @@ One iteration:
    sample 0 is the unperturbed nominal and sample 1 the zero action (``u = 0``, clipped into the
    bounds), so the update can never be worse than both "keep the plan" and "stop";
 2. roll out the unicycle and cost every sample (``planners/mppi_kernel.py``, or the numpy
-   evaluator for KL methods without a kernel);
+   evaluator for KL methods without a kernel); extra stage terms (``CostConfig.stage_terms``, e.g.
+   legibility) are Python objects the kernel cannot call, so the kernel path also writes every
+   sample's positions ``(M, H, 2)`` and the terms are added in vectorised numpy;
 3. weights ``w_m = exp(-(J_m - min J) / temperature) / eta``, computed from shifted costs so costs
    of 1e6 neither overflow nor underflow to all-zero weights;
 4. ``U <- sum_m w_m U_m``.
@@ -31,6 +33,7 @@ from pa_compare.costs import (
     PredictabilityTables,
     check_problem_horizon,
     evaluate_cost_terms,
+    stage_term_costs,
     total_cost,
 )
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
@@ -41,6 +44,7 @@ from planners.mppi_kernel import (
     KL_CODES,
     NOISE_STREAMS,
     importance_update,
+    rollout_positions,
     sample_and_cost,
     sample_controls,
     uses_series_rotation,
@@ -126,6 +130,8 @@ class MPPIPlanner:
         self._controls = np.empty((self.config.horizon_steps, 2, self.config.num_samples))
         self._rotation_by_series = uses_series_rotation(self._low, self._high, self.config.dt_s)
         self._costs = np.empty(self.config.num_samples)
+        # Only needed (and only filled) when the cost has stage terms.
+        self._positions = np.empty((self.config.num_samples, self.config.horizon_steps, 2))
         self._weights = np.empty(self.config.num_samples)
         self._backend = self.config.backend
         if self._backend == "auto":
@@ -224,6 +230,12 @@ class MPPIPlanner:
                 kernel_state, self._nominal, self._noise_chol, self._generators, self._low, self._high,
                 *kernel_cost_args, self._controls, self._costs,
             )
+            if self.cost.stage_terms:
+                rollout_positions(
+                    kernel_state, self._controls, self.config.dt_s, self._rotation_by_series, self._positions
+                )
+                for term_cost in stage_term_costs(self._positions, self.cost).values():
+                    self._costs += term_cost
         else:
             # The same samples as the fused kernel, costed by the numpy evaluator, which also has
             # the KL methods without a kernel.
@@ -273,11 +285,19 @@ def _kernel_threads(count: int | None):
         numba.set_num_threads(previous)
 
 
+#: ``MPPIConfig`` fields a scenario's planner options may set (the rest come from the ``PlannerSpec``).
+MPPI_OPTIONS: frozenset[str] = frozenset(MPPIConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds", "seed"}
+
+
+def mppi_config(spec: PlannerSpec, **options: Any) -> MPPIConfig:
+    """The ``MPPIConfig`` for ``spec`` with ``options`` (``MPPI_OPTIONS``) applied."""
+    unknown = sorted(set(options) - MPPI_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown MPPI option(s) {', '.join(unknown)}; valid: {', '.join(sorted(MPPI_OPTIONS))}")
+    config = MPPIConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds, seed=spec.seed)
+    return replace(config, **options)
+
+
 def make_mppi(spec: PlannerSpec, **options: Any) -> MPPIPlanner:
     """Entry-point factory: an MPPI planner for ``spec``; ``options`` are ``MPPIConfig`` fields."""
-    fields = set(MPPIConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds", "seed"}
-    unknown = sorted(set(options) - fields)
-    if unknown:
-        raise ValueError(f"unknown MPPI option(s) {', '.join(unknown)}; valid: {', '.join(sorted(fields))}")
-    config = MPPIConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds, seed=spec.seed)
-    return MPPIPlanner(replace(config, **options), spec.cost)
+    return MPPIPlanner(mppi_config(spec, **options), spec.cost)

@@ -268,3 +268,31 @@ def _cos_sin_small(angle):
     sine = angle * (1.0 - a2 / 6.0 * (1.0 - a2 / 20.0 * (1.0 - a2 / 42.0 * (1.0 - a2 / 72.0 * (
         1.0 - a2 / 110.0 * (1.0 - a2 / 156.0))))))
     return cosine, sine
+
+
+@numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH)
+def rollout_positions(state, controls, dt_s, rotation_by_series, positions_out):
+    """Positions ``p_1..p_H`` of every sample, exactly as ``sample_and_cost`` rolls them out.
+
+    Args:
+        state: ``(3,)``; controls: ``(H, 2, M)`` the sampled sequences.
+        positions_out: ``(M, H, 2)`` written, the layout the numpy stage terms take.
+    """
+    num_samples = controls.shape[2]
+    for block in numba.prange(NOISE_STREAMS):
+        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
+        for m in range(lo, hi):
+            x, y = state[0], state[1]
+            cos_h, sin_h = math.cos(state[2]), math.sin(state[2])
+            for k in range(controls.shape[0]):
+                v, w = controls[k, 0, m], controls[k, 1, m]
+                # The same operation order as ``_advance_and_cost_step``: position first, then heading.
+                x += v * cos_h * dt_s
+                y += v * sin_h * dt_s
+                if rotation_by_series:
+                    c, s = _cos_sin_small(w * dt_s)
+                else:
+                    c, s = math.cos(w * dt_s), math.sin(w * dt_s)
+                cos_h, sin_h = cos_h * c - sin_h * s, sin_h * c + cos_h * s
+                positions_out[m, k, 0] = x
+                positions_out[m, k, 1] = y

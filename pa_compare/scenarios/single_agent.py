@@ -20,7 +20,7 @@ import numpy as np
 
 from pa_compare.costs import CostConfig
 from pa_compare.dynamics import ControlBounds
-from pa_compare.planning import PlannerSpec
+from pa_compare.planning import CandidateGoals, PlannerSpec
 from pa_compare.prediction.observer import GoalObserverConfig
 from pa_compare.validation import check_finite, check_positive
 
@@ -28,7 +28,13 @@ DEFAULT_LAMBDAS: tuple[float, ...] = (0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 40.0)
 
 
 def _default_planner_options() -> dict[str, dict[str, Any]]:
-    return {"mppi": {"num_samples": 800, "temperature": 3.0, "warmup_iterations": 10}}
+    mppi = {"num_samples": 800, "temperature": 3.0, "warmup_iterations": 10}
+    return {
+        "mppi": mppi,
+        # The same sampler; the legibility settings are the calibrated defaults of
+        # legibility/objective.py (docs/design.md, "The legibility baseline").
+        "legibility": dict(mppi),
+    }
 
 
 @dataclass(frozen=True)
@@ -77,6 +83,7 @@ class SingleAgentScenario:
         if self.max_steps < 1:
             raise ValueError(f"max_time_s: {self.max_time_s} s is shorter than one step of {self.dt_s} s")
         self.observer_config()  # validates goals, prior and the observer numbers
+        self.candidate_goals()  # goals further apart than the goal tolerance
 
     @property
     def max_steps(self) -> int:
@@ -97,6 +104,16 @@ class SingleAgentScenario:
             dt_s=self.dt_s,
         )
 
+    def candidate_goals(self) -> CandidateGoals:
+        """The goals, prior and start as an observer-aware planner sees them."""
+        return CandidateGoals(
+            positions=self.goals,
+            true_goal_index=self.true_goal_index,
+            prior=self.prior,
+            start_position=tuple(self.start_state[:2]),
+            goal_tolerance_m=self.goal_tolerance_m,
+        )
+
     def planner_spec(self, predictability_weight: float, seed: int) -> PlannerSpec:
         """The planner's view of this scenario for one (lambda, seed) run."""
         return PlannerSpec(
@@ -105,4 +122,5 @@ class SingleAgentScenario:
             dt_s=self.dt_s,
             bounds=self.bounds,
             seed=seed,
+            candidate_goals=self.candidate_goals(),
         )
