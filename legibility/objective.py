@@ -49,7 +49,7 @@ class LegibilityConfig:
     """
 
     alpha: float = 1.0
-    legibility_weight: float = 1.0
+    legibility_weight: float = 0.6
     schedule: str = "constant"
     schedule_decay: float = 0.9
     beta: float = 0.3125
