@@ -8,7 +8,7 @@ from typing import Sequence
 
 from pa_compare.figures import single_agent_figure
 from pa_compare.metrics import SINGLE_AGENT_METRICS, WALL_CLOCK_METRICS
-from pa_compare.planning import check_planner_names, make_planner
+from pa_compare.planning import check_planner_names, make_planner, uses_predictability_weight
 from pa_compare.results import markdown_table, summarise
 from pa_compare.scenarios.single_agent import SingleAgentScenario
 from pa_compare.sweep import SCENARIO_NAME, SweepResult, plan_runs, print_progress, run_sweep
@@ -39,7 +39,10 @@ class ExperimentOutcome:
 
 
 def variant_label(planner: str, predictability_weight: float) -> str:
-    """A human label for a (planner, lambda) variant, e.g. ``mppi lambda=2.5``."""
+    """A human label for a (planner, lambda) variant, e.g. ``mppi lambda=2.5``, or the planner's
+    name alone for a planner that ignores lambda (``legibility``)."""
+    if not uses_predictability_weight(planner):
+        return planner
     return f"{planner} lambda={predictability_weight:g}"
 
 
@@ -85,11 +88,13 @@ def run_single_agent_experiment(
 def _record(sweep: SweepResult, path: Path) -> Path:
     """One .rrd with the first run of every variant under its own entity prefix."""
     # Imported here: rerun is only loaded when a recording is asked for.
-    from pa_compare.recording import EpisodeRecorder, variant_path
+    from pa_compare.recording import EpisodeRecorder, check_variant, variant_path
 
     recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
     for (planner, lambda_value), log in sweep.first_logs.items():
         row = sweep.first_rows[planner, lambda_value]
         metrics = {name: float(row[name]) for name in SINGLE_AGENT_METRICS if name not in WALL_CLOCK_METRICS}
-        recorder.log_single_agent_episode(variant_path(planner, lambda_value), log, metrics)
+        # A planner that ignores lambda is recorded under its name alone, e.g. ``legibility``.
+        entity = variant_path(planner, lambda_value) if uses_predictability_weight(planner) else check_variant(planner)
+        recorder.log_single_agent_episode(entity, log, metrics)
     return recorder.save(path)

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Callable, Sequence, TextIO
 
 from pa_compare.metrics import SINGLE_AGENT_METRICS, single_agent_metrics
-from pa_compare.planning import check_planner_names, make_planner
+from pa_compare.planning import check_planner_names, make_planner, uses_predictability_weight
 from pa_compare.results import KEY_COLUMNS, ResultsWriter
 from pa_compare.scenarios.single_agent import SingleAgentScenario
 from pa_compare.simulate import simulate_single_agent
@@ -35,7 +35,10 @@ class Run:
 
 
 def plan_runs(planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int) -> list[Run]:
-    """Every (planner, lambda, run) combination; run ``i`` uses seed ``seed + i``."""
+    """Every (planner, lambda, run) combination; run ``i`` uses seed ``seed + i``.
+
+    Planners that do not read lambda (``uses_predictability_weight``) get one lambda, 0.
+    """
     check_planner_names(planners)
     if runs < 1:
         raise ValueError(f"runs: must be >= 1, got {runs}")
@@ -45,7 +48,8 @@ def plan_runs(planners: Sequence[str], lambdas: Sequence[float], runs: int, seed
     return [
         Run(planner, float(value), seed + index, index)
         for planner in planners
-        for value in lambdas
+        # A planner that ignores lambda (e.g. legibility) runs once, at lambda = 0.
+        for value in (lambdas if uses_predictability_weight(planner) else (0.0,))
         for index in range(runs)
     ]
 
