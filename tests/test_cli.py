@@ -19,7 +19,7 @@ def test_list_names_scenarios_and_planners(capsys):
 @pytest.mark.parametrize(
     "argv, message",
     [(["run", "no-such-scenario"], "valid scenarios: single-agent"),
-     (["run", "single-agent", "--planners", "mppi,nope"], "valid planners: mppi")],
+     (["run", "single-agent", "--planners", "mppi,nope"], "legibility, mppi")],
 )
 def test_unknown_names_exit_2_and_list_the_valid_ones(argv, message, capsys):
     assert cli.main(argv) == 2

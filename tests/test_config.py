@@ -35,7 +35,7 @@ def test_bad_overrides_are_named(overrides, message):
 
 @pytest.mark.parametrize(
     "text, message",
-    [("[planner_options.mpi]\ntemperature = 1.0\n", "unknown planner(s) mpi; valid planners: mppi"),
+    [("[planner_options.mpi]\ntemperature = 1.0\n", "unknown planner(s) mpi; valid planners: "),
      ("[cost]\npredictability_weight = 3.0\n", "cost.predictability_weight: set by --lambdas"),
      ("[planner_options]\nmppi = 3\n", "planner_options.mppi: expected a table of settings")],
 )
