@@ -110,15 +110,19 @@ def run_sweep(
     return result
 
 
-def print_progress(stream: TextIO = sys.stderr) -> ProgressCallback:
-    """A progress display: one line per finished run with its headline numbers."""
+def print_progress(stream: TextIO | None = None) -> ProgressCallback:
+    """A progress display: one line per finished run with its headline numbers (default: stderr).
+
+    The default stream is looked up at each line, not bound at import, so a replaced ``sys.stderr``
+    (e.g. pytest's capture) is honoured.
+    """
 
     def report(done: int, total: int, run: Run, row: dict[str, object], seconds: float) -> None:
         outcome = f"reached in {row['time_to_goal_s']:.1f} s" if row["reached_goal"] else "did not reach the goal"
         print(
             f"[{done:>{len(str(total))}}/{total}] {run.planner} lambda={run.predictability_weight:g} "
             f"seed={run.seed}: {outcome}, final belief {row['final_belief_true_goal']:.2f} ({seconds:.1f} s)",
-            file=stream,
+            file=stream if stream is not None else sys.stderr,
             flush=True,
         )
 
