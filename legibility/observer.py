@@ -84,8 +84,13 @@ class BoltzmannObserver:
 
     def cost_to_go(self, positions: np.ndarray) -> np.ndarray:
         """``V_c(x)``: positions ``(..., 2)`` -> ``(..., C)`` in m."""
-        offsets = np.asarray(positions, dtype=float)[..., None, :] - np.asarray(self.via_points)
-        return np.linalg.norm(offsets, axis=-1) + np.asarray(self.remaining_m)
+        positions = np.asarray(positions, dtype=float)
+        via = np.asarray(self.via_points)
+        # Per coordinate rather than np.linalg.norm over a length-2 axis: about 10x faster on the
+        # (M, H, C) batches of a sampling planner.
+        dx = positions[..., 0, None] - via[:, 0]
+        dy = positions[..., 1, None] - via[:, 1]
+        return np.sqrt(dx * dx + dy * dy) + np.asarray(self.remaining_m)
 
     def log_odds_offsets(self) -> np.ndarray:
         """``(C,)`` ``log prior_c + beta V_c(start)``: the logits' position-independent part."""
