@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pa_compare.validation import check_finite, check_positive, check_weights
+from pa_compare.validation import check_finite, check_planar_points, check_positive, check_prior
 
 
 def observer_equivalent_beta(predicted_speed_mps: float, dt_s: float, likelihood_std_m: float) -> float:
@@ -50,17 +50,13 @@ class BoltzmannObserver:
     beta: float
 
     def __post_init__(self) -> None:
-        via = check_finite("via_points", np.asarray(self.via_points, dtype=float))
-        if via.ndim != 2 or via.shape[1] != 2 or via.shape[0] < 2:
-            raise ValueError(f"via_points: expected shape (C, 2) with C >= 2 choices, got {via.shape}")
+        via = check_planar_points("via_points", self.via_points, minimum=2)
         remaining = check_finite("remaining_m", np.asarray(self.remaining_m, dtype=float))
         if remaining.shape != (via.shape[0],):
             raise ValueError(f"remaining_m: expected {via.shape[0]} entries, got {remaining.shape}")
         if np.any(remaining < 0):
             raise ValueError("remaining_m: cost-to-go remainders must be >= 0")
-        prior = check_weights("prior", np.asarray(self.prior, dtype=float))
-        if prior.shape != (via.shape[0],):
-            raise ValueError(f"prior: expected {via.shape[0]} entries (one per choice), got {prior.shape}")
+        check_prior("prior", self.prior, via.shape[0])
         start = check_finite("start_position", np.asarray(self.start_position, dtype=float))
         if start.shape != (2,):
             raise ValueError(f"start_position: expected two numbers (x, y), got shape {start.shape}")

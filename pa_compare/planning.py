@@ -27,10 +27,11 @@ from pa_compare.types import Plan, PlanningProblem
 from pa_compare.validation import (
     check_finite,
     check_index,
+    check_planar_points,
     check_positive,
     check_positive_int,
+    check_prior,
     check_separation,
-    check_weights,
 )
 
 ENTRY_POINT_GROUP = "pa_compare.planners"
@@ -67,13 +68,9 @@ class CandidateGoals:
     goal_tolerance_m: float
 
     def __post_init__(self) -> None:
-        positions = check_finite("goals", np.asarray(self.positions, dtype=float))
-        if positions.ndim != 2 or positions.shape[1] != 2 or positions.shape[0] < 2:
-            raise ValueError(f"goals: expected shape (G, 2) with G >= 2, got {positions.shape}")
+        positions = check_planar_points("goals", self.positions, minimum=2)
         check_index("true_goal_index", self.true_goal_index, positions.shape[0])
-        prior = check_weights("prior", np.asarray(self.prior, dtype=float))
-        if prior.shape != (positions.shape[0],):
-            raise ValueError(f"prior: expected {positions.shape[0]} entries (one per goal), got {prior.shape}")
+        check_prior("prior", self.prior, positions.shape[0])
         if np.asarray(self.start_position, dtype=float).shape != (2,):
             raise ValueError("start_position: expected two numbers (x, y)")
         check_finite("start_position", np.asarray(self.start_position, dtype=float))

@@ -110,3 +110,19 @@ def check_separation(name: str, points: np.ndarray, minimum_m: float) -> np.ndar
             f"the goal tolerance {minimum_m:g} m, so reaching one would count as reaching the other"
         )
     return points
+
+
+def check_planar_points(name: str, points, minimum: int) -> np.ndarray:
+    """Raise unless ``points`` is a finite ``(N, 2)`` array with ``N >= minimum``; returns it as floats."""
+    points = check_finite(name, np.asarray(points, dtype=float))
+    if points.ndim != 2 or points.shape[1] != 2 or points.shape[0] < minimum:
+        raise ValueError(f"{name}: expected shape (N, 2) with N >= {minimum}, got {points.shape}")
+    return points
+
+
+def check_prior(name: str, prior, count: int) -> np.ndarray:
+    """Raise unless ``prior`` has ``count`` non-negative entries summing to 1 (one per candidate)."""
+    prior = check_weights(name, np.asarray(prior, dtype=float))
+    if prior.shape != (count,):
+        raise ValueError(f"{name}: expected {count} entries (one per candidate), got {prior.shape}")
+    return prior
