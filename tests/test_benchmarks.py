@@ -25,3 +25,15 @@ def test_mppi_step_benchmark_writes_its_json(tmp_path):
         else:
             assert case["ratio"] == case["pytorch_mppi_ms"] / case["ours_ms"]
     assert report["machine"]["cores"] >= 1
+
+
+def test_legibility_step_benchmark_writes_its_json(tmp_path):
+    out = tmp_path / "legibility.json"
+    script = BENCHMARK.parent / "legibility_step.py"
+    completed = subprocess.run([sys.executable, str(script), "--repeats", "5", "--json", str(out)],
+                               capture_output=True, text=True, timeout=600)
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(out.read_text())
+    assert [case["setup"] for case in report["cases"]] == [
+        "predictability", "legibility, numba", "legibility, numpy", "rollout_positions", "term.numpy"]
+    assert all(case["median_ms"] > 0 for case in report["cases"])
