@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Callable, Sequence, TextIO
 
 from pa_compare.metrics import SINGLE_AGENT_METRICS, single_agent_metrics
-from pa_compare.planning import check_planner_names, make_planner
+from pa_compare.planning import check_planner_names, make_planner, uses_predictability_weight
 from pa_compare.results import KEY_COLUMNS, ResultsWriter
 from pa_compare.scenarios.single_agent import SingleAgentScenario
 from pa_compare.simulate import simulate_single_agent
@@ -35,7 +35,10 @@ class Run:
 
 
 def plan_runs(planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int) -> list[Run]:
-    """Every (planner, lambda, run) combination; run ``i`` uses seed ``seed + i``."""
+    """Every (planner, lambda, run) combination; run ``i`` uses seed ``seed + i``.
+
+    Planners that do not read lambda (``uses_predictability_weight``) get one lambda, 0.
+    """
     check_planner_names(planners)
     if runs < 1:
         raise ValueError(f"runs: must be >= 1, got {runs}")
@@ -45,7 +48,8 @@ def plan_runs(planners: Sequence[str], lambdas: Sequence[float], runs: int, seed
     return [
         Run(planner, float(value), seed + index, index)
         for planner in planners
-        for value in lambdas
+        # A planner that ignores lambda (e.g. legibility) runs once, at lambda = 0.
+        for value in (lambdas if uses_predictability_weight(planner) else (0.0,))
         for index in range(runs)
     ]
 
@@ -106,15 +110,19 @@ def run_sweep(
     return result
 
 
-def print_progress(stream: TextIO = sys.stderr) -> ProgressCallback:
-    """A progress display: one line per finished run with its headline numbers."""
+def print_progress(stream: TextIO | None = None) -> ProgressCallback:
+    """A progress display: one line per finished run with its headline numbers (default: stderr).
+
+    The default stream is looked up at each line, not bound at import, so a replaced ``sys.stderr``
+    (e.g. pytest's capture) is honoured.
+    """
 
     def report(done: int, total: int, run: Run, row: dict[str, object], seconds: float) -> None:
         outcome = f"reached in {row['time_to_goal_s']:.1f} s" if row["reached_goal"] else "did not reach the goal"
         print(
             f"[{done:>{len(str(total))}}/{total}] {run.planner} lambda={run.predictability_weight:g} "
             f"seed={run.seed}: {outcome}, final belief {row['final_belief_true_goal']:.2f} ({seconds:.1f} s)",
-            file=stream,
+            file=stream if stream is not None else sys.stderr,
             flush=True,
         )
 

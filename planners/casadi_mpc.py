@@ -39,6 +39,10 @@ class CasadiMPCConfig:
         horizon_steps, dt_s, bounds: as the scenario's ``PlannerSpec``.
         max_iterations: IPOPT iteration cap per solve.
         tolerance: IPOPT's convergence tolerance (``tol``).
+        acceptable_tolerance, acceptable_iterations: IPOPT also stops, successfully, after this many
+            consecutive iterates within this looser tolerance (``acceptable_tol``, ``acceptable_iter``).
+            Plans whose positions sit on the goal put the distance's kink into the NLP, where IPOPT
+            creeps; this ends such solves with a usable plan (docs/design.md).
         warm_start: warm start from the shifted previous solution (primal and multipliers).
         initial_speed_fraction: the cold-start guess drives at ``low + fraction (high - low)`` m/s.
         ipopt_options: extra IPOPT options (``{"linear_solver": "mumps"}``...), applied last.
@@ -48,7 +52,9 @@ class CasadiMPCConfig:
     dt_s: float = 0.2
     bounds: ControlBounds = ControlBounds()
     max_iterations: int = 200
-    tolerance: float = 1e-8
+    tolerance: float = 1e-6
+    acceptable_tolerance: float = 1e-4
+    acceptable_iterations: int = 5
     warm_start: bool = True
     initial_speed_fraction: float = 0.5
     ipopt_options: dict[str, Any] = field(default_factory=dict)
@@ -58,6 +64,8 @@ class CasadiMPCConfig:
         check_positive("dt_s", self.dt_s)
         check_positive_int("max_iterations", self.max_iterations)
         check_positive("tolerance", self.tolerance)
+        check_positive("acceptable_tolerance", self.acceptable_tolerance)
+        check_positive_int("acceptable_iterations", self.acceptable_iterations)
         if not 0.0 <= self.initial_speed_fraction <= 1.0:
             raise ValueError(f"initial_speed_fraction: must be in [0, 1], got {self.initial_speed_fraction}")
 
@@ -124,6 +132,8 @@ class _NLP:
             "sb": "yes",
             "max_iter": config.max_iterations,
             "tol": config.tolerance,
+            "acceptable_tol": config.acceptable_tolerance,
+            "acceptable_iter": config.acceptable_iterations,
         }
         warm = {
             **base,
@@ -274,11 +284,20 @@ def _shift_multipliers(values: np.ndarray, horizon: int, controls_first: bool = 
     return np.concatenate(shifted)
 
 
+CASADI_MPC_OPTIONS: frozenset[str] = frozenset(CasadiMPCConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds"}
+
+
+def casadi_mpc_config(spec: PlannerSpec, **options: Any) -> CasadiMPCConfig:
+    """``CasadiMPCConfig`` for ``spec`` with ``options`` (``CASADI_MPC_OPTIONS``; unknown ones raise)."""
+    unknown = sorted(set(options) - CASADI_MPC_OPTIONS)
+    if unknown:
+        raise ValueError(
+            f"unknown casadi_mpc option(s) {', '.join(unknown)}; valid: {', '.join(sorted(CASADI_MPC_OPTIONS))}"
+        )
+    config = CasadiMPCConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds)
+    return replace(config, **options)
+
+
 def make_casadi_mpc(spec: PlannerSpec, **options: Any) -> CasadiMPCPlanner:
     """Entry-point factory: options are ``CasadiMPCConfig`` fields (unknown ones raise)."""
-    fields = set(CasadiMPCConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds"}
-    unknown = sorted(set(options) - fields)
-    if unknown:
-        raise ValueError(f"unknown casadi_mpc option(s) {', '.join(unknown)}; valid: {', '.join(sorted(fields))}")
-    config = CasadiMPCConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds)
-    return CasadiMPCPlanner(replace(config, **options), spec.cost)
+    return CasadiMPCPlanner(casadi_mpc_config(spec, **options), spec.cost)

@@ -148,6 +148,12 @@ class ConvexQPPlanner:
     def __post_init__(self) -> None:
         if self.cost.predictability_weight > 0:
             check_closed_form_method(self.cost.kl_method)
+        if self.cost.stage_terms:
+            names = ", ".join(term.name for term in self.cost.stage_terms)
+            raise ValueError(
+                f"stage_terms: the convex QP has no convex model of the extra stage terms ({names}); "
+                "use mppi or casadi_mpc"
+            )
         self.reset()
 
     def reset(self) -> None:

@@ -71,11 +71,11 @@ def test_the_closed_loop_goes_on_after_failures_and_counts_them(name, options):
 
 def test_a_warm_started_solve_reaches_the_cold_solution():
     problem = single_agent_problem()
-    warm = make_planner("casadi_mpc", spec(), tolerance=1e-10)
+    warm = make_planner("casadi_mpc", spec(), tolerance=1e-10, acceptable_tolerance=1e-10)
     first = warm.plan(problem)
     next_problem = single_agent_problem(position=tuple(first.states[1, :2]), heading=first.states[1, 2])
     warm_plan = warm.plan(next_problem)
-    cold_plan = make_planner("casadi_mpc", spec(), tolerance=1e-10).plan(next_problem)
+    cold_plan = make_planner("casadi_mpc", spec(), tolerance=1e-10, acceptable_tolerance=1e-10).plan(next_problem)
     assert warm_plan.status == cold_plan.status == "ok"
     assert warm_plan.total_cost == pytest.approx(cold_plan.total_cost, rel=1e-7)
 
@@ -149,3 +149,14 @@ def test_the_qp_position_model_bounds_the_exact_terms_and_touches_them_at_the_re
         step[axis] = h
         slope = (model(reference + step) - exact(reference + step) - model(reference - step) + exact(reference - step)) / (2 * h)
         np.testing.assert_allclose(slope, 0.0, atol=1e-5)
+
+
+def test_the_legibility_objective_plugs_into_the_casadi_mpc():
+    """Same NLP, legibility term instead of predictability: the belief in B rises sooner, B is still reached."""
+    from pa_compare.metrics import max_lateral_swing_m, t_belief_0p5_s
+
+    legible = simulate_single_agent(SCENARIO, make_planner("legibility_mpc", SCENARIO.planner_spec(0.0, 0)))
+    plain = simulate_single_agent(SCENARIO, make_planner("casadi_mpc", SCENARIO.planner_spec(0.0, 0)))
+    assert legible.reached_goal and plain.reached_goal
+    assert t_belief_0p5_s(legible) < t_belief_0p5_s(plain)
+    assert max_lateral_swing_m(legible) > max_lateral_swing_m(plain) + 0.5

@@ -50,7 +50,7 @@ def precise_qp(spec):
 
 
 def precise_ipopt(spec):
-    return make_planner("casadi_mpc", spec, tolerance=1e-12)
+    return make_planner("casadi_mpc", spec, tolerance=1e-12, acceptable_tolerance=1e-12)
 
 
 @pytest.mark.parametrize("modes, goal_weight", [(1, 0.0), (3, 0.0), (2, 0.5)])
