@@ -37,3 +37,21 @@ def test_legibility_step_benchmark_writes_its_json(tmp_path):
     assert [case["setup"] for case in report["cases"]] == [
         "predictability", "legibility, numba", "legibility, numpy", "rollout_positions", "term.numpy"]
     assert all(case["median_ms"] > 0 for case in report["cases"])
+
+
+def test_planner_step_benchmark_times_every_registered_planner(tmp_path):
+    from pa_compare.planning import available_planners
+
+    out = tmp_path / "planner_step.json"
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "planner_step.py"
+    completed = subprocess.run(
+        [sys.executable, str(script), "--steps", "4", "--rounds", "1", "--json", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(out.read_text())
+    assert [entry["planner"] for entry in report["planners"]] == sorted(available_planners())
+    for entry in report["planners"]:
+        assert entry["warm_steps"] == 3
+        assert 0 < entry["warm_median_ms"] <= entry["warm_p90_ms"] <= entry["warm_max_ms"]
+        assert entry["failed_steps"] == 0
