@@ -3,11 +3,12 @@
     pa-compare list
     pa-compare run single-agent [--planners mppi] [--lambdas 0,2,5,10,15,20,40] [--runs N]
                                 [--seed S] [--out DIR] [--kl-method weighted] [--config FILE]
-                                [--no-record]
+                                [--no-record] [--record-all] [--workers N] [--dask ADDRESS] [--fresh]
 
-A run writes ``DIR/results.csv`` (one row per run, written as runs finish), ``DIR/summary.md``
-(mean +- std per variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the
-summary table. Unknown scenario or planner names exit with status 2 and list the valid names.
+A run writes ``DIR/results.csv`` (one row per run, appended as runs finish; an existing one is
+resumed: finished runs are skipped, failed ones retried), ``DIR/summary.md`` (mean +- std per
+variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the summary table.
+Unknown scenario or planner names exit with status 2 and list the valid names.
 """
 
 from __future__ import annotations
@@ -38,6 +39,16 @@ def _float_list(text: str) -> list[float]:
     return values
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
 def _name_list(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
 
@@ -59,6 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", type=Path, default=None,
                      help="TOML file of scenario settings to override (see pa_compare/config.py)")
     run.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
+    run.add_argument("--record-all", action="store_true",
+                     help="also record every run to its own DIR/runs/*.rrd (written by its worker)")
+    run.add_argument("--workers", type=_positive_int, default=1,
+                     help="runs at the same time on a local process pool (default 1: in this process)")
+    run.add_argument("--dask", metavar="ADDRESS", default=None,
+                     help="run on the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://host:8786)")
+    run.add_argument("--fresh", action="store_true",
+                     help="delete DIR/results.csv first instead of resuming it")
     return parser
 
 
@@ -105,8 +124,12 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
             out_dir=out_dir,
             record=not args.no_record,
+            workers=args.workers,
+            dask_address=args.dask,
+            record_all=args.record_all,
+            fresh=args.fresh,
         )
-    except (ValueError, OSError, KeyError) as error:
+    except (ValueError, OSError, KeyError, ImportError) as error:
         # A KeyError's str() adds quotes around the message; print the message itself.
         message = error.args[0] if isinstance(error, KeyError) else error
         print(f"error: {message}", file=sys.stderr)

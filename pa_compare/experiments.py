@@ -3,15 +3,25 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 from pa_compare.figures import single_agent_figure
-from pa_compare.metrics import SINGLE_AGENT_METRICS, WALL_CLOCK_METRICS
+from pa_compare.metrics import SINGLE_AGENT_METRICS
 from pa_compare.planning import check_planner_names, make_planner
-from pa_compare.results import markdown_table, summarise
+from pa_compare.progress import ProgressPrinter
+from pa_compare.results import markdown_table, read_results, summarise
 from pa_compare.scenarios.single_agent import SingleAgentScenario
-from pa_compare.sweep import SCENARIO_NAME, SweepResult, plan_runs, print_progress, run_sweep
+from pa_compare.single_agent_episode import (
+    METRIC_COLUMNS,
+    SCENARIO_NAME,
+    record_single_agent_run,
+    recorded_metrics,
+    single_agent_episode,
+)
+from pa_compare.sweep import Run, kept_logs, plan_runs, run_sweep
+from pa_compare.types import EpisodeLog
 
 SUMMARY_COLUMNS: dict[str, str] = {
     "reached_goal": "reached",
@@ -49,45 +59,75 @@ def run_single_agent_experiment(
     seed: int,
     out_dir: Path,
     record: bool = True,
+    *,
+    workers: int = 1,
+    dask_address: str | None = None,
+    record_all: bool = False,
+    fresh: bool = False,
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``.
 
-    Files: ``results.csv`` (a row per run, written as each finishes), ``summary.md``,
-    ``single-agent.png`` (first run of every variant) and, unless ``record`` is false,
-    ``single-agent.rrd`` (first run of every variant, side by side).
+    Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
+    ``fresh``), ``summary.md`` (every ``ok`` row of ``results.csv``, earlier invocations included),
+    ``single-agent.png`` (first run of every variant), unless ``record`` is false ``single-agent.rrd``
+    (first run of every variant, side by side), and with ``record_all`` one ``runs/*.rrd`` per run,
+    written by the worker that ran it.
+
+    Args:
+        workers, dask_address: where the runs execute (``pa_compare.sweep.run_sweep``).
+        fresh: delete an existing ``results.csv`` first instead of resuming it.
     """
     out_dir = Path(out_dir)
-    runs_to_do = plan_runs(planners, lambdas, runs, seed)
+    runs_to_do = plan_runs(SCENARIO_NAME, planners, lambdas, runs, seed)
     # Options for a planner that is not installed are a typo, not something to ignore.
     check_planner_names(scenario.planner_options)
     for name in planners:  # bad planner options fail here, before any run starts
         make_planner(name, scenario.planner_spec(0.0, seed), **scenario.planner_options.get(name, {}))
     files = {"results": out_dir / "results.csv"}
-    sweep = run_sweep(scenario, runs_to_do, files["results"], progress=print_progress())
-    title = (
-        f"{SCENARIO_NAME}: {len(sweep.rows)} of {len(runs_to_do)} runs, base seed {seed}, "
-        f"KL {scenario.cost.kl_method}"
+    if fresh:
+        files["results"].unlink(missing_ok=True)
+    episode = partial(single_agent_episode, scenario)
+    sweep = run_sweep(
+        episode, runs_to_do, files["results"], METRIC_COLUMNS,
+        workers=workers, dask_address=dask_address, progress=ProgressPrinter(describe=_headline),
+        record_run=partial(record_single_agent_run, out_dir / "runs") if record_all else None,
     )
-    summary = markdown_table(summarise(sweep.rows, list(SINGLE_AGENT_METRICS)), SUMMARY_COLUMNS)
+    if record_all:
+        files["runs"] = out_dir / "runs"
+    finished = read_results(files["results"], ok_only=True)
+    title = (
+        f"{SCENARIO_NAME}: {len(finished)} finished runs in results.csv ({len(runs_to_do)} planned now, "
+        f"{sweep.failed} failed), base seed {seed}, KL {scenario.cost.kl_method}"
+    )
+    summary = markdown_table(summarise(finished, list(SINGLE_AGENT_METRICS)), SUMMARY_COLUMNS)
     summary_text = f"# {title}\n\nmean +- std over runs\n\n{summary}"
     files["summary"] = out_dir / "summary.md"
     files["summary"].write_text(summary_text)
-    if sweep.first_logs:
-        logs = {variant_label(*key): log for key, log in sweep.first_logs.items()}
-        files["figure"] = single_agent_figure(logs, out_dir / f"{SCENARIO_NAME}.png", title=title)
+    # After an interrupt, draw what finished rather than simulate more.
+    logs = dict(sweep.logs) if sweep.interrupted else kept_logs(episode, sweep, runs_to_do)
+    if logs:
+        labelled = {variant_label(run.planner, run.predictability_weight): log for run, log in logs.items()}
+        files["figure"] = single_agent_figure(labelled, out_dir / f"{SCENARIO_NAME}.png", title=title)
         if record:
-            files["recording"] = _record(sweep, out_dir / f"{SCENARIO_NAME}.rrd")
+            rows = {(row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
+            files["recording"] = _record(logs, rows, out_dir / f"{SCENARIO_NAME}.rrd")
     return ExperimentOutcome(summary_text, files, sweep.interrupted)
 
 
-def _record(sweep: SweepResult, path: Path) -> Path:
-    """One .rrd with the first run of every variant under its own entity prefix."""
+def _headline(row: Mapping[str, object]) -> str:
+    """The progress line's summary of one finished single-agent run."""
+    outcome = f"reached in {row['time_to_goal_s']:.1f} s" if row["reached_goal"] == 1 else "did not reach the goal"
+    return f"{outcome}, final belief {row['final_belief_true_goal']:.2f}"
+
+
+def _record(logs: Mapping[Run, EpisodeLog], rows: Mapping[tuple, Mapping[str, object]], path: Path) -> Path:
+    """One .rrd with the kept run of every variant under its own entity prefix."""
     # Imported here: rerun is only loaded when a recording is asked for.
     from pa_compare.recording import EpisodeRecorder, variant_path
 
     recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
-    for (planner, lambda_value), log in sweep.first_logs.items():
-        row = sweep.first_rows[planner, lambda_value]
-        metrics = {name: float(row[name]) for name in SINGLE_AGENT_METRICS if name not in WALL_CLOCK_METRICS}
-        recorder.log_single_agent_episode(variant_path(planner, lambda_value), log, metrics)
+    for run, log in logs.items():
+        row = rows[run.planner, run.predictability_weight, run.seed]
+        recorder.log_single_agent_episode(variant_path(run.planner, run.predictability_weight), log,
+                                          recorded_metrics(row))
     return recorder.save(path)

@@ -46,6 +46,7 @@ random store id and random view ids; ``rerun rrd compare`` ignores those (and bl
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -142,6 +143,11 @@ def number_name(value: float) -> str:
 def variant_path(planner: str, lambda_value: float) -> str:
     """The entity prefix of one ``(planner, predictability weight)`` variant, e.g. ``mppi/lambda_2p5``."""
     return check_variant(f"{planner}/lambda_{number_name(lambda_value)}")
+
+
+def run_recording_path(runs_dir: str | Path, scenario: str, planner: str, lambda_value: float, seed: int) -> Path:
+    """Where ``--record-all`` writes one run, e.g. ``runs/single-agent_mppi_lambda_2p5_seed_3.rrd``."""
+    return Path(runs_dir) / f"{scenario}_{planner}_lambda_{number_name(lambda_value)}_seed_{int(seed)}.rrd"
 
 
 def check_variant(variant: str) -> str:
@@ -369,10 +375,14 @@ class EpisodeRecorder:
         self._check_open()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream.save(path, default_blueprint=self.blueprint())
+        # Written beside the target and renamed once complete, so an interrupted save never leaves
+        # a truncated .rrd under the final name (a resumed sweep trusts the files it finds).
+        partial = path.with_name(path.stem + ".partial.rrd")
+        self._stream.save(partial, default_blueprint=self.blueprint())
         self._stream.flush()
         # Dropping the file sink writes the footer and closes the file.
         self._stream.disconnect()
+        os.replace(partial, path)
         self._saved_to = path
         return path
 

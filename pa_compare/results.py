@@ -1,7 +1,7 @@
-"""Results tables: one CSV row per run, written as each run finishes, and the paper-style summary.
+"""Results tables: the columns of a run's row, how values are written and read back, and the summary.
 
-Rows are appended and flushed one at a time, so an interrupted sweep keeps every finished run.
-The summary is mean +- std over runs per (scenario, planner, lambda), like the paper's tables.
+Rows are appended by ``pa_compare.results_store`` (atomically, one per finished run). The summary is
+mean +- std over runs per (scenario, planner, lambda), like the paper's tables.
 """
 
 from __future__ import annotations
@@ -14,51 +14,56 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-KEY_COLUMNS: tuple[str, ...] = ("scenario", "planner", "lambda", "seed")
+#: Columns that identify a run, then its outcome; the metrics sit between them in a results table.
+KEY_COLUMNS: tuple[str, ...] = ("scenario", "planner", "lambda", "seed", "run_index")
+STATUS_COLUMN = "status"
+ERROR_COLUMN = "error"
+STATUS_OK = "ok"
+STATUS_FAILED = "failed"
+#: Columns read back as text; ``seed`` and ``run_index`` as integers; every other column as a float.
+TEXT_COLUMNS: frozenset[str] = frozenset({"scenario", "planner", STATUS_COLUMN, ERROR_COLUMN})
+INTEGER_COLUMNS: frozenset[str] = frozenset({"seed", "run_index"})
 
 
-class ResultsWriter:
-    """Appends rows to a CSV file with a fixed header, flushing after every row."""
-
-    def __init__(self, path: Path, columns: Sequence[str]) -> None:
-        self.path = Path(path)
-        self.columns = tuple(columns)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = self.path.open("w", newline="")
-        self._writer = csv.DictWriter(self._file, fieldnames=self.columns, extrasaction="raise")
-        self._writer.writeheader()
-        self._file.flush()
-
-    def write(self, row: Mapping[str, object]) -> None:
-        self._writer.writerow({name: _format(row[name]) for name in self.columns})
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
-
-    def __enter__(self) -> "ResultsWriter":
-        return self
-
-    def __exit__(self, *exc_info) -> None:
-        self.close()
+def result_columns(metric_columns: Sequence[str]) -> tuple[str, ...]:
+    """The header of a results table: key columns, status, the metrics, and the error message last."""
+    return (*KEY_COLUMNS, STATUS_COLUMN, *metric_columns, ERROR_COLUMN)
 
 
-def _format(value: object) -> object:
+def format_value(value: object) -> str:
+    """How a value is written to a results table: booleans as 0/1, NaN as ``nan``, None as empty."""
+    if value is None:
+        return ""
     if isinstance(value, (bool, np.bool_)):
-        return int(value)
-    if isinstance(value, float) and math.isnan(value):
-        return "nan"
-    return value
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        # repr round-trips a float exactly, so a resumed sweep matches its planned lambdas.
+        return "nan" if math.isnan(value) else repr(float(value))
+    return str(value)
 
 
-def read_results(path: Path) -> list[dict[str, object]]:
-    """Rows of a results CSV, numbers parsed as floats (``nan`` included)."""
-    with Path(path).open(newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    parsed = []
-    for row in rows:
-        parsed.append({key: (value if key in ("scenario", "planner") else float(value)) for key, value in row.items()})
+def parse_row(row: Mapping[str, str]) -> dict[str, object]:
+    """A results-table row as written by ``format_value``, read back: text, integers, floats (NaN for empty)."""
+    parsed: dict[str, object] = {}
+    for key, value in row.items():
+        if key in TEXT_COLUMNS:
+            parsed[key] = value
+        elif value == "":
+            parsed[key] = float("nan")
+        elif key in INTEGER_COLUMNS:
+            parsed[key] = int(float(value))
+        else:
+            parsed[key] = float(value)
     return parsed
+
+
+def read_results(path: Path, ok_only: bool = False) -> list[dict[str, object]]:
+    """Rows of a results CSV in file order (see ``parse_row``); ``ok_only`` drops failed runs."""
+    with Path(path).open(newline="") as handle:
+        rows = [parse_row(row) for row in csv.DictReader(handle)]
+    if ok_only:
+        rows = [row for row in rows if row.get(STATUS_COLUMN, STATUS_OK) == STATUS_OK]
+    return rows
 
 
 def summarise(rows: Iterable[Mapping[str, object]], metrics: Sequence[str]) -> list[dict[str, object]]:

@@ -4,10 +4,9 @@ import csv
 
 import pytest
 
-from pa_compare import cli, sweep
+from pa_compare import cli, experiments
 from pa_compare.metrics import SINGLE_AGENT_METRICS
-from pa_compare.results import read_results
-from pa_compare.scenarios.single_agent import SingleAgentScenario
+from pa_compare.results import read_results, result_columns
 
 
 def test_list_names_scenarios_and_planners(capsys):
@@ -38,7 +37,8 @@ def test_run_writes_table_summary_and_figure(tmp_path, capsys):
     rows = read_results(tmp_path / "results.csv")
     with (tmp_path / "results.csv").open() as handle:
         header = next(csv.reader(handle))
-    assert header == ["scenario", "planner", "lambda", "seed", *SINGLE_AGENT_METRICS]
+    assert header == list(result_columns(SINGLE_AGENT_METRICS))
+    assert header[:6] == ["scenario", "planner", "lambda", "seed", "run_index", "status"]
     assert [(row["lambda"], row["seed"]) for row in rows] == [(0.0, 5.0), (0.0, 6.0), (40.0, 5.0), (40.0, 6.0)]
     assert [row["reached_goal"] for row in rows] == [1.0, 1.0, 0.0, 0.0]
     summary = (tmp_path / "summary.md").read_text()
@@ -48,23 +48,62 @@ def test_run_writes_table_summary_and_figure(tmp_path, capsys):
     assert "| planner | lambda |" in capsys.readouterr().out
 
 
-def test_an_interrupted_sweep_keeps_every_finished_run(tmp_path, monkeypatch):
-    real_run_episode = sweep.run_episode
+def test_an_interrupted_sweep_keeps_every_finished_run(tmp_path, monkeypatch, capsys):
+    real_episode = experiments.single_agent_episode
     calls = []
 
     def interrupted_on_the_third_run(scenario, run):
         calls.append(run)
         if len(calls) == 3:
             raise KeyboardInterrupt
-        return real_run_episode(scenario, run)
+        return real_episode(scenario, run)
 
-    monkeypatch.setattr(sweep, "run_episode", interrupted_on_the_third_run)
-    runs = sweep.plan_runs(["mppi"], [0.0, 5.0], runs=2, seed=0)
-    result = sweep.run_sweep(SingleAgentScenario(max_time_s=2.0), runs, tmp_path / "results.csv")
-    assert result.interrupted
+    monkeypatch.setattr(experiments, "single_agent_episode", interrupted_on_the_third_run)
+    code = cli.main(["run", "single-agent", "--lambdas", "0,5", "--runs", "2", "--out", str(tmp_path),
+                     "--no-record", "--config", str(_short_config(tmp_path))])
+    assert code == cli.EXIT_INTERRUPTED
     rows = read_results(tmp_path / "results.csv")
-    assert [(row["lambda"], row["seed"]) for row in rows] == [(0.0, 0.0), (0.0, 1.0)]
-    assert len(result.rows) == 2
+    assert [(row["lambda"], row["seed"], row["status"]) for row in rows] == [(0.0, 0, "ok"), (0.0, 1, "ok")]
+    assert "interrupted" in capsys.readouterr().err
+    assert "| mppi | 0 | 2 |" in (tmp_path / "summary.md").read_text()
+
+
+def _short_config(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text("max_time_s = 2.0\n")
+    return path
+
+
+def test_a_second_run_resumes_and_fresh_starts_over(tmp_path, capsys):
+    argv = ["run", "single-agent", "--lambdas", "0", "--runs", "2", "--out", str(tmp_path), "--no-record",
+            "--config", str(_short_config(tmp_path))]
+    assert cli.main(argv) == 0
+    first = (tmp_path / "results.csv").read_text()
+    capsys.readouterr()
+    assert cli.main(argv + ["--runs", "3"]) == 0
+    assert "2 already finished" in capsys.readouterr().err
+    assert (tmp_path / "results.csv").read_text().startswith(first)  # finished rows left untouched
+    assert [row["seed"] for row in read_results(tmp_path / "results.csv")] == [0, 1, 2]
+    assert "| mppi | 0 | 3 |" in (tmp_path / "summary.md").read_text()
+    assert cli.main(argv + ["--fresh"]) == 0
+    assert [row["seed"] for row in read_results(tmp_path / "results.csv")] == [0, 1]
+
+
+def test_record_all_writes_one_recording_per_run_from_the_pool_workers(tmp_path):
+    code = cli.main(["run", "single-agent", "--lambdas", "0,2.5", "--runs", "1", "--out", str(tmp_path),
+                     "--config", str(_short_config(tmp_path)), "--record-all", "--workers", "2"])
+    assert code == 0
+    names = sorted(path.name for path in (tmp_path / "runs").iterdir())
+    assert names == ["single-agent_mppi_lambda_0_seed_0.rrd", "single-agent_mppi_lambda_2p5_seed_0.rrd"]
+    assert (tmp_path / "single-agent.rrd").exists()
+
+
+@pytest.mark.parametrize("flag, value", [("--workers", "0"), ("--workers", "two")])
+def test_bad_worker_counts_are_usage_errors(flag, value, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["run", "single-agent", flag, value])
+    assert exit_info.value.code == 2
+    assert "--workers" in capsys.readouterr().err
 
 
 def test_kl_method_flag_changes_the_surrogate(tmp_path):

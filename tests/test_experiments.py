@@ -46,7 +46,10 @@ def test_the_same_configuration_gives_the_same_recording(tmp_path):
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stdout + result.stderr
-    rows = [line.split(",")[:-1] for line in first.files["results"].read_text().splitlines()]
-    again = [line.split(",")[:-1] for line in second.files["results"].read_text().splitlines()]
-    assert rows[0][-1] == "planner_failures"  # the dropped last column is the wall-clock solve time
+    rows = [line.split(",") for line in first.files["results"].read_text().splitlines()]
+    again = [line.split(",") for line in second.files["results"].read_text().splitlines()]
+    wall_clock = rows[0].index("median_solve_time_ms")
+    for table in (rows, again):
+        for line in table:
+            del line[wall_clock]
     assert rows == again
