@@ -136,7 +136,7 @@ class DaskSweepExecutor:
         # pure=False: two jobs with equal arguments are still two runs, never deduplicated.
         futures = [self._client.submit(task, run, ship_log, pure=False) for run, ship_log in jobs]
         try:
-            for future in self._distributed.as_completed(futures):
+            for future in self._distributed.as_completed(futures, loop=self._client.loop):
                 yield future.result()
         finally:
             self._client.cancel([future for future in futures if not future.done()])
