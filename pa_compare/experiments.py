@@ -21,6 +21,7 @@ from pa_compare.single_agent_episode import (
     single_agent_episode,
 )
 from pa_compare.sweep import Run, kept_logs, plan_runs, run_sweep
+from pa_compare.sweep_settings import check_settings, settings_of
 from pa_compare.types import EpisodeLog
 
 SUMMARY_COLUMNS: dict[str, str] = {
@@ -68,7 +69,7 @@ def run_single_agent_experiment(
     """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``.
 
     Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
-    ``fresh``), ``summary.md`` (every ``ok`` row of ``results.csv``, earlier invocations included),
+    ``fresh``), ``settings.json`` (the scenario settings; resuming with others is an error), ``summary.md`` (every ``ok`` row of ``results.csv``, earlier invocations included),
     ``single-agent.png`` (first run of every variant), unless ``record`` is false ``single-agent.rrd``
     (first run of every variant, side by side), and with ``record_all`` one ``runs/*.rrd`` per run,
     written by the worker that ran it.
@@ -86,6 +87,8 @@ def run_single_agent_experiment(
     files = {"results": out_dir / "results.csv"}
     if fresh:
         files["results"].unlink(missing_ok=True)
+    # Resuming under other settings would mix two experiments in one table.
+    check_settings(out_dir / "settings.json", settings_of(scenario), files["results"].exists())
     episode = partial(single_agent_episode, scenario)
     sweep = run_sweep(
         episode, runs_to_do, files["results"], METRIC_COLUMNS,

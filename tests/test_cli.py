@@ -3,6 +3,7 @@
 import csv
 
 import pytest
+from rerun.chunk import RrdReader
 
 from pa_compare import cli, experiments
 from pa_compare.metrics import SINGLE_AGENT_METRICS
@@ -89,12 +90,25 @@ def test_a_second_run_resumes_and_fresh_starts_over(tmp_path, capsys):
     assert [row["seed"] for row in read_results(tmp_path / "results.csv")] == [0, 1]
 
 
+def test_resuming_with_other_settings_is_an_error_naming_them(tmp_path, capsys):
+    argv = ["run", "single-agent", "--lambdas", "0", "--out", str(tmp_path), "--no-record",
+            "--config", str(_short_config(tmp_path))]
+    assert cli.main(argv) == 0
+    before = (tmp_path / "results.csv").read_text()
+    assert cli.main(argv + ["--kl-method", "variational"]) == 2
+    assert "cost.kl_method: 'weighted' -> 'variational'" in capsys.readouterr().err
+    assert (tmp_path / "results.csv").read_text() == before
+    assert cli.main(argv + ["--kl-method", "variational", "--fresh"]) == 0
+
+
 def test_record_all_writes_one_recording_per_run_from_the_pool_workers(tmp_path):
     code = cli.main(["run", "single-agent", "--lambdas", "0,2.5", "--runs", "1", "--out", str(tmp_path),
                      "--config", str(_short_config(tmp_path)), "--record-all", "--workers", "2"])
     assert code == 0
     names = sorted(path.name for path in (tmp_path / "runs").iterdir())
     assert names == ["single-agent_mppi_lambda_0_seed_0.rrd", "single-agent_mppi_lambda_2p5_seed_0.rrd"]
+    chunks = RrdReader(tmp_path / "runs" / names[1]).stream().to_chunks()
+    assert "/mppi/lambda_2p5/scene/world/plan" in {str(chunk.entity_path) for chunk in chunks}
     assert (tmp_path / "single-agent.rrd").exists()
 
 
