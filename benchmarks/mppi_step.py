@@ -79,6 +79,7 @@ from pa_compare.costs import CostConfig, PredictabilityTables, evaluate_cost_ter
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
 from pa_compare.types import PlanningProblem, Prediction
 from planners.mppi import MPPIConfig, MPPIPlanner
+from machine import cpu_model  # benchmarks/machine.py: this folder is on sys.path when run as a script
 
 try:
     import torch
@@ -274,16 +275,6 @@ def plan_cost_without_perturbation_cost(
 
 
 def machine_description() -> dict[str, Any]:
-    cpu_model = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    cpu_model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-
     def package_version(name: str) -> str | None:
         try:
             return version(name)
@@ -291,7 +282,7 @@ def machine_description() -> dict[str, Any]:
             return None
 
     return {
-        "cpu": cpu_model,
+        "cpu": cpu_model(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
         "numpy": np.__version__,

@@ -25,3 +25,22 @@ def test_mppi_step_benchmark_writes_its_json(tmp_path):
         else:
             assert case["ratio"] == case["pytorch_mppi_ms"] / case["ours_ms"]
     assert report["machine"]["cores"] >= 1
+
+
+SWEEP_BENCHMARK = BENCHMARK.with_name("sweep_scaling.py")
+
+
+def test_sweep_scaling_benchmark_writes_its_json(tmp_path):
+    out = tmp_path / "sweep.json"
+    completed = subprocess.run(
+        [sys.executable, str(SWEEP_BENCHMARK), "--repeats", "1", "--runs", "1", "--json", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(out.read_text())
+    assert [entry["executor"] for entry in report["executors"]] == ["in-process", "pool-2", "dask-2"]
+    assert report["sweep"]["total_runs"] == 4
+    in_process = report["executors"][0]["median_s"]
+    for entry in report["executors"]:
+        assert entry["median_s"] == entry["all_s"][0] > 0
+        assert entry["speedup_vs_in_process"] == in_process / entry["median_s"]
