@@ -9,6 +9,7 @@ a failed run: it returns the error in its outcome, so one bad run never stops th
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Callable, Iterator, Protocol, Sequence
@@ -59,7 +60,9 @@ class ProcessPoolSweepExecutor:
         self._pool: ProcessPoolExecutor | None = None
 
     def outcomes(self, task: Task, jobs: Sequence[Job]) -> Iterator[Any]:
-        self._pool = ProcessPoolExecutor(self.worker_count, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(
+            self.worker_count, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_interrupts
+        )
         pending: set[Future] = {self._pool.submit(task, run, ship_log) for run, ship_log in jobs}
         finished = False
         try:
@@ -91,6 +94,14 @@ class ProcessPoolSweepExecutor:
                     process.terminate()
             for process in processes:
                 process.join(timeout=5.0)
+
+
+def _ignore_interrupts() -> None:
+    """Pool workers leave Ctrl-C to the parent, which cancels the sweep and stops them.
+
+    Otherwise the terminal's SIGINT also reaches every idle worker, which dies with a traceback.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class DaskSweepExecutor:

@@ -214,32 +214,35 @@ def run_sweep(
         rows_by_key: dict[RunKey, dict[str, object]] = {key: finished[key] for key in keys if key in finished}
         to_run = [run for run in runs if run.key() not in finished]
         result.skipped = len(runs) - len(to_run)
-        if to_run:
-            executor = make_executor(workers, dask_address, dask_connect_timeout_s)
-            where = _describe_executor(workers, dask_address, executor.worker_count)
-            if progress is not None:
-                progress.started(len(runs), result.skipped, executor.worker_count, where)
-            jobs = [(run, bool(keep_log(run))) for run in to_run]
-            outcomes = executor.outcomes(RunTask(episode, record_run), jobs)
-            started = time.perf_counter()
-            run_seconds: list[float] = []
-            try:
+        executor = outcomes = None
+        try:
+            if to_run:
+                # Inside the try: a Ctrl-C while connecting to Dask is an interrupt like any other.
+                executor = make_executor(workers, dask_address, dask_connect_timeout_s)
+                if progress is not None:
+                    where = _describe_executor(workers, dask_address, executor.worker_count)
+                    progress.started(len(runs), result.skipped, executor.worker_count, where)
+                jobs = [(run, bool(keep_log(run))) for run in to_run]
+                outcomes = executor.outcomes(RunTask(episode, record_run), jobs)
+                started = time.perf_counter()
+                run_seconds: list[float] = []
                 for outcome in outcomes:
                     row = store.append(_row(outcome, metric_columns))
                     rows_by_key[outcome.run.key()] = row
-                    if row[STATUS_COLUMN] == STATUS_OK:
-                        if outcome.log is not None:
-                            result.logs[outcome.run] = outcome.log
-                    else:
+                    if row[STATUS_COLUMN] != STATUS_OK:
                         result.failed += 1
+                    elif outcome.log is not None:
+                        result.logs[outcome.run] = outcome.log
                     run_seconds.append(outcome.seconds)
                     if progress is not None:
                         progress.finished(_progress(result, rows_by_key, runs, outcome, row, run_seconds,
                                                     executor.worker_count, started))
-            except KeyboardInterrupt:
-                result.interrupted = True
-            finally:
+        except KeyboardInterrupt:
+            result.interrupted = True
+        finally:
+            if outcomes is not None:
                 outcomes.close()  # cancels what has not started and stops the workers
+            if executor is not None:
                 executor.close()
     result.rows = [rows_by_key[key] for key in keys if key in rows_by_key]
     # Logs in the planned order too, so figures and recordings do not depend on the executor.
