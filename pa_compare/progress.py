@@ -74,6 +74,9 @@ class ProgressPrinter:
 
     def started(self, total: int, skipped: int, worker_count: int, where: str) -> None:
         resumed = f", {skipped} already finished in the results table" if skipped else ""
+        if skipped == total:
+            self._print(f"sweep: {total} runs, all already finished in the results table; nothing to run")
+            return
         self._print(f"sweep: {total} runs{resumed}; running {total - skipped} {where}")
 
     def finished(self, progress: SweepProgress) -> None:

@@ -101,7 +101,7 @@ class ResultsStore:
                 if len(cells) != len(self.columns):
                     raise ValueError(
                         f"{self.path}: line {line_number} has {len(cells)} cells, the header has "
-                        f"{len(self.columns)}; fix or remove the file (or start afresh)"
+                        f"{len(self.columns)}; fix or remove the file (or start afresh, the CLI's --fresh)"
                     )
                 rows.append(parse_row(dict(zip(self.columns, cells))))
         return rows
@@ -117,5 +117,5 @@ class ResultsStore:
             difference = f"same columns in another order: {list(header)}, expected {list(self.columns)}"
         raise ValueError(
             f"{self.path}: its header does not match this sweep's results table ({difference}); "
-            "use another output folder or start afresh"
+            "use another output folder or start afresh (the CLI's --fresh)"
         )

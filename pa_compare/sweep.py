@@ -215,6 +215,8 @@ def run_sweep(
         to_run = [run for run in runs if run.key() not in finished]
         result.skipped = len(runs) - len(to_run)
         executor = outcomes = None
+        if not to_run and progress is not None:
+            progress.started(len(runs), result.skipped, 0, "")
         try:
             if to_run:
                 # Inside the try: a Ctrl-C while connecting to Dask is an interrupt like any other.

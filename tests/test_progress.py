@@ -60,3 +60,12 @@ def test_a_resumed_sweep_reports_its_skipped_runs_and_counts_up_to_the_total(tmp
     assert collect.events[-1].time_left_s == 0.0
     mean = sum(event.run_seconds for event in collect.events[:1]) / 1
     assert collect.events[0].time_left_s == pytest.approx(2 * mean)
+    again = Collect()
+    run_sweep(episode, runs[:3], tmp_path / "r.csv", sweep_fakes.METRIC_COLUMNS, progress=again)
+    assert again.start == (3, 3, 0, "") and again.events == []
+
+
+def test_a_sweep_with_nothing_left_to_run_says_so():
+    stream = io.StringIO()
+    ProgressPrinter(stream).started(total=7, skipped=7, worker_count=0, where="")
+    assert stream.getvalue() == "sweep: 7 runs, all already finished in the results table; nothing to run\n"
