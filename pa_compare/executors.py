@@ -94,6 +94,9 @@ class ProcessPoolSweepExecutor:
                     process.terminate()
             for process in processes:
                 process.join(timeout=5.0)
+                if process.is_alive():  # SIGTERM not honoured in time (e.g. still starting up)
+                    process.kill()
+                    process.join(timeout=5.0)
 
 
 def _ignore_interrupts() -> None:

@@ -8,6 +8,7 @@ appends to.
 import csv
 import math
 import multiprocessing
+import time
 from functools import partial
 
 import pytest
@@ -127,6 +128,11 @@ def test_an_interrupt_stops_the_process_pool_without_waiting_for_running_runs(tm
     # Seed 12 may have finished on the other worker meanwhile; the interrupted and stopped runs did not.
     assert {row["seed"] for row in result.rows} <= {12}
     assert behaviour(read_results(tmp_path / "results.csv")) == behaviour(result.rows)
+    # Every worker is gone; the poll only absorbs a process table that lags on a loaded machine.
+    for _ in range(100):
+        if not multiprocessing.active_children():
+            break
+        time.sleep(0.1)
     assert multiprocessing.active_children() == []
 
 
