@@ -55,3 +55,22 @@ def test_planner_step_benchmark_times_every_registered_planner(tmp_path):
         assert entry["warm_steps"] == 3
         assert 0 < entry["warm_median_ms"] <= entry["warm_p90_ms"] <= entry["warm_max_ms"]
         assert entry["failed_steps"] == 0
+
+
+SWEEP_BENCHMARK = BENCHMARK.with_name("sweep_scaling.py")
+
+
+def test_sweep_scaling_benchmark_writes_its_json(tmp_path):
+    out = tmp_path / "sweep.json"
+    completed = subprocess.run(
+        [sys.executable, str(SWEEP_BENCHMARK), "--repeats", "1", "--runs", "1", "--json", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(out.read_text())
+    assert [entry["executor"] for entry in report["executors"]] == ["in-process", "pool-2", "dask-2"]
+    assert report["sweep"]["total_runs"] == 4
+    in_process = report["executors"][0]["median_s"]
+    for entry in report["executors"]:
+        assert entry["median_s"] == entry["all_s"][0] > 0
+        assert entry["speedup_vs_in_process"] == in_process / entry["median_s"]

@@ -50,7 +50,7 @@ def test_a_problem_aimed_at_another_goal_is_refused():
 
 def test_the_sweep_runs_the_legibility_planner_once_per_seed():
     assert not uses_predictability_weight("legibility") and uses_predictability_weight("mppi")
-    runs = plan_runs(["mppi", "legibility"], [0.0, 2.0, 10.0], runs=2, seed=5)
+    runs = plan_runs("single-agent", ["mppi", "legibility"], [0.0, 2.0, 10.0], runs=2, seed=5)
     legible = [(run.predictability_weight, run.seed) for run in runs if run.planner == "legibility"]
     assert legible == [(0.0, 5), (0.0, 6)]
     assert len(runs) == 3 * 2 + 2
