@@ -17,7 +17,7 @@ executes the shifted previous plan instead; the closed loop goes on and counts t
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -29,6 +29,7 @@ from pa_compare.planning import PlannerSpec
 from pa_compare.symbolic_costs import check_closed_form_method, symbolic_cost_terms
 from pa_compare.types import Plan, PlanningProblem
 from pa_compare.validation import check_positive, check_positive_int
+from planners.warm_start import SPEC_FIELDS, config_for_spec, initial_guess
 
 
 @dataclass(frozen=True)
@@ -248,13 +249,9 @@ class CasadiMPCPlanner:
         return "ok", controls
 
     def _guess_controls(self) -> np.ndarray:
-        """The shifted previous plan (last control repeated), or a mid-range cruise when cold."""
-        if self._previous_controls is not None:
-            previous = self._previous_controls
-            return np.concatenate((previous[1:], previous[-1:]), axis=0)
-        low, high = np.asarray(self.config.bounds.low, float), np.asarray(self.config.bounds.high, float)
-        cruise = np.array([low[0] + self.config.initial_speed_fraction * (high[0] - low[0]), 0.0])
-        return np.tile(self.config.bounds.clip(cruise), (self.config.horizon_steps, 1))
+        return initial_guess(
+            self._previous_controls, self.config.bounds, self.config.horizon_steps, self.config.initial_speed_fraction
+        )
 
     def _structure(self, problem: PlanningProblem) -> _Structure:
         modes = 0
@@ -284,18 +281,12 @@ def _shift_multipliers(values: np.ndarray, horizon: int, controls_first: bool = 
     return np.concatenate(shifted)
 
 
-CASADI_MPC_OPTIONS: frozenset[str] = frozenset(CasadiMPCConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds"}
+CASADI_MPC_OPTIONS: frozenset[str] = frozenset(CasadiMPCConfig.__dataclass_fields__) - SPEC_FIELDS
 
 
 def casadi_mpc_config(spec: PlannerSpec, **options: Any) -> CasadiMPCConfig:
     """``CasadiMPCConfig`` for ``spec`` with ``options`` (``CASADI_MPC_OPTIONS``; unknown ones raise)."""
-    unknown = sorted(set(options) - CASADI_MPC_OPTIONS)
-    if unknown:
-        raise ValueError(
-            f"unknown casadi_mpc option(s) {', '.join(unknown)}; valid: {', '.join(sorted(CASADI_MPC_OPTIONS))}"
-        )
-    config = CasadiMPCConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds)
-    return replace(config, **options)
+    return config_for_spec(CasadiMPCConfig, spec, "casadi_mpc", **options)
 
 
 def make_casadi_mpc(spec: PlannerSpec, **options: Any) -> CasadiMPCPlanner:

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import cvxpy as cp
@@ -43,9 +43,9 @@ from pa_compare.costs import CostConfig, PredictabilityTables, check_problem_hor
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
 from pa_compare.planning import PlannerSpec
 from pa_compare.symbolic_costs import check_closed_form_method
-from pa_compare.types import PlanningProblem
-from pa_compare.types import Plan
+from pa_compare.types import Plan, PlanningProblem
 from pa_compare.validation import check_non_negative, check_positive, check_positive_int
+from planners.warm_start import config_for_spec, initial_guess
 
 MIN_REFERENCE_DISTANCE_M = 1e-3  # floor of d_ref in the goal bound (its curvature is 1 / d_ref)
 
@@ -282,13 +282,7 @@ class ConvexQPPlanner:
         return float(total_cost(evaluate_cost_terms(states, controls, problem, self.cost, tables=tables)))
 
     def _guess_controls(self) -> np.ndarray:
-        """The shifted previous plan (last control repeated), or a mid-range cruise when cold."""
-        if self._previous_controls is not None:
-            previous = self._previous_controls
-            return np.concatenate((previous[1:], previous[-1:]), axis=0)
-        low, high = np.asarray(self.config.bounds.low, float), np.asarray(self.config.bounds.high, float)
-        cruise = self.config.bounds.clip(np.array([0.5 * (low[0] + high[0]), 0.0]))
-        return np.tile(cruise, (self.config.horizon_steps, 1))
+        return initial_guess(self._previous_controls, self.config.bounds, self.config.horizon_steps)
 
     def _qp(self, obstacles: int) -> _QP:
         if obstacles not in self._qps:
@@ -317,9 +311,4 @@ def _position_jacobian(states: np.ndarray, controls: np.ndarray, dt_s: float) ->
 
 def make_convex_qp(spec: PlannerSpec, **options: Any) -> ConvexQPPlanner:
     """Entry-point factory: options are ``ConvexQPConfig`` fields (unknown ones raise)."""
-    fields = set(ConvexQPConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds"}
-    unknown = sorted(set(options) - fields)
-    if unknown:
-        raise ValueError(f"unknown convex_qp option(s) {', '.join(unknown)}; valid: {', '.join(sorted(fields))}")
-    config = ConvexQPConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds)
-    return ConvexQPPlanner(replace(config, **options), spec.cost)
+    return ConvexQPPlanner(config_for_spec(ConvexQPConfig, spec, "convex_qp", **options), spec.cost)
