@@ -28,6 +28,7 @@ import numpy as np
 
 from legibility.observer import BoltzmannObserver
 from pa_compare.planning import CandidateGoals
+from pa_compare.symbolic_costs import EPS_DISTANCE_M2
 from pa_compare.validation import check_discount, check_index, check_non_negative, check_positive
 
 FORMS = ("log_odds", "dragan")
@@ -130,7 +131,8 @@ class LegibilityTerm:
         """CasADi twin of ``numpy`` for one step: ``position`` a ``(2, 1)`` column, ``step`` in 1..H."""
         beta = self.observer.beta
         values = [
-            casadi.sqrt(casadi.sumsqr(position - casadi.DM(via))) + remaining
+            # EPS_DISTANCE_M2 keeps the derivative finite on a via point (a change below 1e-6 m).
+            casadi.sqrt(casadi.sumsqr(position - casadi.DM(via)) + EPS_DISTANCE_M2) + remaining
             for via, remaining in zip(self.observer.via_points, self.observer.remaining_m)
         ]
         if self.config.form == "dragan":

@@ -3,7 +3,9 @@
 The total cost of a trajectory over ``H`` steps (states ``x_0..x_H``, controls ``u_0..u_{H-1}``,
 positions ``p_k``) is the sum of four terms:
 
-- ``goal``: ``goal_weight * sum_{k=1..H} ||p_k - goal||`` (metres);
+- ``goal``: ``goal_weight * sum_{k=1..H} (sqrt(||p_k - goal||^2 + delta^2) - delta)`` with
+  ``delta = goal_smoothing_m``: the distance to the goal (metres), rounded off within ``delta`` of the
+  goal (a pseudo-Huber distance; ``delta = 0`` is the exact distance);
 - ``control_effort``: ``sum_{k=0..H-1} u_k^T diag(control_effort_weights) u_k``;
 - ``collision``: ``collision_weight * sum_k sum_o max(0, r_o - ||p_k - c_{k,o}||)^2``, a smooth
   (C^1) hinge on the predicted obstacle discs;
@@ -72,6 +74,9 @@ class CostConfig:
 
     Attributes:
         goal_weight: weight of the summed distance to the goal (1/m).
+        goal_smoothing_m: ``delta`` of the goal distance (m). The exact distance has a kink at the goal;
+            once a plan's tail reaches the goal that kink makes IPOPT creep to its iteration limit
+            (docs/design.md), while 1 mm removes the failures and changes no sampling plan.
         control_effort_weights: ``(w_v, w_omega)`` quadratic control weights.
         collision_weight: weight of the squared hinge on obstacle clearance (1/m^2).
         predictability_weight: lambda of the paper, >= 0.
@@ -86,6 +91,7 @@ class CostConfig:
     """
 
     goal_weight: float = 1.0
+    goal_smoothing_m: float = 1e-3
     control_effort_weights: tuple[float, float] = (0.0, 0.0)
     collision_weight: float = 100.0
     predictability_weight: float = 0.0
@@ -98,6 +104,7 @@ class CostConfig:
 
     def __post_init__(self) -> None:
         check_non_negative("goal_weight", self.goal_weight)
+        check_non_negative("goal_smoothing_m", self.goal_smoothing_m)
         if len(self.control_effort_weights) != 2:
             raise ValueError("control_effort_weights: expected two numbers (w_v, w_omega)")
         for weight in self.control_effort_weights:
@@ -250,6 +257,11 @@ def predictability_per_step(
     return tables.per_step_kl(positions, config.kl_method)
 
 
+def smoothed_distance(offsets: np.ndarray, smoothing_m: float) -> np.ndarray:
+    """``sqrt(|d|^2 + delta^2) - delta`` of offsets ``(..., 2)`` -> ``(...)`` (m)."""
+    return np.sqrt(np.sum(offsets**2, axis=-1) + smoothing_m**2) - smoothing_m
+
+
 def evaluate_cost_terms(
     states: np.ndarray,
     controls: np.ndarray,
@@ -273,7 +285,7 @@ def evaluate_cost_terms(
     positions = states[..., 1:, :2]
     batch = positions.shape[:-2]
     check_problem_horizon(problem, positions.shape[-2])
-    goal = config.goal_weight * np.sum(np.linalg.norm(positions - problem.goal, axis=-1), axis=-1)
+    goal = config.goal_weight * np.sum(smoothed_distance(positions - problem.goal, config.goal_smoothing_m), axis=-1)
     effort = np.sum(controls**2 * np.asarray(config.control_effort_weights), axis=(-1, -2))
     collision = np.zeros(batch)
     if problem.obstacles is not None and problem.obstacles.radii.size:

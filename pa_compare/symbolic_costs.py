@@ -9,11 +9,12 @@ and cheaply (no ``casadi.inv`` or ``det`` nodes, which do not expand).
 Conventions: a position is a ``(2, 1)`` casadi column; a covariance is given by its three distinct
 entries ``(s_xx, s_xy, s_yy)`` so that a covariance parameter is three scalars.
 
-Two smoothings, both far below any tolerance used here, keep the derivatives finite where the
-exact terms have kinks: the goal and collision distances are ``sqrt(|d|^2 + EPS_DISTANCE_M2)``
-(a difference below 1e-6 m at d = 0, below 1e-12 / |d| elsewhere), and a zero mode weight enters
-the ``variational`` log-sum-exp as ``log(TINY_WEIGHT)``, which changes the result by at most
-``1e-300 exp(KL)``.
+The goal distance is the cost's own smoothed distance (``CostConfig.goal_smoothing_m``). Two more
+smoothings, both far below any tolerance used here, keep the derivatives finite where the exact
+terms have kinks: the collision clearance (and a goal distance with ``goal_smoothing_m = 0``) is
+``sqrt(|d|^2 + EPS_DISTANCE_M2)`` (a difference below 1e-6 m at d = 0, below 1e-12 / |d| elsewhere),
+and a zero mode weight enters the ``variational`` log-sum-exp as ``log(TINY_WEIGHT)``, which
+changes the result by at most ``1e-300 exp(KL)``.
 """
 
 from __future__ import annotations
@@ -106,7 +107,8 @@ def symbolic_cost_terms(
     """
     horizon = controls.shape[0]
     positions = [states[k + 1, :2].T for k in range(horizon)]
-    goal_term = config.goal_weight * sum(smooth_norm(p - goal) for p in positions)
+    delta = config.goal_smoothing_m
+    goal_term = config.goal_weight * sum(ca.sqrt(ca.sumsqr(p - goal) + max(delta * delta, EPS_DISTANCE_M2)) - delta for p in positions)
     w_v, w_omega = config.control_effort_weights
     effort = sum(w_v * controls[k, 0] ** 2 + w_omega * controls[k, 1] ** 2 for k in range(horizon))
     collision = ca.SX(0) if isinstance(states, ca.SX) else ca.MX(0)

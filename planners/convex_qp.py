@@ -12,8 +12,8 @@ it matters:
 - ``weighted`` KL: exact (quadratic);
 - ``variational`` KL: ``-log sum_i w_i e^{-KL_i} <= sum_i r_i KL_i(p) + const`` with the
   responsibilities ``r_i`` of the modes at the reference position (Jensen; tight at the reference);
-- goal distance ``||p - g|| <= (||p - g||^2 + d_ref^2) / (2 d_ref)``, tight at ``d_ref`` (the
-  iteratively-reweighted least-squares bound);
+- goal distance ``s = sqrt(||p - g||^2 + delta^2) <= (||p - g||^2 + delta^2 + s_ref^2) / (2 s_ref)``,
+  tight at the reference (the iteratively-reweighted least-squares bound);
 - collision hinge ``max(0, r - ||p - c||)^2``: the clearance ``||p - c||`` is replaced by its
   tangent plane ``n^T (p - c)`` with ``n`` the unit vector from ``c`` to the reference position;
   since the clearance is convex the tangent under-estimates it, so the half-space constraint
@@ -253,8 +253,10 @@ class ConvexQPPlanner:
         hessians = np.zeros((horizon, 2, 2))
         gradients = np.zeros((horizon, 2))
         if cost.goal_weight > 0:
-            distance = np.maximum(np.linalg.norm(positions - problem.goal, axis=-1), MIN_REFERENCE_DISTANCE_M)
-            curvature = cost.goal_weight / distance  # of (w / 2 d_ref) ||p - g||^2
+            # sqrt(d^2 + delta^2) <= (d^2 + delta^2 + s_ref^2) / (2 s_ref), s_ref = sqrt(d_ref^2 + delta^2)
+            squared = np.sum((positions - problem.goal) ** 2, axis=-1) + cost.goal_smoothing_m**2
+            distance = np.maximum(np.sqrt(squared), MIN_REFERENCE_DISTANCE_M)
+            curvature = cost.goal_weight / distance  # of (w / 2 s_ref) ||p - g||^2
             hessians += curvature[:, None, None] * np.eye(2)
             gradients -= curvature[:, None] * problem.goal
         if tables is not None:

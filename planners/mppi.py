@@ -216,7 +216,7 @@ class MPPIPlanner:
             centres, radii = problem.obstacles.centres[:horizon], problem.obstacles.radii
         frozen = _read_only
         return (
-            self.config.dt_s, self._rotation_by_series, frozen(problem.goal), self.cost.goal_weight,
+            self.config.dt_s, self._rotation_by_series, frozen(problem.goal), self.cost.goal_weight, self.cost.goal_smoothing_m,
             frozen(self.cost.control_effort_weights), frozen(tables.step_weights), frozen(tables.weights),
             frozen(tables.means), frozen(tables.precisions), frozen(tables.offsets),
             KL_CODES.get(self.cost.kl_method, 0), frozen(centres), frozen(radii), self.cost.collision_weight,

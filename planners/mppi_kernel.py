@@ -55,6 +55,7 @@ def sample_and_cost(
     rotation_by_series,
     goal,  # (2,)
     goal_weight,
+    goal_smoothing_m,
     effort_weights,  # (2,)
     kl_step_weights,  # (H,) lambda * gamma^k; all zero switches the term off
     kl_weights,  # (H, G)
@@ -83,7 +84,7 @@ def sample_and_cost(
             _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
             _advance_and_cost_step(
                 controls_out[k, 0, lo:hi], controls_out[k, 1, lo:hi], k, dt_s, rotation_by_series,
-                goal, goal_weight, effort_weights, kl_step_weights, kl_weights, kl_means,
+                goal, goal_weight, goal_smoothing_m, effort_weights, kl_step_weights, kl_weights, kl_means,
                 kl_precisions, kl_offsets, kl_code, obstacle_centres, obstacle_radii,
                 collision_weight, x, y, cos_h, sin_h, cost, mode_kls,
             )
@@ -103,9 +104,9 @@ def sample_controls(nominal, noise_chol, generators, low, high, controls_out):
 
 @numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH)
 def rollout_costs(
-    state, controls, dt_s, rotation_by_series, goal, goal_weight, effort_weights, kl_step_weights,
-    kl_weights, kl_means, kl_precisions, kl_offsets, kl_code, obstacle_centres, obstacle_radii,
-    collision_weight, costs_out,
+    state, controls, dt_s, rotation_by_series, goal, goal_weight, goal_smoothing_m, effort_weights,
+    kl_step_weights, kl_weights, kl_means, kl_precisions, kl_offsets, kl_code, obstacle_centres,
+    obstacle_radii, collision_weight, costs_out,
 ):
     """The cost half of ``sample_and_cost`` for given ``controls`` ``(H, 2, M)`` (same arguments)."""
     num_samples = costs_out.shape[0]
@@ -115,7 +116,7 @@ def rollout_costs(
         for k in range(controls.shape[0]):
             _advance_and_cost_step(
                 controls[k, 0, lo:hi], controls[k, 1, lo:hi], k, dt_s, rotation_by_series, goal,
-                goal_weight, effort_weights, kl_step_weights, kl_weights, kl_means, kl_precisions,
+                goal_weight, goal_smoothing_m, effort_weights, kl_step_weights, kl_weights, kl_means, kl_precisions,
                 kl_offsets, kl_code, obstacle_centres, obstacle_radii, collision_weight,
                 x, y, cos_h, sin_h, cost, mode_kls,
             )
@@ -194,7 +195,7 @@ def _sample_step(k, lo, hi, nominal, noise_chol, generator, low, high, controls_
 
 @numba.njit(cache=True, inline="always")
 def _advance_and_cost_step(
-    speed, turn, k, dt_s, rotation_by_series, goal, goal_weight, effort_weights, kl_step_weights,
+    speed, turn, k, dt_s, rotation_by_series, goal, goal_weight, goal_smoothing_m, effort_weights, kl_step_weights,
     kl_weights, kl_means, kl_precisions, kl_offsets, kl_code, obstacle_centres, obstacle_radii,
     collision_weight, x, y, cos_h, sin_h, cost, mode_kls,
 ):
@@ -213,9 +214,10 @@ def _advance_and_cost_step(
         for m in range(count):
             c, s = math.cos(turn[m] * dt_s), math.sin(turn[m] * dt_s)
             cos_h[m], sin_h[m] = cos_h[m] * c - sin_h[m] * s, sin_h[m] * c + cos_h[m] * s
-    gx, gy = goal[0], goal[1]
+    gx, gy, smoothing_sq = goal[0], goal[1], goal_smoothing_m * goal_smoothing_m
     for m in range(count):
-        cost[m] += goal_weight * math.sqrt((x[m] - gx) ** 2 + (y[m] - gy) ** 2)
+        distance = math.sqrt((x[m] - gx) ** 2 + (y[m] - gy) ** 2 + smoothing_sq) - goal_smoothing_m
+        cost[m] += goal_weight * distance
     for o in range(obstacle_radii.shape[0]):
         cx, cy, radius = obstacle_centres[k, o, 0], obstacle_centres[k, o, 1], obstacle_radii[o]
         for m in range(count):

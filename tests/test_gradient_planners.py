@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pa_compare.costs import CostConfig, PredictabilityTables
+from pa_compare.costs import CostConfig, PredictabilityTables, smoothed_distance
 from pa_compare.dynamics import unicycle_rollout
 from pa_compare.metrics import planner_failures
 from pa_compare.planning import PlannerSpec, make_planner
@@ -133,7 +133,7 @@ def test_the_qp_position_model_bounds_the_exact_terms_and_touches_them_at_the_re
     steps = np.arange(1, 21)
 
     def exact(positions):  # goal + predictability per step, (..., 20, 2) -> (..., 20)
-        goal = cost.goal_weight * np.linalg.norm(positions - problem.goal, axis=-1)
+        goal = cost.goal_weight * smoothed_distance(positions - problem.goal, cost.goal_smoothing_m)
         return goal + cost.predictability_weight * cost.discount**steps * tables.per_step_kl(positions, kl_method)
 
     def model(positions):

@@ -43,7 +43,7 @@ def kernel_costs(problem, controls, cost, horizon, rotation_by_series=True):
     costs = np.empty(controls.shape[0])
     rollout_costs(
         problem.state, np.ascontiguousarray(controls.transpose(1, 2, 0)), 0.2, rotation_by_series,
-        problem.goal, cost.goal_weight, np.asarray(cost.control_effort_weights), tables.step_weights,
+        problem.goal, cost.goal_weight, cost.goal_smoothing_m, np.asarray(cost.control_effort_weights), tables.step_weights,
         tables.weights, tables.means, tables.precisions, tables.offsets, KL_CODES[cost.kl_method],
         problem.obstacles.centres, problem.obstacles.radii, cost.collision_weight, costs,
     )
