@@ -41,9 +41,8 @@ class CasadiMPCConfig:
         max_iterations: IPOPT iteration cap per solve.
         tolerance: IPOPT's convergence tolerance (``tol``).
         acceptable_tolerance, acceptable_iterations: IPOPT also stops, successfully, after this many
-            consecutive iterates within this looser tolerance (``acceptable_tol``, ``acceptable_iter``).
-            Plans whose positions sit on the goal put the distance's kink into the NLP, where IPOPT
-            creeps; this ends such solves with a usable plan (docs/design.md).
+            consecutive iterates within this looser tolerance (``acceptable_tol``, ``acceptable_iter``),
+            which ends slow tails of iterations near a nonsmooth point with a usable plan.
         warm_start: warm start from the shifted previous solution (primal and multipliers).
         initial_speed_fraction: the cold-start guess drives at ``low + fraction (high - low)`` m/s.
         ipopt_options: extra IPOPT options (``{"linear_solver": "mumps"}``...), applied last.
