@@ -118,7 +118,10 @@ def run_single_agent_experiment(
     logs = dict(sweep.logs) if sweep.interrupted else kept_logs(episode, sweep, runs_to_do)
     if logs:
         labelled = {variant_label(run.planner, run.predictability_weight): log for run, log in logs.items()}
-        files["figure"] = single_agent_figure(labelled, out_dir / f"{SCENARIO_NAME}.png", title=title)
+        planner_of = {variant_label(run.planner, run.predictability_weight): run.planner for run in logs}
+        files["figure"] = single_agent_figure(
+            labelled, out_dir / f"{SCENARIO_NAME}.png", title=title, groups=planner_of
+        )
         if record:
             rows = {(row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
             files["recording"] = _record(logs, rows, out_dir / f"{SCENARIO_NAME}.rrd")
