@@ -33,7 +33,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mppi_step import machine_description  # noqa: E402
 
-from pa_compare.episodes_multi import Run, make_agent_planners, run_multi_agent_episode  # noqa: E402
+from pa_compare.episodes_multi import make_agent_planners, run_multi_agent_episode  # noqa: E402
+from pa_compare.sweep import Run  # noqa: E402
 from pa_compare.experiments_multi import run_multi_agent_experiment  # noqa: E402
 from pa_compare.scenarios.swapping import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario  # noqa: E402
 from pa_compare.simulate_multi import simulate_multi_agent  # noqa: E402
@@ -47,7 +48,7 @@ def _stats_ms(seconds) -> dict[str, float]:
 
 def bench_game(max_time_s: float, predictability_weight: float) -> dict:
     scenario = make_swap_scenario("swap-sym", max_time_s=max_time_s)
-    _, log = run_multi_agent_episode(Run("swap-sym", "mppi", predictability_weight, seed=0, run_index=0), scenario)
+    _, log = run_multi_agent_episode(Run("swap-sym", "mppi", predictability_weight, seed=0, run_index=0), {"swap-sym": scenario})
     return {
         "lambda": predictability_weight,
         "cold_ms": float(1e3 * log.game_solve_times_s[0]),

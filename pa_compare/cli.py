@@ -3,13 +3,14 @@
     pa-compare list
     pa-compare run single-agent [--planners mppi] [--lambdas 0,2,5,10,15,20,40] [--runs N]
                                 [--seed S] [--out DIR] [--kl-method weighted] [--config FILE]
-                                [--no-record]
+                                [--no-record] [--record-all] [--workers N] [--dask ADDRESS] [--fresh]
     pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1 [--lambdas 0,2.5,5] [--runs 50]
-                                [--seed S] [--out DIR] [--config FILE] [--no-record] [--record-all]
+                                [the same options as single-agent]
 
-A run writes ``DIR/results.csv`` (one row per run, written as runs finish), ``DIR/summary.md``
-(mean +- std per variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the
-summary table. Unknown scenario or planner names exit with status 2 and list the valid names.
+A run writes ``DIR/results.csv`` (one row per run, appended as runs finish; an existing one is
+resumed: finished runs are skipped, failed ones retried), ``DIR/summary.md`` (mean +- std per
+variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the summary table.
+Unknown scenario or planner names exit with status 2 and list the valid names.
 """
 
 from __future__ import annotations
@@ -48,6 +49,16 @@ def _float_list(text: str) -> list[float]:
     return values
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
 def _name_list(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
 
@@ -70,7 +81,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="TOML file of scenario settings to override (see pa_compare/config.py)")
     run.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
     run.add_argument("--record-all", action="store_true",
-                     help="multi-agent scenarios: also write one .rrd per run (DIR/runs/)")
+                     help="also record every run to its own DIR/runs/*.rrd (written by its worker)")
+    run.add_argument("--workers", type=_positive_int, default=1,
+                     help="runs at the same time on a local process pool (default 1: in this process)")
+    run.add_argument("--dask", metavar="ADDRESS", default=None,
+                     help="run on the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://host:8786)")
+    run.add_argument("--fresh", action="store_true",
+                     help="delete DIR/results.csv first instead of resuming it")
     return parser
 
 
@@ -122,8 +139,12 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
             out_dir=out_dir,
             record=not args.no_record,
+            workers=args.workers,
+            dask_address=args.dask,
+            record_all=args.record_all,
+            fresh=args.fresh,
         )
-    except (ValueError, OSError, KeyError) as error:
+    except (ValueError, OSError, KeyError, ImportError) as error:
         return _usage_error(error)
     return _report(outcome)
 
@@ -148,7 +169,7 @@ def _report(outcome) -> int:
 
 def _run_multi_agent(args: argparse.Namespace) -> int:
     """``pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1``."""
-    from pa_compare.experiments_multi import print_multi_progress, run_multi_agent_experiment
+    from pa_compare.experiments_multi import run_multi_agent_experiment
     from pa_compare.scenarios.swapping import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario
 
     names = TABLE_1_SCENARIOS if args.scenario == "table-1" else (args.scenario,)
@@ -171,7 +192,9 @@ def _run_multi_agent(args: argparse.Namespace) -> int:
             planners=args.planners,
             record=not args.no_record,
             record_all=args.record_all,
-            progress=print_multi_progress(),
+            workers=args.workers,
+            dask_address=args.dask,
+            fresh=args.fresh,
         )
     except (ValueError, OSError, KeyError) as error:
         return _usage_error(error)

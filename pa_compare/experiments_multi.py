@@ -1,29 +1,35 @@
-"""The multi-agent experiment end to end (paper Table 1): runs -> results.csv -> summary.md -> figure -> .rrd.
+"""The multi-agent experiment end to end (paper Table 1): sweep -> results.csv -> summary.md -> figure -> .rrd.
 
-Each run is one closed-loop episode of a swapping scenario (``pa_compare.episodes_multi``); its row is
-written to ``results.csv`` the moment it finishes, so an interrupted sweep keeps every finished run.
-``summary.md`` holds mean +- std per (scenario, lambda) in the paper's Table 1 layout, next to the
-paper's own numbers (SPEC section 4) for reference. The first run of every (scenario, lambda) is kept
-for the figure and its own ``.rrd``; ``record_all`` writes one ``.rrd`` per run as well.
+The runs go through the sweep runner (``pa_compare.sweep.run_sweep``: in this process, on a local
+process pool, or on a Dask cluster; resumable, each finished row appended at once). ``summary.md``
+holds mean +- std per (scenario, lambda) in the paper's Table 1 layout, next to the paper's own
+numbers (SPEC section 4). The first run of every (scenario, lambda) is the chosen run for the figure
+and for that variant's ``.rrd``; ``record_all`` has every worker record each of its runs as well.
 """
 
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Callable, Mapping, Sequence, TextIO
+from typing import Mapping, Sequence
 
-from pa_compare.episodes_multi import Run, make_agent_planners, run_multi_agent_episode
-from pa_compare.metrics import MULTI_AGENT_METRICS, MULTI_AGENT_WALL_CLOCK_METRICS
+from pa_compare.episodes_multi import (
+    METRIC_COLUMNS,
+    make_agent_planners,
+    multi_agent_variant,
+    record_multi_agent_run,
+    recorded_metrics,
+    run_multi_agent_episode,
+)
+from pa_compare.metrics import MULTI_AGENT_METRICS
 from pa_compare.planning import check_planner_names
-from pa_compare.results import KEY_COLUMNS, ResultsWriter, markdown_table, summarise
+from pa_compare.progress import ProgressPrinter, ProgressReporter
+from pa_compare.results import markdown_table, read_results, summarise
 from pa_compare.scenarios.swapping import SwapScenario, make_swap_scenario
+from pa_compare.sweep import Run, kept_logs, plan_runs, run_sweep
+from pa_compare.sweep_settings import check_settings, settings_of
 from pa_compare.types import MultiAgentEpisodeLog
-from pa_compare.validation import check_non_negative, check_positive_int
-
-RESULT_COLUMNS: tuple[str, ...] = KEY_COLUMNS + tuple(MULTI_AGENT_METRICS)
 
 TABLE_1_COLUMNS: dict[str, str] = {
     "planning_effort": "PE (m^2)",
@@ -69,9 +75,6 @@ class MultiAgentOutcome:
     rows: list[dict[str, object]] = field(default_factory=list)
 
 
-ProgressCallback = Callable[[int, int, Run, Mapping[str, object], float], None]
-
-
 def plan_multi_agent_runs(
     scenarios: Mapping[str, SwapScenario], planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int
 ) -> list[Run]:
@@ -80,23 +83,14 @@ def plan_multi_agent_runs(
     Everything that can be checked without running is checked here, so bad input fails before the
     first episode: planner names and options, lambdas, and every run's perturbed start layout.
     """
-    check_planner_names(planners)
-    check_positive_int("runs", runs)
-    for value in lambdas:
-        check_non_negative("lambdas", value)
+    planned = [run for name in scenarios for run in plan_runs(name, planners, lambdas, runs, seed)]
     for scenario in scenarios.values():
         check_planner_names(scenario.planner_options)
         for planner in planners:
             make_agent_planners(scenario, planner, 0.0, seed)  # bad planner options fail here
         for index in range(runs):
             scenario.initial_states(seed + index)  # perturbed starts that overlap fail here
-    return [
-        Run(name, planner, float(value), seed + index, index)
-        for name in scenarios
-        for planner in planners
-        for value in lambdas
-        for index in range(runs)
-    ]
+    return planned
 
 
 def run_multi_agent_experiment(
@@ -107,57 +101,65 @@ def run_multi_agent_experiment(
     out_dir: Path,
     planners: Sequence[str] = ("mppi",),
     record: bool = True,
+    *,
     record_all: bool = False,
-    progress: ProgressCallback | None = None,
+    workers: int = 1,
+    dask_address: str | None = None,
+    fresh: bool = False,
+    progress: ProgressReporter | None = None,
 ) -> MultiAgentOutcome:
     """Run the lambda sweep of the swapping tasks and write every output into ``out_dir``.
 
-    Files: ``results.csv`` (one row per run, written as each finishes), ``summary.md`` (Table 1
-    layout with the paper's numbers), ``paths.png`` (first run of every (scenario, lambda)) and,
-    unless ``record`` is false, ``SCENARIO_lambda_L.rrd`` per (scenario, lambda) with its first run;
-    ``record_all`` adds ``runs/SCENARIO_lambda_L_seed_S.rrd`` for every run.
+    Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
+    ``fresh``), ``settings.json`` (the scenarios' settings; resuming with others is an error),
+    ``summary.md`` (Table 1 layout over every ``ok`` row, with the paper's numbers), ``paths.png``
+    (first run of every (scenario, lambda)), unless ``record`` is false ``SCENARIO_lambda_L.rrd`` per
+    (scenario, lambda) with its first run, and with ``record_all`` one ``runs/*.rrd`` per run.
+
+    Args:
+        scenarios: the scenarios by name, or names of default scenarios (``make_swap_scenario``).
+        workers, dask_address: where the runs execute (``pa_compare.sweep.run_sweep``).
+        fresh: delete an existing ``results.csv`` first instead of resuming it.
+        progress: the progress display (default: one line per run on stderr).
     """
     if not isinstance(scenarios, Mapping):
         scenarios = {name: make_swap_scenario(name) for name in scenarios}
     out_dir = Path(out_dir)
-    todo = plan_multi_agent_runs(scenarios, planners, lambdas, runs, seed)
+    planned = plan_multi_agent_runs(scenarios, planners, lambdas, runs, seed)
     files = {"results": out_dir / "results.csv"}
-    rows: list[dict[str, object]] = []
-    first_logs: dict[tuple[str, str, float], tuple[MultiAgentEpisodeLog, dict]] = {}
-    interrupted = False
-    # A plain loop until the sweep runner (process pool / Dask) lands on main; it keeps this contract:
-    # rows written as runs finish, the first log of every variant kept, Ctrl-C keeps finished rows.
-    with ResultsWriter(files["results"], RESULT_COLUMNS) as writer:
-        try:
-            for done, run in enumerate(todo, start=1):
-                started = time.perf_counter()
-                metrics, log = run_multi_agent_episode(run, scenarios[run.scenario])
-                row = {"scenario": run.scenario, "planner": run.planner, "lambda": run.predictability_weight,
-                       "seed": run.seed, **metrics}
-                writer.write(row)
-                rows.append(row)
-                variant = (run.scenario, run.planner, run.predictability_weight)
-                first_logs.setdefault(variant, (log, row))
-                if record_all:
-                    _record_runs(out_dir / "runs", run_file_stem(run), {variant: (log, row)})
-                if progress is not None:
-                    progress(done, len(todo), run, row, time.perf_counter() - started)
-        except KeyboardInterrupt:
-            interrupted = True
-    title = f"Swapping tasks: {len(rows)} of {len(todo)} runs, base seed {seed}"
-    summary_text = table_1_markdown(rows, title)
+    if fresh:
+        files["results"].unlink(missing_ok=True)
+    settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
+    check_settings(out_dir / "settings.json", settings, files["results"].exists())
+    episode = partial(run_multi_agent_episode, scenarios=dict(scenarios))
+    sweep = run_sweep(
+        episode, planned, files["results"], METRIC_COLUMNS,
+        workers=workers, dask_address=dask_address,
+        progress=progress if progress is not None else ProgressPrinter(describe=headline),
+        record_run=partial(record_multi_agent_run, out_dir / "runs") if record_all else None,
+    )
+    if record_all:
+        files["runs"] = out_dir / "runs"
+    finished = read_results(files["results"], ok_only=True)
+    title = (f"Swapping tasks: {len(finished)} finished runs in results.csv ({len(planned)} planned now, "
+             f"{sweep.failed} failed), base seed {seed}")
+    summary_text = table_1_markdown(finished, title)
     files["summary"] = out_dir / "summary.md"
     files["summary"].write_text(summary_text)
-    if first_logs:
+    # After an interrupt, draw what finished rather than simulate more.
+    logs = dict(sweep.logs) if sweep.interrupted else kept_logs(episode, sweep, planned)
+    if logs:
         from pa_compare.figures_multi import paths_figure
 
-        files["figure"] = paths_figure({key: log for key, (log, _) in first_logs.items()}, out_dir / "paths.png", title)
+        keyed = {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()}
+        files["figure"] = paths_figure(keyed, out_dir / "paths.png", title)
         if record:
-            for variant, entry in first_logs.items():
-                scenario, planner, value = variant
-                stem = variant_file_stem(scenario, planner, value)
-                files[f"recording {stem}"] = _record_runs(out_dir, stem, {variant: entry})
-    return MultiAgentOutcome(summary_text, files, interrupted, rows)
+            rows = {(row["scenario"], row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
+            for run, log in logs.items():
+                stem = variant_file_stem(run.scenario, run.planner, run.predictability_weight)
+                row = rows[run.scenario, run.planner, run.predictability_weight, run.seed]
+                files[f"recording {stem}"] = _record(out_dir / f"{stem}.rrd", run, log, row)
+    return MultiAgentOutcome(summary_text, files, sweep.interrupted, finished)
 
 
 def variant_file_stem(scenario: str, planner: str, predictability_weight: float) -> str:
@@ -168,19 +170,13 @@ def variant_file_stem(scenario: str, planner: str, predictability_weight: float)
     return f"{scenario}{planner_part}_lambda_{number_name(predictability_weight)}"
 
 
-def run_file_stem(run: Run) -> str:
-    return f"{variant_file_stem(run.scenario, run.planner, run.predictability_weight)}_seed_{run.seed}"
-
-
-def _record_runs(folder: Path, stem: str, entries: Mapping[tuple[str, str, float], tuple[MultiAgentEpisodeLog, dict]]) -> Path:
+def _record(path: Path, run: Run, log: MultiAgentEpisodeLog, row: Mapping[str, object]) -> Path:
     # Imported here: rerun is only loaded when a recording is asked for.
-    from pa_compare.recording import MultiAgentRecorder, variant_path
+    from pa_compare.recording import MultiAgentRecorder
 
-    recorder = MultiAgentRecorder(recording_id=stem)
-    for (scenario, planner, value), (log, row) in entries.items():
-        metrics = {name: float(row[name]) for name in MULTI_AGENT_METRICS if name not in MULTI_AGENT_WALL_CLOCK_METRICS}
-        recorder.log_multi_agent_episode(f"{scenario}/{variant_path(planner, value)}", log, metrics)
-    return recorder.save(Path(folder) / f"{stem}.rrd")
+    recorder = MultiAgentRecorder(recording_id=path.stem)
+    recorder.log_multi_agent_episode(multi_agent_variant(run), log, recorded_metrics(row))
+    return recorder.save(path)
 
 
 def table_1_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
@@ -201,17 +197,8 @@ def table_1_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
     return "\n".join(parts) + "\n"
 
 
-def print_multi_progress(stream: TextIO = sys.stderr) -> ProgressCallback:
-    """One line per finished run with its headline numbers."""
-
-    def report(done: int, total: int, run: Run, row: Mapping[str, object], seconds: float) -> None:
-        outcome = "all arrived" if row["reached_fraction"] == 1.0 else f"{row['reached_fraction']:.0%} arrived"
-        print(
-            f"[{done:>{len(str(total))}}/{total}] {run.scenario} lambda={run.predictability_weight:g} "
-            f"seed={run.seed}: {outcome}, PE {row['planning_effort']:.3f}, collisions {row['collision_pairs']}, "
-            f"min sep {row['min_separation_m']:.2f} m ({seconds:.1f} s)",
-            file=stream,
-            flush=True,
-        )
-
-    return report
+def headline(row: Mapping[str, object]) -> str:
+    """The progress line's summary of one finished multi-agent run."""
+    arrived = "all arrived" if row["reached_fraction"] == 1.0 else f"{float(row['reached_fraction']):.0%} arrived"
+    return (f"{row['scenario']}: {arrived}, PE {float(row['planning_effort']):.3f}, collisions "
+            f"{int(row['collision_pairs'])}, min sep {float(row['min_separation_m']):.2f} m")

@@ -1,10 +1,11 @@
 """The command line for the multi-agent scenarios: listing, a tiny sweep, bad input, interruption."""
 
 import csv
+import math
 
 from pa_compare import cli, experiments_multi
-from pa_compare.metrics import MULTI_AGENT_METRICS
-from pa_compare.results import read_results
+from pa_compare.metrics import MULTI_AGENT_METRICS, MULTI_AGENT_WALL_CLOCK_METRICS
+from pa_compare.results import read_results, result_columns
 
 SHORT = 'max_time_s = 1.0\n'
 
@@ -30,7 +31,7 @@ def test_a_tiny_sweep_writes_rows_summary_figure_and_recordings(tmp_path, capsys
                      "--config", str(config), "--record-all"])
     assert code == 0
     with (out / "results.csv").open() as handle:
-        assert next(csv.reader(handle)) == ["scenario", "planner", "lambda", "seed", *MULTI_AGENT_METRICS]
+        assert next(csv.reader(handle)) == list(result_columns(list(MULTI_AGENT_METRICS)))
     rows = read_results(out / "results.csv")
     assert [(row["scenario"], row["lambda"], row["seed"]) for row in rows] == [
         ("circle-2", 0.0, 3.0), ("circle-2", 0.0, 4.0), ("circle-2", 2.5, 3.0), ("circle-2", 2.5, 4.0)]
@@ -40,6 +41,26 @@ def test_a_tiny_sweep_writes_rows_summary_figure_and_recordings(tmp_path, capsys
     assert sorted(p.name for p in out.glob("*.rrd")) == ["circle-2_lambda_0.rrd", "circle-2_lambda_2p5.rrd"]
     assert len(list((out / "runs").glob("*.rrd"))) == 4
     assert "## circle-2" in capsys.readouterr().out
+
+
+def test_a_process_pool_gives_the_same_rows_and_a_rerun_resumes(tmp_path, capsys):
+    config = tmp_path / "short.toml"
+    config.write_text(SHORT)
+    common = ["run", "circle-2", "--lambdas", "2.5", "--runs", "2", "--config", str(config), "--no-record"]
+    assert cli.main([*common, "--out", str(tmp_path / "here")]) == 0
+    assert cli.main([*common, "--out", str(tmp_path / "pool"), "--workers", "2"]) == 0
+
+    def behaviour(folder):
+        """Rows by seed without wall-clock columns, NaN spelled out so that equal rows compare equal."""
+        rows = sorted(read_results(tmp_path / folder / "results.csv"), key=lambda row: row["seed"])
+        return [{k: ("nan" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()
+                 if k not in MULTI_AGENT_WALL_CLOCK_METRICS} for row in rows]
+
+    assert behaviour("here") == behaviour("pool")
+    capsys.readouterr()
+    assert cli.main([*common, "--out", str(tmp_path / "here")]) == 0
+    assert "all already finished" in capsys.readouterr().err
+    assert len(behaviour("here")) == 2
 
 
 def test_overlapping_starts_fail_before_any_run(tmp_path, capsys):
@@ -60,6 +81,13 @@ def test_a_perturbation_that_makes_starts_overlap_fails_before_any_run(tmp_path,
     assert "seed" in capsys.readouterr().err and not (tmp_path / "out" / "results.csv").exists()
 
 
+def test_an_unreachable_dask_scheduler_fails_before_any_run(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["run", "circle-2", "--out", str(out), "--dask", "tcp://127.0.0.1:9"]) == 2
+    assert "127.0.0.1:9" in capsys.readouterr().err
+    assert not (out / "results.csv").exists() or len(read_results(out / "results.csv")) == 0
+
+
 def test_unknown_config_key_is_named(tmp_path, capsys):
     config = tmp_path / "bad.toml"
     config.write_text("[game]\nseparation = 2.0\n")
@@ -73,11 +101,11 @@ def test_an_interrupted_sweep_keeps_the_finished_runs(tmp_path, monkeypatch):
     real = experiments_multi.run_multi_agent_episode
     calls = []
 
-    def interrupted_on_the_second_run(run, scenario=None):
+    def interrupted_on_the_second_run(run, scenarios=None):
         calls.append(run)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real(run, scenario)
+        return real(run, scenarios)
 
     monkeypatch.setattr(experiments_multi, "run_multi_agent_episode", interrupted_on_the_second_run)
     code = cli.main(["run", "circle-2", "--runs", "3", "--lambdas", "0", "--out", str(tmp_path / "out"),

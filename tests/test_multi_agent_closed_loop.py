@@ -7,10 +7,11 @@ from functools import partial
 import numpy as np
 import pytest
 
-from pa_compare.episodes_multi import Run, make_agent_planners, run_multi_agent_episode
+from pa_compare.episodes_multi import make_agent_planners, run_multi_agent_episode
 from pa_compare.metrics import MULTI_AGENT_WALL_CLOCK_METRICS, min_separation_m, multi_agent_metrics
 from pa_compare.scenarios.swapping import make_swap_scenario
 from pa_compare.simulate_multi import simulate_multi_agent
+from pa_compare.sweep import Run
 
 
 class RecordingPlanner:
@@ -70,11 +71,11 @@ def test_circle_2_swaps_without_collision_and_is_deterministic():
 
 def test_the_episode_function_pickles_with_a_bound_scenario():
     scenario = make_swap_scenario("circle-3", max_time_s=0.4)
-    episode = pickle.loads(pickle.dumps(partial(run_multi_agent_episode, scenario=scenario)))
+    episode = pickle.loads(pickle.dumps(partial(run_multi_agent_episode, scenarios={"circle-3": scenario})))
     row, log = episode(Run("circle-3", "mppi", 0.0, seed=0, run_index=0))
     assert log.num_steps == 2 and set(row) == set(multi_agent_metrics(log))
-    with pytest.raises(ValueError, match="scenario: got 'circle-3' for a run of 'swap-sym'"):
-        run_multi_agent_episode(Run("swap-sym", "mppi", 0.0, 0, 0), scenario=scenario)
+    with pytest.raises(ValueError, match="scenarios: 'swap-sym' maps to a scenario named 'circle-3'"):
+        run_multi_agent_episode(Run("swap-sym", "mppi", 0.0, 0, 0), scenarios={"swap-sym": scenario})
 
 
 def test_planner_count_and_start_shape_are_checked():

@@ -11,9 +11,10 @@ import pytest
 
 rr_chunk = pytest.importorskip("rerun.chunk")
 
-from pa_compare.episodes_multi import Run, run_multi_agent_episode  # noqa: E402
+from pa_compare.episodes_multi import run_multi_agent_episode  # noqa: E402
 from pa_compare.recording import MultiAgentRecorder, predicted_pair_turns  # noqa: E402
 from pa_compare.scenarios.swapping import make_swap_scenario  # noqa: E402
+from pa_compare.sweep import Run  # noqa: E402
 
 VARIANT = "circle-3/mppi/lambda_2p5"
 
@@ -21,7 +22,7 @@ VARIANT = "circle-3/mppi/lambda_2p5"
 @pytest.fixture(scope="module")
 def episode():
     scenario = make_swap_scenario("circle-3", circle_radius_m=3.0, max_time_s=1.0)
-    return run_multi_agent_episode(Run("circle-3", "mppi", 2.5, 0, 0), scenario)
+    return run_multi_agent_episode(Run("circle-3", "mppi", 2.5, 0, 0), {"circle-3": scenario})
 
 
 def _save(path: Path, episode) -> Path:

@@ -47,12 +47,6 @@ _FIXED_GEOMETRY: dict[str, tuple[tuple[tuple[float, float], ...], tuple[tuple[fl
 }
 _CIRCLE_NAME = re.compile(r"^circle-(\d+)$")
 
-DESCRIPTIONS: dict[str, str] = {
-    "swap-sym": "four unicycles on a 15 m square swap with the opposite corner (paper Table 1)",
-    "swap-unsym": "four unicycles, two crossing swaps of unequal length (paper Table 1)",
-    "double-cross": "four unicycles, two horizontal and two vertical crossings (paper Table 1)",
-    "circle-N": "N = 2..8 unicycles on a circle swap with the antipode (scaling), e.g. circle-6",
-}
 
 
 def swap_scenario_names() -> tuple[str, ...]:
