@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mppi_step import machine_description  # noqa: E402
+from machine import describe  # noqa: E402
 
 from pa_compare.episodes_multi import make_agent_planners, run_multi_agent_episode  # noqa: E402
 from pa_compare.sweep import Run  # noqa: E402
@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     args = parser.parse_args(argv)
     runs = args.runs if args.runs is not None else (1 if args.quick else 50)
-    report = {"machine": machine_description(), "quick": args.quick}
+    report = {"machine": describe(("numpy", "numba", "casadi")), "quick": args.quick}
     # The game sees harder states when the agents ignore its prediction (lambda = 0): both are timed.
     report["game"] = [bench_game(6.0 if args.quick else 30.0, value) for value in (0.0, 2.5)]
     for game in report["game"]:

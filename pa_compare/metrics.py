@@ -288,7 +288,7 @@ def multi_collision(log: MultiAgentEpisodeLog) -> bool:
 
 def multi_time_to_goal_s(log: MultiAgentEpisodeLog) -> float:
     """When the last agent arrived (s); NaN unless every agent did."""
-    return float(log.dt_s * np.max(log.arrival_steps)) if np.all(log.reached_goal) else float("nan")
+    return float(log.times_s[np.max(log.arrival_steps)]) if np.all(log.reached_goal) else float("nan")
 
 
 def multi_reached_fraction(log: MultiAgentEpisodeLog) -> float:
