@@ -253,9 +253,21 @@ def pair_windings(log: MultiAgentEpisodeLog) -> np.ndarray:
     """
     first, second = np.triu_indices(log.num_agents, k=1)
     relative = log.states[:, second, :2] - log.states[:, first, :2]  # (T + 1, P, 2)
-    before, after = relative[:-1], relative[1:]
+    return total_turn(relative.transpose(1, 0, 2))
+
+
+def total_turn(vectors: np.ndarray) -> np.ndarray:
+    """Signed rotation (rad, counter-clockwise positive) of a vector sampled over time.
+
+    Args:
+        vectors: ``(..., T, 2)``; consecutive samples must differ by less than pi in direction.
+
+    Returns:
+        ``(...)`` the sum of the angles between consecutive samples.
+    """
+    before, after = vectors[..., :-1, :], vectors[..., 1:, :]
     cross = before[..., 0] * after[..., 1] - before[..., 1] * after[..., 0]
-    return np.sum(np.arctan2(cross, np.sum(before * after, axis=-1)), axis=0)
+    return np.sum(np.arctan2(cross, np.sum(before * after, axis=-1)), axis=-1)
 
 
 PASSING_WINDING_RAD = np.pi / 2  # a pair whose relative vector turned further than this has passed

@@ -55,7 +55,13 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pa_compare.metrics import plan_changes_aligned
+from pa_compare.metrics import (
+    PASSING_WINDING_RAD,
+    pair_distances,
+    pair_windings,
+    plan_changes_aligned,
+    total_turn,
+)
 from pa_compare.types import EpisodeLog
 from pa_compare.validation import check_positive, check_positive_int
 
@@ -680,10 +686,7 @@ def predicted_pair_turns(game_states: np.ndarray) -> np.ndarray:
         game_states: ``(N, H + 1, 3)`` one step's equilibrium. Pairs ``i < j`` in lexicographic order.
     """
     first, second = np.triu_indices(game_states.shape[0], k=1)
-    relative = game_states[second, :, :2] - game_states[first, :, :2]  # (P, H + 1, 2)
-    before, after = relative[:, :-1], relative[:, 1:]
-    cross = before[..., 0] * after[..., 1] - before[..., 1] * after[..., 0]
-    return np.sum(np.arctan2(cross, np.sum(before * after, axis=-1)), axis=-1)
+    return total_turn(game_states[second, :, :2] - game_states[first, :, :2])  # (P, H + 1, 2) -> (P,)
 
 
 class MultiAgentRecorder(_SavingRecorder):
@@ -808,8 +811,6 @@ def _log_multi_steps(stream, world: str, log, colours: np.ndarray, config: Recor
 
 
 def _send_multi_series(stream, variant: str, log) -> None:
-    from pa_compare.metrics import pair_distances
-
     steps = np.arange(log.num_steps + 1)
     times_ns = _duration_ns(log.times_s)
     series = [("metrics/min_separation_m", steps, np.min(pair_distances(log), axis=1)),
@@ -827,8 +828,6 @@ def _send_multi_series(stream, variant: str, log) -> None:
 
 
 def _log_multi_summary(stream, variant: str, log, metrics: dict[str, float]) -> None:
-    from pa_compare.metrics import PASSING_WINDING_RAD, pair_windings
-
     first, second = np.triu_indices(log.num_agents, k=1)
     sides = []
     for pair, winding in enumerate(pair_windings(log)):
