@@ -99,6 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lambda", dest="predictability_weight", type=float, default=10.0)
     parser.add_argument("--steps", type=int, default=None, help="use only the first N problems (smoke tests)")
     args = parser.parse_args(argv)
+    if args.rounds < 1:
+        parser.error("--rounds: must be >= 1")
+    if args.steps is not None and args.steps < 2:
+        parser.error("--steps: must be >= 2 (the first call is cold; the warm figures need at least one more)")
     scenario = SingleAgentScenario()
     problems = reference_problems(scenario, args.predictability_weight)[: args.steps]
     names = sorted(available_planners())

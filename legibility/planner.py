@@ -60,11 +60,13 @@ class LegibleCasadiMPCPlanner(_AimsAtTheTrueGoal, CasadiMPCPlanner):
 def legible_cost(spec: PlannerSpec, options: dict[str, Any]) -> tuple[CostConfig, LegibilityTerm]:
     """The scenario's cost with the legibility objective in place of the predictability term.
 
-    ``options`` holds ``LegibilityConfig`` fields; ``goal_weight`` becomes ``alpha``.
+    ``options`` holds ``LegibilityConfig`` fields; ``goal_weight`` becomes ``alpha``, which defaults to
+    the scenario's ``goal_weight``.
     """
     if spec.candidate_goals is None:
         raise ValueError("candidate_goals: the legibility planner needs the scenario's goals, prior and start")
-    legibility_config = LegibilityConfig(**options)
+    # alpha is the goal weight: unless set, it is the scenario's, so only the objective differs.
+    legibility_config = LegibilityConfig(**{"alpha": spec.cost.goal_weight, **options})
     term = goal_legibility_term(spec.candidate_goals, legibility_config)
     cost = replace(
         spec.cost,

@@ -142,8 +142,21 @@ def check_stage_terms(terms) -> None:
 
 
 def stage_term_costs(positions: np.ndarray, config: CostConfig) -> dict[str, np.ndarray]:
-    """Each stage term's cost summed over the horizon: positions ``(..., H, 2)`` -> ``{name: (...)}``."""
-    return {term.name: np.sum(term.numpy(positions), axis=-1) for term in config.stage_terms}
+    """Each stage term's cost summed over the horizon: positions ``(..., H, 2)`` -> ``{name: (...)}``.
+
+    A term must return one cost per step, ``(..., H)``: anything else (e.g. already summed to
+    ``(...)``) raises, because summing it again would silently mix the samples of a batch.
+    """
+    costs = {}
+    for term in config.stage_terms:
+        per_step = np.asarray(term.numpy(positions))
+        if per_step.shape != positions.shape[:-1]:
+            raise ValueError(
+                f"stage_terms: term {term.name!r} returned shape {per_step.shape}; expected one cost per step, "
+                f"{positions.shape[:-1]}"
+            )
+        costs[term.name] = np.sum(per_step, axis=-1)
+    return costs
 
 
 def _check_covers(name: str, covered_steps: int, horizon_steps: int) -> None:

@@ -116,19 +116,31 @@ def distractor_index(log: EpisodeLog) -> int:
 
 def lateral_offsets_m(log: EpisodeLog) -> np.ndarray:
     """``(T + 1,)`` signed distance (m) of each executed position from the line start -> true goal,
-    positive on the side away from the distractor goal (``distractor_index``)."""
+    positive on the side away from the distractor goal (``distractor_index``).
+
+    All NaN when no side is "away": the start is on the true goal, or the distractor lies on the
+    line (a legal layout, so the metric is undefined rather than an error after the episode ran).
+    """
     start = log.states[0, :2]
     along = log.goals[log.true_goal_index] - start
-    normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+    length = np.linalg.norm(along)
+    undefined = np.full(log.states.shape[0], np.nan)
+    if length == 0:
+        return undefined
+    normal = np.array([-along[1], along[0]]) / length
     distractor_side = np.sign(np.dot(log.goals[distractor_index(log)] - start, normal))
     if distractor_side == 0:
-        raise ValueError("goals: the distractor lies on the line start -> true goal; no side is away from it")
+        return undefined
     return -distractor_side * ((log.states[:, :2] - start) @ normal)
 
 
 def max_lateral_swing_m(log: EpisodeLog) -> float:
-    """Largest distance (m) the path moved away from the distractor, across the line start -> true goal."""
-    return float(max(0.0, np.max(lateral_offsets_m(log))))
+    """Largest distance (m) the path moved away from the distractor, across the line start -> true goal
+    (0 if it never crossed to that side; NaN when the side is undefined or the path is not finite)."""
+    offsets = lateral_offsets_m(log)
+    if not np.all(np.isfinite(offsets)):
+        return float("nan")
+    return float(max(0.0, np.max(offsets)))
 
 
 def dragan_legibility_score(log: EpisodeLog) -> float:

@@ -183,9 +183,15 @@ class CasadiMPCPlanner:
     _nlps: dict[_Structure, _NLP] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        self._check_cost()
+        self.reset()
+
+    def _check_cost(self) -> None:
+        """Validate the cost and drop NLPs built for another one (their weights and terms are baked in)."""
         if self.cost.predictability_weight > 0:
             check_closed_form_method(self.cost.kl_method)
-        self.reset()
+        self._nlps.clear()
+        self._nlp_cost = self.cost
 
     def reset(self) -> None:
         """Forget the warm start: the next call solves cold."""
@@ -197,6 +203,8 @@ class CasadiMPCPlanner:
         started = time.perf_counter()
         horizon = self.config.horizon_steps
         check_problem_horizon(problem, horizon)
+        if self.cost is not self._nlp_cost:  # e.g. a stage term rebuilt for a moving neighbour
+            self._check_cost()
         structure = self._structure(problem)
         nlp = self._nlp(structure)
         guess_controls = self._guess_controls()
@@ -242,8 +250,8 @@ class CasadiMPCPlanner:
         decision = np.asarray(solution["x"]).ravel()
         controls = self.config.bounds.clip(nlp.unpack_controls(decision, horizon))
         self._previous_multipliers = (
-            _shift_multipliers(np.asarray(solution["lam_x"]).ravel(), horizon),
-            _shift_multipliers(np.asarray(solution["lam_g"]).ravel(), horizon, controls_first=False),
+            shift_bound_multipliers(np.asarray(solution["lam_x"]).ravel(), horizon),
+            shift_defect_multipliers(np.asarray(solution["lam_g"]).ravel(), horizon),
         )
         return "ok", controls
 
@@ -265,19 +273,24 @@ class CasadiMPCPlanner:
         return self._nlps[structure]
 
 
-def _shift_multipliers(values: np.ndarray, horizon: int, controls_first: bool = True) -> np.ndarray:
-    """Shift multipliers stored column-major per block by one step, repeating the last step.
+def shift_bound_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:
+    """Bound multipliers of the next step: each block shifted by one step, the last step repeated.
 
-    The decision vector is ``[vec(U) (H x 2), vec(X_1..H) (H x 3)]`` and the constraints are
-    ``vec`` of ``(H, 3)`` defects, so every block is a column-major ``(H, n)`` matrix.
+    The decision vector is ``[vec(U) (H x 2), vec(X_1..H) (H x 3)]``, ``vec`` column-major, so both
+    blocks are column-major ``(H, n)`` matrices.
     """
-    blocks = [2, 3] if controls_first else [3]
-    shifted, offset = [], 0
-    for width in blocks:
-        block = values[offset : offset + horizon * width].reshape((horizon, width), order="F")
-        shifted.append(np.concatenate((block[1:], block[-1:]), axis=0).ravel(order="F"))
-        offset += horizon * width
-    return np.concatenate(shifted)
+    controls = values[: 2 * horizon].reshape((horizon, 2), order="F")
+    states = values[2 * horizon :].reshape((horizon, 3), order="F")
+    return np.concatenate([_shift_rows(block).ravel(order="F") for block in (controls, states)])
+
+
+def shift_defect_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:
+    """Dynamics multipliers of the next step; the defects are stacked step by step (row-major ``(H, 3)``)."""
+    return _shift_rows(values.reshape((horizon, 3))).ravel()
+
+
+def _shift_rows(block: np.ndarray) -> np.ndarray:
+    return np.concatenate((block[1:], block[-1:]), axis=0)
 
 
 CASADI_MPC_OPTIONS: frozenset[str] = frozenset(CasadiMPCConfig.__dataclass_fields__) - SPEC_FIELDS

@@ -66,7 +66,9 @@ def test_the_closed_loop_goes_on_after_failures_and_counts_them(name, options):
     planner = make_planner(name, spec(), **options)
     log = simulate_single_agent(replace(SCENARIO, max_time_s=1.0), planner)
     assert log.num_steps == 5
-    assert planner_failures(log) == sum(status != "ok" for status in log.plan_statuses) > 0
+    # Every solve is cut off, so every step falls back and is counted (an independent count).
+    assert planner_failures(log) == 5
+    assert all(status.startswith("failed") for status in log.plan_statuses)
 
 
 def test_a_warm_started_solve_reaches_the_cold_solution():
@@ -158,5 +160,53 @@ def test_the_legibility_objective_plugs_into_the_casadi_mpc():
     legible = simulate_single_agent(SCENARIO, make_planner("legibility_mpc", SCENARIO.planner_spec(0.0, 0)))
     plain = simulate_single_agent(SCENARIO, make_planner("casadi_mpc", SCENARIO.planner_spec(0.0, 0)))
     assert legible.reached_goal and plain.reached_goal
+    # The goal distance's rounded-off kink keeps IPOPT converging on the last steps too.
+    assert planner_failures(legible) == planner_failures(plain) == 0
     assert t_belief_0p5_s(legible) < t_belief_0p5_s(plain)
     assert max_lateral_swing_m(legible) > max_lateral_swing_m(plain) + 0.5
+
+
+def test_the_shifted_multipliers_predict_the_next_steps_multipliers():
+    """The warm start's multipliers must be laid out like the NLP's: closer to the next solve's than zeros."""
+    import casadi as ca
+
+    from planners.casadi_mpc import shift_bound_multipliers, shift_defect_multipliers
+
+    planner = make_planner("casadi_mpc", spec(), tolerance=1e-10, acceptable_tolerance=1e-10)
+    first = planner.plan(single_agent_problem())
+    nlp = next(iter(planner._nlps.values()))
+    problem = single_agent_problem(position=tuple(first.states[1, :2]), heading=first.states[1, 2])
+    shifted_controls = np.concatenate((first.controls[1:], first.controls[-1:]))
+
+    def solve(p):
+        return nlp.cold(x0=nlp.pack(shifted_controls, unicycle_rollout(p.state, shifted_controls, 0.2)),
+                        p=nlp.parameters(p, 20), lbx=nlp.lbx, ubx=nlp.ubx, lbg=0.0, ubg=0.0)
+
+    now = solve(single_agent_problem())
+    later = solve(problem)
+    lam_g_now, lam_g_next = np.asarray(now["lam_g"]).ravel(), np.asarray(later["lam_g"]).ravel()
+    assert np.linalg.norm(lam_g_next) > 1.0  # the dynamics constraints carry real multipliers
+    error = np.linalg.norm(shift_defect_multipliers(lam_g_now, 20) - lam_g_next)
+    assert error < 0.5 * np.linalg.norm(lam_g_next)
+    lam_x = np.asarray(later["lam_x"]).ravel()
+    assert shift_bound_multipliers(lam_x, 20).shape == lam_x.shape
+    step = shift_defect_multipliers(np.arange(60.0), 20).reshape(20, 3)
+    np.testing.assert_array_equal(step[0], [3.0, 4.0, 5.0])  # defect rows are steps: row 0 takes step 1's
+
+
+@pytest.mark.parametrize("name", GRADIENT_PLANNERS)
+def test_a_swapped_cost_is_what_the_planner_optimises_next(name):
+    """Weights are baked into the built NLP / compiled QP: a new cost of the same structure must rebuild them."""
+    base = single_agent_problem()
+    centre = np.array([2.0, -0.6])
+    problem = PlanningProblem(base.state, base.goal, base.ego_prediction,
+                              Obstacles(np.broadcast_to(centre, (20, 1, 2)), np.array([1.0])))
+    planner = make_planner(name, spec(predictability_weight=5.0, collision_weight=10.0))
+    planner.plan(problem)
+    planner.cost = replace(planner.cost, predictability_weight=10.0, collision_weight=1000.0)
+    planner.reset()
+    swapped = planner.plan(problem)
+    fresh = make_planner(name, spec(predictability_weight=10.0, collision_weight=1000.0)).plan(problem)
+    stale = make_planner(name, spec(predictability_weight=5.0, collision_weight=10.0)).plan(problem)
+    assert np.abs(stale.controls - fresh.controls).max() > 1e-3  # the swap matters
+    np.testing.assert_allclose(swapped.controls, fresh.controls, atol=1e-9)

@@ -44,7 +44,8 @@ def exact_cost(problem, spec, controls):
 
 def precise_qp(spec):
     return make_planner(
-        "convex_qp", spec, first_step_iterations=300, convergence_tolerance=1e-10, osqp_tolerance=1e-10,
+        "convex_qp", spec, first_step_iterations=300, convergence_tolerance=1e-10, model_decrease_tolerance=1e-14,
+        osqp_tolerance=1e-10,
         osqp_max_iterations=200_000, proximal_weight=1e-3,
     )
 

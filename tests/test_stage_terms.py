@@ -92,8 +92,25 @@ def test_every_mppi_sample_cost_includes_the_stage_terms(backend):
 
 
 def test_the_plan_breakdown_carries_the_stage_term():
-    cost = CostConfig(kl_method="weighted", stage_terms=(goal_legibility_term(GOALS),))
+    term = goal_legibility_term(GOALS)
+    cost = CostConfig(kl_method="weighted", stage_terms=(term,))
     plan = MPPIPlanner(MPPIConfig(num_samples=100, warmup_iterations=1), cost).plan(problem())
-    expected = evaluate_cost_terms(plan.states, plan.controls, problem(), cost)
-    assert plan.cost_breakdown["legibility"] == pytest.approx(float(expected["legibility"]))
-    assert plan.total_cost == pytest.approx(float(total_cost(expected)))
+    # The term's own per-step values on the planned positions, summed: an independent path to the number.
+    assert plan.cost_breakdown["legibility"] == pytest.approx(float(np.sum(term.numpy(plan.states[1:, :2]))))
+    without = evaluate_cost_terms(plan.states, plan.controls, problem(), replace(cost, stage_terms=()))
+    assert plan.total_cost == pytest.approx(float(total_cost(without)) + plan.cost_breakdown["legibility"])
+
+
+def test_a_stage_term_with_the_wrong_output_shape_is_rejected():
+    class SummedTooEarly:
+        name = "summed"
+
+        def numpy(self, positions):
+            return np.sum(positions[..., 0], axis=-1)  # (...), not (..., H)
+
+        def symbolic(self, position, step):
+            return position[0]
+
+    cost = CostConfig(stage_terms=(SummedTooEarly(),))
+    with pytest.raises(ValueError, match="summed.*one cost per step"):
+        MPPIPlanner(MPPIConfig(num_samples=10, warmup_iterations=1), cost).plan(problem())

@@ -135,11 +135,13 @@ def active_problem(rng, horizon=6, modes=3):
 
 
 @pytest.mark.parametrize("method", ["variational", "weighted"])
-def test_nlp_objective_equals_the_numpy_evaluator_with_every_term_active(method):
+@pytest.mark.parametrize("goal_smoothing_m", [1e-3, 0.3, 0.0])
+def test_nlp_objective_equals_the_numpy_evaluator_with_every_term_active(method, goal_smoothing_m):
     rng = np.random.default_rng(11)
     cost = CostConfig(
         goal_weight=0.7, control_effort_weights=(0.3, 0.2), collision_weight=50.0, predictability_weight=4.0,
         discount=0.8, planned_position_covariance=((0.02, 0.005), (0.005, 0.01)), kl_method=method,
+        goal_smoothing_m=goal_smoothing_m,
     )
     for _ in range(10):
         states, controls, problem = active_problem(rng)
