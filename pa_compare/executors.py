@@ -3,7 +3,9 @@
 Every executor takes one picklable task and a list of jobs and yields each job's outcome as it
 completes (completion order). Closing the iterator early (an interrupt, an error in the caller)
 cancels the jobs that have not started and releases the workers. The task itself never raises for
-a failed run: it returns the error in its outcome, so one bad run never stops the others.
+a failed run: it returns the error in its outcome, so one bad run never stops the others. A run
+whose worker process dies (a crash in native code, an out-of-memory kill) becomes the outcome
+``task.crashed(run, error)`` instead of ending the sweep.
 """
 
 from __future__ import annotations
@@ -11,7 +13,9 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import time
+from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator, Protocol, Sequence
 
 from pa_compare.validation import check_positive, check_positive_int
@@ -60,21 +64,62 @@ class ProcessPoolSweepExecutor:
         self._pool: ProcessPoolExecutor | None = None
 
     def outcomes(self, task: Task, jobs: Sequence[Job]) -> Iterator[Any]:
-        self._pool = ProcessPoolExecutor(
-            self.worker_count, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_interrupts
-        )
-        pending: set[Future] = {self._pool.submit(task, run, ship_log) for run, ship_log in jobs}
+        """Keeps at most two jobs per worker in flight, so that a worker that dies takes few with it.
+
+        A dead worker breaks the whole pool and every job in flight. Those jobs are then re-run one
+        at a time in a fresh pool: the one that breaks it alone is the culprit and becomes
+        ``task.crashed(run, error)``; the others give their normal outcomes; then the sweep goes on.
+        """
+        queue: deque[Job] = deque(jobs)
+        in_flight: dict[Future, Job] = {}
         finished = False
+        self._pool = self._new_pool()
         try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            while queue or in_flight:
+                while queue and len(in_flight) < 2 * self.worker_count:
+                    run, ship_log = job = queue.popleft()
+                    in_flight[self._pool.submit(task, run, ship_log)] = job
+                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                broken = False
                 for future in done:
-                    yield future.result()
+                    job = in_flight.pop(future)
+                    try:
+                        outcome = future.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        in_flight[future] = job  # re-run with the other suspects below
+                        continue
+                    yield outcome
+                if broken:
+                    suspects = list(in_flight.values())
+                    in_flight.clear()
+                    yield from self._isolate(task, suspects)
             finished = True
         finally:
-            for future in pending:
+            for future in in_flight:
                 future.cancel()
             self._shut_down(stop_running=not finished)
+
+    def _isolate(self, task: Task, suspects: list[Job]) -> Iterator[Any]:
+        """Run each suspect of a broken pool alone, in a fresh pool, and name the one that kills it."""
+        for run, ship_log in suspects:
+            self._shut_down(stop_running=True)
+            self._pool = self._new_pool()
+            future = self._pool.submit(task, run, ship_log)
+            try:
+                yield future.result()
+            except BrokenProcessPool as error:
+                crashed = getattr(task, "crashed", None)
+                if crashed is None:
+                    raise
+                yield crashed(run, error)
+        self._shut_down(stop_running=True)
+        self._pool = self._new_pool()
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            self.worker_count, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_interrupts
+        )
 
     def close(self) -> None:
         self._shut_down(stop_running=True)
@@ -150,8 +195,16 @@ class DaskSweepExecutor:
         # pure=False: two jobs with equal arguments are still two runs, never deduplicated.
         futures = [self._client.submit(task, run, ship_log, pure=False) for run, ship_log in jobs]
         try:
+            runs = {future.key: run for future, (run, _) in zip(futures, jobs)}
             for future in self._distributed.as_completed(futures, loop=self._client.loop):
-                yield future.result()
+                try:
+                    outcome = future.result()
+                except self._distributed.KilledWorker as error:  # Dask gave up after its retries
+                    crashed = getattr(task, "crashed", None)
+                    if crashed is None:
+                        raise
+                    outcome = crashed(runs[future.key], error)
+                yield outcome
         finally:
             self._client.cancel([future for future in futures if not future.done()])
             self.close()

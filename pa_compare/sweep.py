@@ -146,6 +146,11 @@ class RunTask:
             return RunOutcome(run, None, describe_error(error), None, time.perf_counter() - started)
         return RunOutcome(run, metrics, None, log if ship_log else None, time.perf_counter() - started)
 
+    @staticmethod
+    def crashed(run: Run, error: BaseException) -> RunOutcome:
+        """The outcome of a run whose worker process died (a segfault, an out-of-memory kill)."""
+        return RunOutcome(run, None, f"worker died: {describe_error(error)}", None, 0.0)
+
 
 def describe_error(error: BaseException) -> str:
     """One line: the exception type and message, and where it was raised (file:line in function)."""

@@ -6,6 +6,7 @@ The metrics are a pure function of the run (a seeded draw), plus a wall-clock co
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -35,10 +36,15 @@ def calls(calls_file: Path) -> list[str]:
     return path.read_text().splitlines() if path.exists() else []
 
 
-def fake_episode(calls_file: Path, run, fail_seeds=(), interrupt_seeds=(), slow_seeds=(), marker_dir=None):
+def fake_episode(
+    calls_file: Path, run, fail_seeds=(), interrupt_seeds=(), slow_seeds=(), marker_dir=None, crash_seeds=()
+):
     """Metrics of ``expected_metrics`` and a small log; raises for ``fail_seeds``, interrupts for
-    ``interrupt_seeds``; for ``slow_seeds`` sleeps 30 s, then leaves a marker file in ``marker_dir``."""
+    ``interrupt_seeds``; for ``slow_seeds`` sleeps 30 s, then leaves a marker file in ``marker_dir``;
+    for ``crash_seeds`` kills its own process, as a segfault in native code would."""
     _note_call(calls_file, run)
+    if run.seed in crash_seeds:
+        os._exit(3)
     if run.seed in fail_seeds:
         raise ValueError(f"the episode broke on seed {run.seed},\nwith a second line")
     if run.seed in interrupt_seeds:

@@ -86,7 +86,18 @@ def kkt_residuals(model, joint_state, solution, rotation_reward=None):
     dynamics = g_value[: n * 3 * HORIZON]
     separation = g_value[n * 3 * HORIZON :] - config.separation_m**2
     sep_multipliers = lam_g[n * 3 * HORIZON :]
+    # Bound multipliers (CasADi: lam_x < 0 at a lower bound, > 0 at an upper one). Without these
+    # checks a made-up lam_x = -gradient would make every stationarity residual zero.
+    low, high = np.asarray(model._solvers.lower_x), np.asarray(model._solvers.upper_x)
+    at_low, at_high = np.minimum(lam_x, 0.0), np.maximum(lam_x, 0.0)
+    finite_low, finite_high = np.isfinite(low), np.isfinite(high)
+    bound_gaps = np.concatenate([
+        at_low[finite_low] * (primal - low)[finite_low], at_high[finite_high] * (high - primal)[finite_high]
+    ])
+    on_missing_bound = np.concatenate([at_low[~finite_low], at_high[~finite_high], [0.0]])
     return {
+        "bound_complementarity": np.max(np.abs(bound_gaps)),
+        "bound_multiplier_without_bound": np.max(np.abs(on_missing_bound)),
         "stationarity": np.array(stationarity),
         "dynamics": np.max(np.abs(dynamics)),
         "separation_violation": max(0.0, -np.min(separation)),
@@ -115,6 +126,7 @@ def test_every_player_is_at_a_kkt_point_and_the_separation_holds(name):
     assert residuals["separation_violation"] < 1e-6
     assert residuals["dual_sign"] < 1e-8 and residuals["complementarity"] < 1e-5
     assert residuals["slack_negative"] < 1e-8
+    assert residuals["bound_complementarity"] < 1e-5 and residuals["bound_multiplier_without_bound"] < 1e-12
     # The collision constraints are met without slack: every pair keeps the separation.
     for i, j in solution.pairs:
         gaps = np.linalg.norm(solution.means[i] - solution.means[j], axis=-1)
@@ -220,6 +232,7 @@ def test_warm_start_is_the_shifted_previous_solution_and_saves_iterations(swap_s
     # The primal-dual warm start reaches a KKT point too.
     residuals = kkt_residuals(model, cold.states[:, 1], warm)
     assert np.all(residuals["stationarity"] < 1e-5) and residuals["separation_violation"] < 1e-6
+    assert residuals["bound_complementarity"] < 1e-5 and residuals["bound_multiplier_without_bound"] < 1e-12
 
 
 def test_shifting_drops_the_first_step_of_every_block_and_repeats_the_last():
@@ -272,3 +285,33 @@ def test_bad_inputs_name_the_field():
     with pytest.raises(ValueError, match="cold_start_restarts"):
         GameConfig(cold_start_restarts=-1)
     assert math.isfinite(GameConfig().slack_penalty)
+
+
+def test_models_in_two_threads_give_the_serial_results():
+    """A Dask worker may run episodes in several threads: each must get its own compiled solver."""
+    import threading
+
+    scenario = make_swap_scenario("swap-sym")
+
+    def series(seed, out=None):
+        model = GamePredictionModel(GameConfig(), scenario.goal_positions, 20, 0.2)
+        states, trajectory = scenario.initial_states(seed), []
+        for _ in range(5):
+            result = model.solve(states)
+            trajectory.append((result.status, result.states.copy()))
+            states = result.states[:, 1]
+        if out is not None:
+            out[seed] = trajectory
+        return trajectory
+
+    serial = {seed: series(seed) for seed in (0, 7)}
+    threaded: dict = {}
+    workers = [threading.Thread(target=series, args=(seed, threaded)) for seed in (0, 7)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    for seed in (0, 7):
+        for (status, states), (status_t, states_t) in zip(serial[seed], threaded[seed]):
+            assert status == status_t
+            np.testing.assert_array_equal(states, states_t)

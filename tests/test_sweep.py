@@ -25,7 +25,11 @@ def planned(runs=3, lambdas=(0.0, 2.5)):
 
 
 def sweep(tmp_path, runs, **options):
-    fake = {key: options.pop(key) for key in ("fail_seeds", "interrupt_seeds", "slow_seeds") if key in options}
+    fake = {
+        key: options.pop(key)
+        for key in ("fail_seeds", "interrupt_seeds", "slow_seeds", "crash_seeds")
+        if key in options
+    }
     episode = partial(sweep_fakes.fake_episode, tmp_path / "calls.txt", marker_dir=tmp_path, **fake)
     return run_sweep(episode, runs, tmp_path / "results.csv", sweep_fakes.METRIC_COLUMNS, **options)
 
@@ -169,6 +173,18 @@ def test_the_process_pool_gives_the_same_rows_and_logs_as_in_process(tmp_path):
     # Rows reach the file in completion order; as a set they are the same.
     in_file = behaviour(read_results(tmp_path / "pool" / "results.csv"))
     assert sorted(in_file, key=lambda row: (row["lambda"], row["seed"])) == behaviour(serial.rows)
+
+
+def test_a_worker_that_dies_fails_only_its_own_run_and_the_pool_sweep_goes_on(tmp_path):
+    runs = planned(runs=4)  # seeds 10..13 at two lambdas: 8 runs, 4 in flight on 2 workers
+    result = sweep(tmp_path, runs, workers=2, crash_seeds=(11,))
+    failed = [(row["lambda"], row["seed"]) for row in result.rows if row["status"] == "failed"]
+    assert failed == [(0.0, 11), (2.5, 11)]
+    assert all(row["error"].startswith("worker died: BrokenProcessPool") for row in result.rows if row["status"] == "failed")
+    for row in result.rows:
+        if row["status"] == "ok":
+            assert row["score"] == sweep_fakes.expected_metrics(row["seed"], row["lambda"])["score"]
+    assert len(read_results(tmp_path / "results.csv")) == 8
 
 
 def test_the_recording_hook_runs_in_the_worker_for_every_run_and_its_failure_fails_the_run(tmp_path):

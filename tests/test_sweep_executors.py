@@ -94,3 +94,15 @@ def test_the_single_agent_episode_gives_the_same_rows_on_every_executor(tmp_path
         assert list(other.logs) == list(serial.logs)
         for run, log in serial.logs.items():
             assert (other.logs[run].states == log.states).all()
+
+
+def test_a_run_that_kills_its_dask_worker_becomes_a_failed_row(tmp_path):
+    runs = plan_runs("fake", ["mppi"], [0.0], runs=3, seed=10)
+    episode = partial(sweep_fakes.fake_episode, tmp_path / "calls.txt", crash_seeds={11})
+    # Worker processes (the crash must take a process down); Dask retries the run on a restarted
+    # worker, then gives up with KilledWorker: that run fails, the others finish.
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        result = run_sweep(episode, runs, tmp_path / "r.csv", sweep_fakes.METRIC_COLUMNS,
+                           dask_address=cluster.scheduler_address)
+    assert [(row["seed"], row["status"]) for row in result.rows] == [(10, "ok"), (11, "failed"), (12, "ok")]
+    assert result.rows[1]["error"].startswith("worker died: KilledWorker")

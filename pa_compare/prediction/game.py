@@ -43,6 +43,7 @@ positions ``k = 1..H``. The model is queried once per step and the result shared
 from __future__ import annotations
 
 import functools
+import threading
 import time
 from dataclasses import dataclass
 from itertools import combinations
@@ -240,7 +241,11 @@ class GamePredictionModel:
         self.bounds = bounds
         num_agents = goals.shape[0]
         self.layout = VariableLayout(num_agents, self.horizon_steps, tuple(combinations(range(num_agents), 2)))
-        self._solvers = _cached_solvers(config, num_agents, self.horizon_steps, self.dt_s, bounds)
+        # One solver per thread: IPOPT's function objects keep per-call memory and statistics, and
+        # two threads sharing one (a Dask worker with several threads) corrupt each other.
+        self._solvers = _cached_solvers(
+            config, num_agents, self.horizon_steps, self.dt_s, bounds, threading.get_ident()
+        )
         self.reset()
 
     @property
@@ -392,14 +397,20 @@ class _Solvers:
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_solvers(config: GameConfig, num_agents: int, horizon_steps: int, dt_s: float, bounds: ControlBounds) -> _Solvers:
-    """Build once per process and problem shape (~0.3 s): every episode of a sweep reuses it.
+def _cached_solvers(
+    config: GameConfig, num_agents: int, horizon_steps: int, dt_s: float, bounds: ControlBounds, thread_id: int
+) -> _Solvers:
+    """Build once per thread and problem shape (~0.3 s): every episode of a sweep reuses it.
 
     The goals and the joint state are NLP parameters, so one compiled problem serves every start.
     CasADi functions are stateless between calls apart from their statistics, read right after each call.
     """
     layout = VariableLayout(num_agents, horizon_steps, tuple(combinations(range(num_agents), 2)))
-    return _build_solvers(config, layout, dt_s, bounds)
+    with _BUILD_LOCK:  # building (plugin loading, IPOPT set-up) is not safe in two threads at once
+        return _build_solvers(config, layout, dt_s, bounds)
+
+
+_BUILD_LOCK = threading.Lock()
 
 
 # IPOPT settings of a warm solve: start from the given multipliers, close to the previous barrier
