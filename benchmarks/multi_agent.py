@@ -5,6 +5,8 @@ What is measured
        the joint NLP of ``pa_compare.prediction.game``) from the states a closed loop produces: a
        seeded ``swap-sym`` episode at lambda = 0 and one at lambda = 2.5 are run and every step's solve
        time is taken from the log, except the first (cold) solve, reported on its own. Median and p90.
+       "Warm" means every later step, including the rare steps whose solve failed (and fell back)
+       and the cold re-solve that follows such a step: what a closed loop actually pays.
     2. ``control_cycle``: for ``circle-N``, N = 2, 4, 8, the wall-clock time per step that all N
        agents' MPPI planners take together (the sum of the N ``plan`` calls of one step, excluding the
        game solve, which is reported next to it), median and p90 over a short closed loop after

@@ -4,7 +4,7 @@
     pa-compare run single-agent [--planners mppi] [--lambdas 0,2,5,10,15,20,40] [--runs N]
                                 [--seed S] [--out DIR] [--kl-method weighted] [--config FILE]
                                 [--no-record] [--record-all] [--workers N] [--dask ADDRESS] [--fresh]
-    pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1 [--lambdas 0,2.5,5] [--runs 50]
+    pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1 [--lambdas 0,2.5,5] [--runs N]
                                 [the same options as single-agent]
 
 A run writes ``DIR/results.csv`` (one row per run, appended as runs finish; an existing one is
@@ -196,7 +196,7 @@ def _run_multi_agent(args: argparse.Namespace) -> int:
             dask_address=args.dask,
             fresh=args.fresh,
         )
-    except (ValueError, OSError, KeyError) as error:
+    except (ValueError, OSError, KeyError, ImportError) as error:  # ImportError: --dask without Dask
         return _usage_error(error)
     return _report(outcome)
 

@@ -195,16 +195,24 @@ class DaskSweepExecutor:
         # pure=False: two jobs with equal arguments are still two runs, never deduplicated.
         futures = [self._client.submit(task, run, ship_log, pure=False) for run, ship_log in jobs]
         try:
-            runs = {future.key: run for future, (run, _) in zip(futures, jobs)}
+            job_of = {future.key: job for future, job in zip(futures, jobs)}
+            suspects: list[Job] = []
             for future in self._distributed.as_completed(futures, loop=self._client.loop):
                 try:
-                    outcome = future.result()
-                except self._distributed.KilledWorker as error:  # Dask gave up after its retries
-                    crashed = getattr(task, "crashed", None)
-                    if crashed is None:
+                    yield future.result()
+                except self._distributed.KilledWorker:
+                    # Dask gave up after its retries; the runs queued on the same worker are blamed
+                    # too, so each is re-run alone to find the one that really kills its worker.
+                    if getattr(task, "crashed", None) is None:
                         raise
-                    outcome = crashed(runs[future.key], error)
-                yield outcome
+                    suspects.append(job_of[future.key])
+            for run, ship_log in suspects:
+                future = self._client.submit(task, run, ship_log, pure=False)
+                futures.append(future)
+                try:
+                    yield future.result()
+                except self._distributed.KilledWorker as error:
+                    yield task.crashed(run, error)
         finally:
             self._client.cancel([future for future in futures if not future.done()])
             self.close()

@@ -24,6 +24,7 @@ from pa_compare.episodes_multi import (
 )
 from pa_compare.metrics import MULTI_AGENT_METRICS
 from pa_compare.planning import check_planner_names
+from pa_compare.validation import check_integer
 from pa_compare.progress import ProgressPrinter, ProgressReporter
 from pa_compare.results import markdown_table, read_results, summarise
 from pa_compare.scenarios.swapping import SwapScenario, make_swap_scenario
@@ -83,6 +84,10 @@ def plan_multi_agent_runs(
     Everything that can be checked without running is checked here, so bad input fails before the
     first episode: planner names and options, lambdas, and every run's perturbed start layout.
     """
+    check_integer("seed", seed, 0)
+    for key, scenario in scenarios.items():
+        if scenario.name != key:  # e.g. a config file that overrides ``name``
+            raise ValueError(f"name: the scenario run as {key!r} is named {scenario.name!r}; names cannot be overridden")
     planned = [run for name in scenarios for run in plan_runs(name, planners, lambdas, runs, seed)]
     for scenario in scenarios.values():
         check_planner_names(scenario.planner_options)

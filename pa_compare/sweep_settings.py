@@ -39,11 +39,17 @@ def check_settings(path: Path, settings: Mapping[str, Any], results_exist: bool)
         results_exist: whether the results table already has rows to resume.
 
     Raises:
-        ValueError: the table was made with other settings; the message lists each that differs.
+        ValueError: the table was made with other settings (the message lists each that differs),
+            or it has rows but no settings file.
     """
     path = Path(path)
     settings = json.loads(json.dumps(settings))
-    if results_exist and path.exists():
+    if results_exist and not path.exists():
+        raise ValueError(
+            f"{path.parent}: it holds results but no record of their settings ({path.name}), so a resumed "
+            "sweep could mix two configurations; start afresh (--fresh) or use another output folder"
+        )
+    if results_exist:
         before, now = _flatten(json.loads(path.read_text())), _flatten(settings)
         differences = [
             f"{name}: {before.get(name, '(unset)')!r} -> {now.get(name, '(unset)')!r}"

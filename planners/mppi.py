@@ -295,7 +295,8 @@ class MPPIPlanner:
             return self.config.temperature
         finite = self._costs[np.isfinite(self._costs)]
         spread = float(np.median(finite) - np.min(finite)) if finite.size else 0.0
-        # All samples equally good (or none finite): any temperature gives the same weights.
+        # At least half the samples tie at the minimum (or none is finite): no spread to scale by,
+        # so the configured temperature is used as it is.
         return self.config.temperature * spread if spread > 0.0 else self.config.temperature
 
     def _best_rollouts(self, problem: PlanningProblem, last: _Iteration | None):

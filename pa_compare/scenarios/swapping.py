@@ -45,7 +45,7 @@ _FIXED_GEOMETRY: dict[str, tuple[tuple[tuple[float, float], ...], tuple[tuple[fl
         ((10.0, 7.0), (0.0, 3.0), (3.0, 0.0), (7.0, 10.0)),
     ),
 }
-_CIRCLE_NAME = re.compile(r"^circle-(\d+)$")
+_CIRCLE_NAME = re.compile(r"circle-([2-8])", re.ASCII)  # exactly the names swap_scenario_names() lists
 
 
 
@@ -241,7 +241,7 @@ def make_swap_scenario(name: str, circle_radius_m: float = 7.5, **overrides: Any
     if name in _FIXED_GEOMETRY:
         starts, goals = _FIXED_GEOMETRY[name]
         return SwapScenario(name=name, starts=starts, goals=goals, **overrides)
-    match = _CIRCLE_NAME.match(name)
+    match = _CIRCLE_NAME.fullmatch(name)
     if match and int(match.group(1)) in CIRCLE_AGENTS:
         check_positive("circle_radius_m", circle_radius_m)
         starts, goals = circle_geometry(int(match.group(1)), circle_radius_m)
