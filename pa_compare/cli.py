@@ -39,6 +39,11 @@ MULTI_AGENT_SCENARIOS: dict[str, str] = {
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
+#: What a run reports as a usage error (exit 2) instead of a traceback: bad names, numbers or files,
+#: and ImportError for ``--dask`` without the Dask extra.
+USAGE_ERRORS = (ValueError, OSError, KeyError, ImportError)
+
+
 def _float_list(text: str) -> list[float]:
     try:
         values = [float(part) for part in text.split(",") if part.strip()]
@@ -144,7 +149,7 @@ def _run(args: argparse.Namespace) -> int:
             record_all=args.record_all,
             fresh=args.fresh,
         )
-    except (ValueError, OSError, KeyError, ImportError) as error:
+    except USAGE_ERRORS as error:
         return _usage_error(error)
     return _report(outcome)
 
@@ -196,7 +201,7 @@ def _run_multi_agent(args: argparse.Namespace) -> int:
             dask_address=args.dask,
             fresh=args.fresh,
         )
-    except (ValueError, OSError, KeyError, ImportError) as error:  # ImportError: --dask without Dask
+    except USAGE_ERRORS as error:
         return _usage_error(error)
     return _report(outcome)
 

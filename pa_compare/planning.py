@@ -107,6 +107,16 @@ class PlannerSpec:
 PlannerFactory = Callable[..., Planner]
 
 
+def shift_one_step(sequence: np.ndarray, axis: int = 0) -> np.ndarray:
+    """The warm-start shift of every planner and of the game: drop step 0 along ``axis`` and repeat
+    the last step (never wrap the first step around to the end, SPEC section 1)."""
+    sequence = np.asarray(sequence)
+    return np.concatenate(
+        (np.take(sequence, np.arange(1, sequence.shape[axis]), axis=axis), np.take(sequence, [-1], axis=axis)),
+        axis=axis,
+    )
+
+
 def available_planners() -> dict[str, PlannerFactory]:
     """Registered planner factories by name (loaded lazily from entry points)."""
     return {entry.name: entry for entry in entry_points(group=ENTRY_POINT_GROUP)}  # type: ignore[misc]

@@ -73,6 +73,15 @@ def check_discount(name: str, value: float) -> float:
     return value
 
 
+def episode_steps(max_time_s: float, dt_s: float) -> int:
+    """Whole simulation steps of ``dt_s`` in an episode of ``max_time_s``; raises naming ``max_time_s``
+    when not even one step fits."""
+    steps = int(round(max_time_s / dt_s))
+    if steps < 1:
+        raise ValueError(f"max_time_s: {max_time_s} s is shorter than one step of {dt_s} s")
+    return steps
+
+
 def check_integer(name: str, value: int, minimum: int) -> int:
     """Raise unless ``value`` is a whole number >= ``minimum`` (``2.0`` passes, ``2.5`` and NaN do not)."""
     is_whole = isinstance(value, (int, np.integer)) or (

@@ -25,7 +25,7 @@ import numpy as np
 
 from pa_compare.costs import CostConfig, check_problem_horizon, evaluate_cost_terms
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
-from pa_compare.planning import PlannerSpec
+from pa_compare.planning import PlannerSpec, shift_one_step
 from pa_compare.symbolic_costs import check_closed_form_method, symbolic_cost_terms
 from pa_compare.types import Plan, PlanningProblem
 from pa_compare.validation import check_positive, check_positive_int
@@ -281,16 +281,12 @@ def shift_bound_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:
     """
     controls = values[: 2 * horizon].reshape((horizon, 2), order="F")
     states = values[2 * horizon :].reshape((horizon, 3), order="F")
-    return np.concatenate([_shift_rows(block).ravel(order="F") for block in (controls, states)])
+    return np.concatenate([shift_one_step(block).ravel(order="F") for block in (controls, states)])
 
 
 def shift_defect_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:
     """Dynamics multipliers of the next step; the defects are stacked step by step (row-major ``(H, 3)``)."""
-    return _shift_rows(values.reshape((horizon, 3))).ravel()
-
-
-def _shift_rows(block: np.ndarray) -> np.ndarray:
-    return np.concatenate((block[1:], block[-1:]), axis=0)
+    return shift_one_step(values.reshape((horizon, 3))).ravel()
 
 
 CASADI_MPC_OPTIONS: frozenset[str] = frozenset(CasadiMPCConfig.__dataclass_fields__) - SPEC_FIELDS

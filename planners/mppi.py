@@ -38,7 +38,7 @@ from pa_compare.costs import (
     total_cost,
 )
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
-from pa_compare.planning import PlannerSpec
+from pa_compare.planning import PlannerSpec, shift_one_step
 from pa_compare.types import Plan, PlanningProblem
 from pa_compare.validation import check_covariance, check_integer, check_positive, check_positive_int
 from planners.mppi_kernel import (
@@ -213,7 +213,7 @@ class MPPIPlanner:
         rollouts, rollout_weights = self._best_rollouts(problem, final_samples)
         breakdown = evaluate_cost_terms(planned_states, planned_controls, problem, self.cost, tables=tables)
         # Warm start for the next step: drop the executed control, repeat the last one.
-        self._nominal = np.concatenate((self._nominal[1:], self._nominal[-1:]), axis=0)
+        self._nominal = shift_one_step(self._nominal)
         self._first_step = False
         return Plan(
             states=planned_states,

@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from pa_compare.dynamics import ControlBounds
-from pa_compare.planning import PlannerSpec
+from pa_compare.planning import PlannerSpec, shift_one_step
 
 ConfigT = TypeVar("ConfigT")
 SPEC_FIELDS = frozenset({"horizon_steps", "dt_s", "bounds"})
@@ -20,7 +20,7 @@ def initial_guess(
     """``(H, 2)``: the previous plan shifted by one step (its last control repeated, never wrapped),
     or, with no previous plan, a straight cruise at ``low + speed_fraction (high - low)`` m/s."""
     if previous_controls is not None:
-        return np.concatenate((previous_controls[1:], previous_controls[-1:]), axis=0)
+        return shift_one_step(previous_controls)
     low, high = np.asarray(bounds.low, float), np.asarray(bounds.high, float)
     cruise = np.array([low[0] + speed_fraction * (high[0] - low[0]), 0.0])
     return np.tile(bounds.clip(cruise), (horizon_steps, 1))

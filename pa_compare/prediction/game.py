@@ -52,6 +52,7 @@ import casadi as ca
 import numpy as np
 
 from pa_compare.dynamics import ControlBounds, unicycle_rollout
+from pa_compare.planning import shift_one_step
 from pa_compare.types import Prediction
 from pa_compare.validation import (
     check_finite,
@@ -360,10 +361,12 @@ def shift_variables(values: np.ndarray, layout: VariableLayout) -> np.ndarray:
     for agent in range(layout.num_agents):
         block = values[layout.agent_slice(agent)]
         states, controls = block[: 3 * horizon], block[3 * horizon :]
-        shifted[layout.agent_slice(agent)] = np.concatenate((states[3:], states[-3:], controls[2:], controls[-2:]))
+        shifted[layout.agent_slice(agent)] = np.concatenate(
+            (shift_one_step(states.reshape(horizon, 3)).ravel(), shift_one_step(controls.reshape(horizon, 2)).ravel())
+        )
     for pair in range(len(layout.pairs)):
         slacks = values[layout.pair_slack_slice(pair)]
-        shifted[layout.pair_slack_slice(pair)] = np.concatenate((slacks[1:], slacks[-1:]))
+        shifted[layout.pair_slack_slice(pair)] = shift_one_step(slacks)
     return shifted
 
 
@@ -372,16 +375,16 @@ def shift_constraints(values: np.ndarray, layout: VariableLayout) -> np.ndarray:
     shifted = np.empty_like(values)
     for agent in range(layout.num_agents):
         rows = values[layout.dynamics_rows(agent)]
-        shifted[layout.dynamics_rows(agent)] = np.concatenate((rows[3:], rows[-3:]))
+        shifted[layout.dynamics_rows(agent)] = shift_one_step(rows.reshape(-1, 3)).ravel()
     for pair in range(len(layout.pairs)):
         rows = values[layout.separation_rows(pair)]
-        shifted[layout.separation_rows(pair)] = np.concatenate((rows[1:], rows[-1:]))
+        shifted[layout.separation_rows(pair)] = shift_one_step(rows)
     return shifted
 
 
 def _shifted(controls: np.ndarray) -> np.ndarray:
     """``(N, H, 2)`` controls shifted one step earlier, the last one repeated."""
-    return np.concatenate((controls[:, 1:], controls[:, -1:]), axis=1)
+    return shift_one_step(controls, axis=1)
 
 
 @dataclass(frozen=True)

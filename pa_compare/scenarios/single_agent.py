@@ -22,7 +22,7 @@ from pa_compare.costs import CostConfig
 from pa_compare.dynamics import ControlBounds
 from pa_compare.planning import CandidateGoals, PlannerSpec
 from pa_compare.prediction.observer import GoalObserverConfig
-from pa_compare.validation import check_finite, check_positive
+from pa_compare.validation import check_finite, check_positive, episode_steps
 
 DEFAULT_LAMBDAS: tuple[float, ...] = (0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 40.0)
 
@@ -80,14 +80,13 @@ class SingleAgentScenario:
             )
         check_positive("goal_tolerance_m", self.goal_tolerance_m)
         check_positive("max_time_s", self.max_time_s)
-        if self.max_steps < 1:
-            raise ValueError(f"max_time_s: {self.max_time_s} s is shorter than one step of {self.dt_s} s")
+        episode_steps(self.max_time_s, self.dt_s)
         self.observer_config()  # validates goals, prior and the observer numbers
         self.candidate_goals()  # goals further apart than the goal tolerance
 
     @property
     def max_steps(self) -> int:
-        return int(round(self.max_time_s / self.dt_s))
+        return episode_steps(self.max_time_s, self.dt_s)
 
     @property
     def true_goal_name(self) -> str:

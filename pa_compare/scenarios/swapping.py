@@ -25,7 +25,7 @@ import numpy as np
 
 from pa_compare.dynamics import ControlBounds
 from pa_compare.prediction.game import GameConfig
-from pa_compare.validation import check_finite, check_non_negative, check_positive, check_positive_int
+from pa_compare.validation import check_finite, check_non_negative, check_positive, check_positive_int, episode_steps
 
 TABLE_1_SCENARIOS: tuple[str, ...] = ("swap-sym", "swap-unsym", "double-cross")
 CIRCLE_AGENTS = range(2, 9)  # circle-2 .. circle-8
@@ -130,8 +130,7 @@ class SwapScenario:
         check_non_negative("start_position_std_m", self.start_position_std_m)
         check_non_negative("start_heading_std_rad", self.start_heading_std_rad)
         check_positive("planner_collision_radius_m", self.planner_collision_radius_m)
-        if self.max_steps < 1:
-            raise ValueError(f"max_time_s: {self.max_time_s} s is shorter than one step of {self.dt_s} s")
+        episode_steps(self.max_time_s, self.dt_s)
         check_agent_layout(starts, goals, self.agent_radius_m)
 
     @property
@@ -140,7 +139,7 @@ class SwapScenario:
 
     @property
     def max_steps(self) -> int:
-        return int(round(self.max_time_s / self.dt_s))
+        return episode_steps(self.max_time_s, self.dt_s)
 
     @property
     def start_positions(self) -> np.ndarray:
