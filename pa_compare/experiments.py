@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -45,11 +45,13 @@ SUMMARY_COLUMNS: dict[str, str] = {
 
 @dataclass(frozen=True)
 class ExperimentOutcome:
-    """What an experiment wrote: the summary text, the files by label, whether it was cut short."""
+    """What an experiment wrote: the summary text, the files by label, whether it was cut short, and
+    the ``ok`` rows of ``results.csv`` that the summary was made from."""
 
     summary_markdown: str
     files: dict[str, Path]
     interrupted: bool
+    rows: list[dict[str, object]] = field(default_factory=list)
 
 
 def variant_label(planner: str, predictability_weight: float) -> str:
@@ -125,7 +127,7 @@ def run_single_agent_experiment(
         if record:
             rows = {(row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
             files["recording"] = _record(logs, rows, out_dir / f"{SCENARIO_NAME}.rrd")
-    return ExperimentOutcome(summary_text, files, sweep.interrupted)
+    return ExperimentOutcome(summary_text, files, sweep.interrupted, finished)
 
 
 def _headline(row: Mapping[str, object]) -> str:

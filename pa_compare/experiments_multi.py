@@ -9,7 +9,6 @@ and for that variant's ``.rrd``; ``record_all`` has every worker record each of 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -22,15 +21,16 @@ from pa_compare.episodes_multi import (
     recorded_metrics,
     run_multi_agent_episode,
 )
+from pa_compare.experiments import ExperimentOutcome
 from pa_compare.metrics import MULTI_AGENT_METRICS
 from pa_compare.planning import check_planner_names
-from pa_compare.validation import check_integer
 from pa_compare.progress import ProgressPrinter, ProgressReporter
 from pa_compare.results import markdown_table, read_results, summarise
 from pa_compare.scenarios.swapping import SwapScenario, make_swap_scenario
 from pa_compare.sweep import Run, kept_logs, plan_runs, run_sweep
 from pa_compare.sweep_settings import check_settings, settings_of
 from pa_compare.types import MultiAgentEpisodeLog
+from pa_compare.validation import check_integer
 
 TABLE_1_COLUMNS: dict[str, str] = {
     "planning_effort": "PE (m^2)",
@@ -64,16 +64,6 @@ PAPER_TABLE_1: dict[str, dict[str, tuple[tuple[float, float], ...]]] = {
     },
 }
 PAPER_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
-
-
-@dataclass(frozen=True)
-class MultiAgentOutcome:
-    """What the experiment wrote: the summary text, the files by label, whether it was cut short."""
-
-    summary_markdown: str
-    files: dict[str, Path]
-    interrupted: bool
-    rows: list[dict[str, object]] = field(default_factory=list)
 
 
 def plan_multi_agent_runs(
@@ -112,7 +102,7 @@ def run_multi_agent_experiment(
     dask_address: str | None = None,
     fresh: bool = False,
     progress: ProgressReporter | None = None,
-) -> MultiAgentOutcome:
+) -> ExperimentOutcome:
     """Run the lambda sweep of the swapping tasks and write every output into ``out_dir``.
 
     Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
@@ -164,7 +154,7 @@ def run_multi_agent_experiment(
                 stem = variant_file_stem(run.scenario, run.planner, run.predictability_weight)
                 row = rows[run.scenario, run.planner, run.predictability_weight, run.seed]
                 files[f"recording {stem}"] = _record(out_dir / f"{stem}.rrd", run, log, row)
-    return MultiAgentOutcome(summary_text, files, sweep.interrupted, finished)
+    return ExperimentOutcome(summary_text, files, sweep.interrupted, finished)
 
 
 def variant_file_stem(scenario: str, planner: str, predictability_weight: float) -> str:

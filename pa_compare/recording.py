@@ -603,7 +603,7 @@ def _with_alpha(rgb: np.ndarray, alpha: float) -> np.ndarray:
 
 
 def _send_series(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> None:
-    """The time series, column-wise: one chunk each instead of one log call per step."""
+    """The single-agent episode's time series: beliefs and per-step metrics."""
     steps = np.arange(log.num_steps + 1)
     times_ns = _duration_ns(log.times_s)
     state_steps, plan_steps, change_steps = steps, steps[:-1], steps[1:-1]
@@ -618,6 +618,12 @@ def _send_series(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> N
         ("metrics/plan_cost", plan_steps, log.plan_costs),
         ("metrics/plan_change_m2", change_steps, plan_changes_aligned(log.plan_states[..., :2])),
     ]
+    _send_columns(stream, variant, series, times_ns)
+
+
+def _send_columns(stream: rr.RecordingStream, variant: str, series: list, times_ns: np.ndarray) -> None:
+    """Send ``(name, steps, values)`` series column-wise under ``variant``: one chunk each instead
+    of one log call per step, on both timelines (``times_ns`` indexed by step)."""
     for name, series_steps, values in series:
         if series_steps.size == 0:
             continue
@@ -816,15 +822,7 @@ def _send_multi_series(stream, variant: str, log) -> None:
     series = [("metrics/min_separation_m", steps, np.min(pair_distances(log), axis=1)),
               ("metrics/game_iterations", steps[:-1], log.game_iterations.astype(np.float64))]
     series += [(f"metrics/speed/{agent}", steps[:-1], log.controls[:, agent, 0]) for agent in range(log.num_agents)]
-    for name, series_steps, values in series:
-        if series_steps.size == 0:
-            continue
-        stream.send_columns(
-            f"{variant}/{name}",
-            indexes=[rr.TimeColumn("step", sequence=series_steps),
-                     rr.TimeColumn("sim_time", duration=times_ns[series_steps])],
-            columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
-        )
+    _send_columns(stream, variant, series, times_ns)
 
 
 def _log_multi_summary(stream, variant: str, log, metrics: dict[str, float]) -> None:
