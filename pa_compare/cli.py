@@ -126,7 +126,6 @@ def _run(args: argparse.Namespace) -> int:
     from pa_compare.experiments import run_single_agent_experiment
     from pa_compare.scenarios.single_agent import DEFAULT_LAMBDAS, SingleAgentScenario
 
-    out_dir = args.out if args.out is not None else Path("recordings") / args.scenario
     try:
         scenario = SingleAgentScenario()
         if args.config is not None:
@@ -137,21 +136,26 @@ def _run(args: argparse.Namespace) -> int:
         if args.kl_method is not None:
             scenario = replace(scenario, cost=replace(scenario.cost, kl_method=args.kl_method))
         outcome = run_single_agent_experiment(
-            scenario,
-            planners=args.planners,
-            lambdas=args.lambdas if args.lambdas is not None else list(DEFAULT_LAMBDAS),
-            runs=args.runs,
-            seed=args.seed,
-            out_dir=out_dir,
-            record=not args.no_record,
-            workers=args.workers,
-            dask_address=args.dask,
-            record_all=args.record_all,
-            fresh=args.fresh,
+            scenario, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS)
         )
     except USAGE_ERRORS as error:
         return _usage_error(error)
     return _report(outcome)
+
+
+def _sweep_options(args: argparse.Namespace, default_lambdas) -> dict:
+    """The sweep settings every ``run`` shares (lambdas, runs, seed, output, recording, executor)."""
+    return {
+        "lambdas": args.lambdas if args.lambdas is not None else list(default_lambdas),
+        "runs": args.runs,
+        "seed": args.seed,
+        "out_dir": args.out if args.out is not None else Path("recordings") / args.scenario,
+        "record": not args.no_record,
+        "record_all": args.record_all,
+        "workers": args.workers,
+        "dask_address": args.dask,
+        "fresh": args.fresh,
+    }
 
 
 def _usage_error(error: Exception) -> int:
@@ -178,7 +182,6 @@ def _run_multi_agent(args: argparse.Namespace) -> int:
     from pa_compare.scenarios.swapping import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario
 
     names = TABLE_1_SCENARIOS if args.scenario == "table-1" else (args.scenario,)
-    out_dir = args.out if args.out is not None else Path("recordings") / args.scenario
     try:
         scenarios = {}
         for name in names:
@@ -189,17 +192,7 @@ def _run_multi_agent(args: argparse.Namespace) -> int:
                 scenario = replace(scenario, kl_method=args.kl_method)
             scenarios[name] = scenario
         outcome = run_multi_agent_experiment(
-            scenarios,
-            lambdas=args.lambdas if args.lambdas is not None else list(DEFAULT_LAMBDAS),
-            runs=args.runs,
-            seed=args.seed,
-            out_dir=out_dir,
-            planners=args.planners,
-            record=not args.no_record,
-            record_all=args.record_all,
-            workers=args.workers,
-            dask_address=args.dask,
-            fresh=args.fresh,
+            scenarios, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS)
         )
     except USAGE_ERRORS as error:
         return _usage_error(error)
