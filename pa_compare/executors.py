@@ -76,22 +76,33 @@ class ProcessPoolSweepExecutor:
         self._pool = self._new_pool()
         try:
             while queue or in_flight:
+                broken = False
                 while queue and len(in_flight) < 2 * self.worker_count:
                     run, ship_log = job = queue.popleft()
-                    in_flight[self._pool.submit(task, run, ship_log)] = job
-                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-                broken = False
-                for future in done:
-                    job = in_flight.pop(future)
                     try:
-                        outcome = future.result()
-                    except BrokenProcessPool:
+                        in_flight[self._pool.submit(task, run, ship_log)] = job
+                    except BrokenProcessPool:  # a worker died since the last wait
+                        queue.appendleft(job)
                         broken = True
-                        in_flight[future] = job  # re-run with the other suspects below
-                        continue
-                    yield outcome
+                        break
+                if not broken:
+                    done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        if isinstance(future.exception(), BrokenProcessPool):
+                            broken = True  # stays in flight: re-run with the other suspects below
+                            continue
+                        del in_flight[future]
+                        yield future.result()
                 if broken:
-                    suspects = list(in_flight.values())
+                    # A broken pool fails every future in flight; wait until it has, keep what had
+                    # finished, and re-run the rest one at a time.
+                    wait(in_flight)
+                    suspects = []
+                    for future, job in in_flight.items():
+                        if isinstance(future.exception(), BrokenProcessPool):
+                            suspects.append(job)
+                        else:
+                            yield future.result()
                     in_flight.clear()
                     yield from self._isolate(task, suspects)
             finished = True
