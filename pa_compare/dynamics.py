@@ -1,9 +1,22 @@
 """Vehicle models: one step and a batched rollout.
 
+Two models: the unicycle of the single-agent and swapping tasks, and the kinematic bicycle of the
+road scenarios.
+
 The unicycle (SPEC section 2) has state ``[x (m), y (m), heading (rad)]`` and control
 ``[v (m/s), omega (rad/s)]``, integrated with forward Euler over ``dt``:
 
     x' = x + v cos(heading) dt,   y' = y + v sin(heading) dt,   heading' = heading + omega dt.
+
+The kinematic bicycle (SPEC section 2, road scenarios; reference point the centre of gravity) has
+state ``[x (m), y (m), yaw (rad), v (m/s), steer (rad)]`` and control ``[acceleration (m/s^2),
+steering rate (rad/s)]``. With the slip angle ``beta = atan(l_r / (l_f + l_r) tan(steer))``:
+
+    x' = x + v cos(yaw + beta) dt,   y' = y + v sin(yaw + beta) dt,   yaw' = yaw + v sin(beta) / l_r dt,
+    v' = clip(v + acceleration dt, 0, v_max),   steer' = clip(steer + steering_rate dt, -steer_max, steer_max).
+
+Speed and steering angle are states, so their limits are enforced by clipping the state (a vehicle
+does not reverse); the controls' own box is the planner's business.
 
 Headings are never wrapped: a plan that turns through ``pi`` stays continuous, and nothing here
 compares two headings directly.
@@ -18,7 +31,7 @@ import math
 import numba
 import numpy as np
 
-from pa_compare.validation import check_finite
+from pa_compare.validation import check_finite, check_positive
 
 
 @dataclass(frozen=True)
@@ -89,3 +102,107 @@ def _unicycle_rollout_loop(state, controls, dt_s, states_out):
             y += v * math.sin(heading) * dt_s
             heading += w * dt_s
             states_out[m, k + 1, 0], states_out[m, k + 1, 1], states_out[m, k + 1, 2] = x, y, heading
+
+
+@dataclass(frozen=True)
+class BicycleParameters:
+    """Kinematic bicycle geometry and limits; defaults from the authors' road code (SPEC section 2).
+
+    Attributes:
+        front_axle_m, rear_axle_m: ``l_f``, ``l_r``: distances from the centre of gravity to the axles.
+        length_m, width_m: the footprint box, centred on the centre of gravity (collision and drawing).
+        max_speed_mps: the speed state is clipped into ``[0, max_speed_mps]``.
+        max_steer_rad: the steering angle state is clipped into ``[-max_steer_rad, max_steer_rad]``.
+        max_acceleration_mps2, max_steer_rate_radps: the control box (symmetric).
+    """
+
+    front_axle_m: float = 1.12
+    rear_axle_m: float = 1.91
+    length_m: float = 4.5
+    width_m: float = 1.8
+    max_speed_mps: float = 15.0
+    max_steer_rad: float = 0.6
+    max_acceleration_mps2: float = 11.5
+    max_steer_rate_radps: float = 0.4
+
+    def __post_init__(self) -> None:
+        for name in ("front_axle_m", "rear_axle_m", "length_m", "width_m", "max_speed_mps", "max_steer_rad",
+                     "max_acceleration_mps2", "max_steer_rate_radps"):
+            check_positive(name, getattr(self, name))
+        if self.max_steer_rad >= math.pi / 2:
+            raise ValueError(f"max_steer_rad: must be below pi/2, got {self.max_steer_rad}")
+
+    @property
+    def control_bounds(self) -> ControlBounds:
+        """The box on ``[acceleration, steering rate]``."""
+        return ControlBounds(
+            low=(-self.max_acceleration_mps2, -self.max_steer_rate_radps),
+            high=(self.max_acceleration_mps2, self.max_steer_rate_radps),
+        )
+
+    def as_array(self) -> np.ndarray:
+        """``(5,)`` ``[l_f, l_r, max_speed, max_steer, unused]`` in the order the compiled loops read."""
+        return np.array([self.front_axle_m, self.rear_axle_m, self.max_speed_mps, self.max_steer_rad, 0.0])
+
+
+def bicycle_step(state: np.ndarray, control: np.ndarray, dt_s: float, parameters: BicycleParameters) -> np.ndarray:
+    """Advance ``(..., 5)`` bicycle states by ``(..., 2)`` controls over ``dt_s`` seconds."""
+    state = np.asarray(state, dtype=float)
+    control = np.asarray(control, dtype=float)
+    x, y, yaw, speed, steer = (state[..., i] for i in range(5))
+    l_f, l_r = parameters.front_axle_m, parameters.rear_axle_m
+    slip = np.arctan(l_r / (l_f + l_r) * np.tan(steer))
+    return np.stack(
+        (
+            x + speed * np.cos(yaw + slip) * dt_s,
+            y + speed * np.sin(yaw + slip) * dt_s,
+            yaw + speed * np.sin(slip) / l_r * dt_s,
+            np.clip(speed + control[..., 0] * dt_s, 0.0, parameters.max_speed_mps),
+            np.clip(steer + control[..., 1] * dt_s, -parameters.max_steer_rad, parameters.max_steer_rad),
+        ),
+        axis=-1,
+    )
+
+
+def bicycle_rollout(state: np.ndarray, controls: np.ndarray, dt_s: float, parameters: BicycleParameters) -> np.ndarray:
+    """Roll out ``(..., H, 2)`` control sequences from one ``(5,)`` state.
+
+    Returns:
+        ``(..., H + 1, 5)`` float64 states; index 0 is ``state``. Equal to iterating ``bicycle_step``.
+    """
+    state = check_finite("state", np.asarray(state, dtype=float))
+    if state.shape != (5,):
+        raise ValueError(f"state: expected a bicycle state of shape (5,), got {state.shape}")
+    controls = np.asarray(controls, dtype=float)
+    batch, horizon = controls.shape[:-2], controls.shape[-2]
+    flat = np.ascontiguousarray(controls.reshape((-1, horizon, 2)))
+    states = np.empty((flat.shape[0], horizon + 1, 5))
+    _bicycle_rollout_loop(state, flat, dt_s, parameters.as_array(), states)
+    return states.reshape(batch + (horizon + 1, 5))
+
+
+@numba.njit(cache=True)
+def bicycle_advance(x, y, yaw, speed, steer, acceleration, steer_rate, dt_s, parameters):
+    """One bicycle step on scalars (shared by the rollout below and the road MPPI kernel)."""
+    l_f, l_r, max_speed, max_steer = parameters[0], parameters[1], parameters[2], parameters[3]
+    slip = math.atan(l_r / (l_f + l_r) * math.tan(steer))
+    heading = yaw + slip
+    x_next = x + speed * math.cos(heading) * dt_s
+    y_next = y + speed * math.sin(heading) * dt_s
+    yaw_next = yaw + speed * math.sin(slip) / l_r * dt_s
+    speed_next = min(max(speed + acceleration * dt_s, 0.0), max_speed)
+    steer_next = min(max(steer + steer_rate * dt_s, -max_steer), max_steer)
+    return x_next, y_next, yaw_next, speed_next, steer_next
+
+
+@numba.njit(cache=True)
+def _bicycle_rollout_loop(state, controls, dt_s, parameters, states_out):
+    for m in range(controls.shape[0]):
+        x, y, yaw, speed, steer = state[0], state[1], state[2], state[3], state[4]
+        states_out[m, 0, :] = state
+        for k in range(controls.shape[1]):
+            x, y, yaw, speed, steer = bicycle_advance(
+                x, y, yaw, speed, steer, controls[m, k, 0], controls[m, k, 1], dt_s, parameters
+            )
+            states_out[m, k + 1, 0], states_out[m, k + 1, 1], states_out[m, k + 1, 2] = x, y, yaw
+            states_out[m, k + 1, 3], states_out[m, k + 1, 4] = speed, steer

@@ -136,12 +136,13 @@ class Plan:
     """What every planner returns.
 
     Attributes:
-        states: ``(H + 1, 3)`` planned states; ``states[0]`` is the state planned from.
+        states: ``(H + 1, n)`` planned states; ``states[0]`` is the state planned from (``n = 3`` for
+            the unicycle, 5 for the road scenarios' bicycle).
         controls: ``(H, 2)`` planned controls.
         cost_breakdown: total cost of the planned trajectory per cost term (the numpy evaluator).
         solve_time_s: wall-clock time spent in ``plan`` (never written to recordings).
         status: ``"ok"`` or a short description of what went wrong.
-        rollouts: ``(R, H + 1, 3)`` the best sampled rollouts (sampling planners), best first.
+        rollouts: ``(R, H + 1, n)`` the best sampled rollouts (sampling planners), best first.
         rollout_weights: ``(R,)`` their normalised importance weights.
         effective_sample_size: ``1 / sum(w^2)`` of the last update (sampling planners).
     """

@@ -189,11 +189,11 @@ class MPPIPlanner:
         check_problem_horizon(problem, config.horizon_steps)
         tables = self._predictability_tables(problem)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
-        kernel_state = _read_only(problem.state)
+        kernel_state = read_only(problem.state)
         kernel_cost_args = self._kernel_cost_arguments(problem, tables)
         failures = 0
         last = None  # the last iteration that produced an update
-        with _kernel_threads(config.num_threads):
+        with kernel_threads(config.num_threads):
             for _ in range(iterations):
                 iteration = self._iterate(problem, tables, kernel_state, kernel_cost_args)
                 if iteration is None:
@@ -243,7 +243,7 @@ class MPPIPlanner:
             centres, radii = np.zeros((horizon, 0, 2)), np.zeros(0)
         else:
             centres, radii = problem.obstacles.centres[:horizon], problem.obstacles.radii
-        frozen = _read_only
+        frozen = read_only
         return (
             self.config.dt_s, self._rotation_by_series, frozen(problem.goal), self.cost.goal_weight, self.cost.goal_smoothing_m,
             frozen(self.cost.control_effort_weights), frozen(tables.step_weights), frozen(tables.weights),
@@ -275,29 +275,11 @@ class MPPIPlanner:
                 controls, problem, self.cost, rng=self._generators[0], tables=tables,
             )
             self._costs[...] = total_cost(terms)
-        nominal = np.empty_like(self._nominal)
-        ess = importance_update(self._costs, self._controls, self._temperature(), self._weights, nominal)
-        if ess == 0.0:
+        nominal, ess = importance_step(self.config, self._costs, self._controls, self._weights)
+        if nominal is None:
             return None
-        if self.config.control_smoothing_window:
-            nominal = self.config.bounds.clip(
-                savgol_filter(
-                    nominal, self.config.control_smoothing_window, self.config.control_smoothing_order,
-                    axis=0, mode="interp",
-                )
-            )
         self._nominal = nominal
         return _Iteration(self._controls, self._weights, ess)
-
-    def _temperature(self) -> float:
-        """The softmax temperature of this iteration (absolute, or relative to the cost spread)."""
-        if not self.config.temperature_relative_to_cost_spread:
-            return self.config.temperature
-        finite = self._costs[np.isfinite(self._costs)]
-        spread = float(np.median(finite) - np.min(finite)) if finite.size else 0.0
-        # At least half the samples tie at the minimum (or none is finite): no spread to scale by,
-        # so the configured temperature is used as it is.
-        return self.config.temperature * spread if spread > 0.0 else self.config.temperature
 
     def _best_rollouts(self, problem: PlanningProblem, last: _Iteration | None):
         count = min(self.config.num_logged_rollouts, self.config.num_samples)
@@ -310,7 +292,37 @@ class MPPIPlanner:
         return states, last.weights[order].copy()
 
 
-def _read_only(values) -> np.ndarray:
+def softmax_temperature(config: MPPIConfig, costs: np.ndarray) -> float:
+    """The softmax temperature of one iteration (absolute, or relative to the cost spread)."""
+    if not config.temperature_relative_to_cost_spread:
+        return config.temperature
+    finite = costs[np.isfinite(costs)]
+    spread = float(np.median(finite) - np.min(finite)) if finite.size else 0.0
+    # At least half the samples tie at the minimum (or none is finite): no spread to scale by,
+    # so the configured temperature is used as it is.
+    return config.temperature * spread if spread > 0.0 else config.temperature
+
+
+def importance_step(config: MPPIConfig, costs: np.ndarray, controls: np.ndarray,
+                    weights_out: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """Steps 3 and 4 of an iteration: the new ``(H, 2)`` nominal (smoothed and clipped if configured)
+    and the effective sample size, or ``(None, 0)`` when no sample cost is finite.
+
+    Args:
+        costs: ``(M,)`` sample costs; controls: ``(H, 2, M)`` the samples; weights_out: ``(M,)`` written.
+    """
+    nominal = np.empty((controls.shape[0], 2))
+    ess = importance_update(costs, controls, softmax_temperature(config, costs), weights_out, nominal)
+    if ess == 0.0:
+        return None, 0.0
+    if config.control_smoothing_window:
+        nominal = config.bounds.clip(
+            savgol_filter(nominal, config.control_smoothing_window, config.control_smoothing_order, axis=0, mode="interp")
+        )
+    return nominal, ess
+
+
+def read_only(values) -> np.ndarray:
     """A C-contiguous float64 read-only view (the caller's array keeps its own flags)."""
     array = np.ascontiguousarray(values, dtype=float).view()
     array.flags.writeable = False
@@ -318,7 +330,7 @@ def _read_only(values) -> np.ndarray:
 
 
 @contextlib.contextmanager
-def _kernel_threads(count: int | None):
+def kernel_threads(count: int | None):
     """Run the kernels on ``count`` threads (capped at numba's pool), then restore the setting."""
     if count is None:
         yield

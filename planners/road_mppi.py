@@ -1,0 +1,150 @@
+"""MPPI for the road scenarios: a kinematic bicycle tracking its reference path (SPEC section 2).
+
+The same iteration as the unicycle planner (``planners/mppi.py``: sample around the nominal, with
+sample 0 the nominal and sample 1 the zero action; cost; softmax weights; weighted mean; optional
+cost-spread temperature and Savitzky-Golay smoothing; shift one step), with the controls
+``[acceleration, steering rate]`` and the road cost of ``pa_compare.road_costs``, computed by the
+compiled kernel ``planners/road_mppi_kernel.py``. Defaults are the authors' road settings: 400
+samples, 20 steps of 0.1 s, temperature 1.7, noise ``diag(4, 0.1)``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from pa_compare.dynamics import BicycleParameters, bicycle_rollout
+from pa_compare.kl import gaussian_kl_quadratic_form
+from pa_compare.planning import shift_one_step
+from pa_compare.road_costs import (
+    CollisionTables,
+    RoadCostConfig,
+    RoadPlanningProblem,
+    predictability_step_weights,
+    road_cost_terms,
+)
+from pa_compare.road_planning import RoadPlannerSpec
+from pa_compare.types import Plan
+from planners.mppi import MPPI_OPTIONS, MPPIConfig, importance_step, kernel_threads, read_only
+from planners.mppi_kernel import NOISE_STREAMS, sample_controls
+from planners.road_mppi_kernel import locate_on_path, road_rollout_costs, search_window
+
+ROAD_MPPI_DEFAULTS: dict[str, Any] = {
+    "num_samples": 400, "temperature": 1.7, "noise_covariance": ((4.0, 0.0), (0.0, 0.1)), "num_logged_rollouts": 16,
+}
+
+
+class RoadMPPIPlanner:
+    """The road sampling planner; ``plan`` returns a ``Plan`` of bicycle states and advances the warm start."""
+
+    def __init__(self, config: MPPIConfig, cost: RoadCostConfig, vehicle: BicycleParameters) -> None:
+        self.config, self.cost, self.vehicle = config, cost, vehicle
+        self._noise_chol = np.linalg.cholesky(np.asarray(config.noise_covariance, dtype=float))
+        self._low = np.asarray(config.bounds.low, dtype=float)
+        self._high = np.asarray(config.bounds.high, dtype=float)
+        horizon, samples = config.horizon_steps, config.num_samples
+        self._controls = np.empty((horizon, 2, samples))
+        self._costs = np.empty(samples)
+        self._weights = np.empty(samples)
+        self._states = np.empty((samples, horizon, 5))
+        self._parameters = read_only(vehicle.as_array())
+        self._cost_weights = read_only([
+            cost.progress_weight, cost.lateral_weight, cost.speed_weight, cost.target_speed_mps, cost.boundary_weight,
+            vehicle.width_m / 2, cost.collision_weight, cost.acceleration_weight, cost.steer_rate_weight,
+        ])
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the nominal controls and restart the noise generators."""
+        streams = np.random.SeedSequence(self.config.seed).spawn(NOISE_STREAMS)
+        self._generators = tuple(np.random.Generator(np.random.SFC64(s)) for s in streams)
+        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
+        self._first_step = True
+
+    @property
+    def nominal_controls(self) -> np.ndarray:
+        return self._nominal.copy()
+
+    def plan(self, problem: RoadPlanningProblem) -> Plan:
+        started = time.perf_counter()
+        config = self.config
+        arguments = self._kernel_arguments(problem)
+        iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
+        failures, last_ess, final_ok = 0, float("nan"), False
+        with kernel_threads(config.num_threads):
+            for _ in range(iterations):
+                sample_controls(self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls)
+                road_rollout_costs(*arguments, self._costs, self._states)
+                nominal, ess = importance_step(config, self._costs, self._controls, self._weights)
+                final_ok = nominal is not None
+                if nominal is None:
+                    failures += 1
+                else:
+                    self._nominal, last_ess = nominal, ess
+        status = "ok" if not failures else (
+            f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped")
+        controls = self._nominal.copy()
+        states = bicycle_rollout(problem.state, controls, config.dt_s, self.vehicle)
+        breakdown = road_cost_terms(states, controls, problem, self.cost)
+        rollouts, rollout_weights = self._best_rollouts(problem.state) if final_ok else (
+            np.zeros((0, config.horizon_steps + 1, 5)), np.zeros(0))
+        self._nominal = shift_one_step(self._nominal)
+        self._first_step = False
+        return Plan(states=states, controls=controls,
+                    cost_breakdown={name: float(value) for name, value in breakdown.items()},
+                    solve_time_s=time.perf_counter() - started, status=status, rollouts=rollouts,
+                    rollout_weights=rollout_weights, effective_sample_size=last_ess)
+
+    def _kernel_arguments(self, problem: RoadPlanningProblem) -> tuple:
+        """The kernel's inputs for one planning call (read-only and contiguous: one compiled specialisation)."""
+        config, cost = self.config, self.cost
+        horizon = config.horizon_steps
+        reference = problem.reference
+        vertices, arc = reference.path.vertices, reference.path.arc_lengths
+        segment, progress = locate_on_path(vertices, arc, float(problem.state[0]), float(problem.state[1]))
+        others = problem.others
+        if others.circles.shape[0] < horizon and others.count:
+            raise ValueError(f"others: predicted over {others.circles.shape[0]} steps, the plan needs {horizon}")
+        tables = CollisionTables.build(others, problem.footprint.radius_m, cost.planned_covariance)
+        prediction = problem.ego_prediction
+        if prediction is None or cost.predictability_weight == 0:
+            step_weights, means = np.zeros(horizon), np.zeros((horizon, 2))
+            precisions, offsets = np.broadcast_to(np.eye(2), (horizon, 2, 2)), np.zeros(horizon)
+        else:
+            if prediction.num_modes != 1 or prediction.horizon_steps < horizon:
+                raise ValueError(f"ego_prediction: expected one Gaussian over >= {horizon} steps, got "
+                                 f"{prediction.num_modes} modes over {prediction.horizon_steps}")
+            step_weights = predictability_step_weights(cost, horizon)
+            means = prediction.means[:horizon, 0]
+            precisions, offsets = gaussian_kl_quadratic_form(cost.planned_covariance, prediction.covariances[:horizon, 0])
+        frozen = read_only
+        window = search_window(self.vehicle.max_speed_mps, config.dt_s, reference.spacing_m)
+        return (
+            frozen(problem.state), self._controls, config.dt_s, self._parameters, frozen(vertices), frozen(arc),
+            frozen(reference.room_left_m), frozen(reference.room_right_m), segment, progress, window,
+            self._cost_weights, frozen(problem.footprint.offsets_m), frozen(others.circles[:horizon]),
+            frozen(tables.inverses[:horizon]), frozen(tables.scales[:horizon]), frozen(step_weights), frozen(means),
+            frozen(precisions), frozen(offsets),
+        )
+
+    def _best_rollouts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        count = min(self.config.num_logged_rollouts, self.config.num_samples)
+        if count == 0:
+            return np.zeros((0, self.config.horizon_steps + 1, 5)), np.zeros(0)
+        kept = np.argpartition(-self._weights, count - 1)[:count]
+        order = kept[np.argsort(-self._weights[kept], kind="stable")]
+        starts = np.broadcast_to(state, (count, 1, 5))
+        return np.concatenate((starts, self._states[order]), axis=1), self._weights[order].copy()
+
+
+def make_road_mppi(spec: RoadPlannerSpec, **options: Any) -> RoadMPPIPlanner:
+    """Entry-point factory: road MPPI for ``spec``; ``options`` are ``MPPIConfig`` fields (``MPPI_OPTIONS``)."""
+    unknown = sorted(set(options) - MPPI_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown MPPI option(s) {', '.join(unknown)}; valid: {', '.join(sorted(MPPI_OPTIONS))}")
+    config = MPPIConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.vehicle.control_bounds,
+                        seed=spec.seed)
+    return RoadMPPIPlanner(replace(config, **{**ROAD_MPPI_DEFAULTS, **options}), spec.cost, spec.vehicle)

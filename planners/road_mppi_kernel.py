@@ -1,0 +1,112 @@
+"""The compiled inner loop of the road MPPI planner: roll out and cost every sampled sequence.
+
+The hot path's twin of ``pa_compare.road_costs.road_cost_terms`` (same terms, same formulas;
+``tests/test_road_mppi.py`` checks that they agree at points where every term is active). Each
+sample's bicycle rollout is projected onto the reference path with a windowed nearest-segment
+search that starts from the segment of the previous step: the path is resampled at a fixed spacing,
+so a step of ``v dt`` moves at most ``ceil(v_max dt / spacing)`` segments (``window``).
+
+Samples are split into the same fixed blocks as the unicycle kernel; which thread runs a block does
+not change the numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from pa_compare.dynamics import bicycle_advance
+from pa_compare.roads import project_window
+from planners.mppi_kernel import NOISE_STREAMS
+
+# Weight vector layout (``RoadMPPIPlanner._weights``).
+PROGRESS, LATERAL, SPEED, TARGET_SPEED, BOUNDARY, HALF_WIDTH, COLLISION, ACCELERATION, STEER_RATE = range(9)
+
+
+@numba.njit(cache=True, parallel=True)
+def road_rollout_costs(
+    state,  # (5,)
+    controls,  # (H, 2, M) sampled sequences
+    dt_s,
+    parameters,  # (5,) BicycleParameters.as_array()
+    vertices,  # (P, 2) reference path
+    arc_lengths,  # (P,)
+    room_left,  # (P,)
+    room_right,  # (P,)
+    start_segment,
+    start_progress,
+    window,
+    weights,  # (9,) see the layout above
+    circle_offsets,  # (C,) ego footprint circles along the body axis
+    other_circles,  # (H, O, C, 2)
+    collision_inverses,  # (H, O, 2, 2)
+    collision_scales,  # (H, O)
+    kl_step_weights,  # (H,) lambda gamma^k; all zero switches the term off
+    kl_means,  # (H, 2)
+    kl_precisions,  # (H, 2, 2)
+    kl_offsets,  # (H,)
+    costs_out,  # (M,) written
+    states_out,  # (M, H, 5) written: every sample's states at steps 1..H
+):
+    num_samples = controls.shape[2]
+    horizon = controls.shape[0]
+    num_others = other_circles.shape[1]
+    num_circles = circle_offsets.shape[0]
+    for block in numba.prange(NOISE_STREAMS):
+        lo = block * num_samples // NOISE_STREAMS
+        hi = (block + 1) * num_samples // NOISE_STREAMS
+        for m in range(lo, hi):
+            x, y, yaw, speed, steer = state[0], state[1], state[2], state[3], state[4]
+            segment = start_segment
+            previous_s = start_progress
+            cost = 0.0
+            for k in range(horizon):
+                acceleration, steer_rate = controls[k, 0, m], controls[k, 1, m]
+                cost += weights[ACCELERATION] * acceleration * acceleration + weights[STEER_RATE] * steer_rate * steer_rate
+                x, y, yaw, speed, steer = bicycle_advance(x, y, yaw, speed, steer, acceleration, steer_rate, dt_s, parameters)
+                states_out[m, k, 0], states_out[m, k, 1], states_out[m, k, 2] = x, y, yaw
+                states_out[m, k, 3], states_out[m, k, 4] = speed, steer
+                s, d, segment = project_window(x, y, vertices, arc_lengths, segment - 1, segment + window)
+                cost -= weights[PROGRESS] * (s - previous_s)
+                previous_s = s
+                cost += weights[LATERAL] * d * d
+                cost += weights[SPEED] * (speed - weights[TARGET_SPEED]) ** 2
+                fraction = (s - arc_lengths[segment]) / (arc_lengths[segment + 1] - arc_lengths[segment])
+                fraction = min(max(fraction, 0.0), 1.0)
+                left = room_left[segment] + fraction * (room_left[segment + 1] - room_left[segment])
+                right = room_right[segment] + fraction * (room_right[segment + 1] - room_right[segment])
+                over_left = max(d + weights[HALF_WIDTH] - left, 0.0)
+                over_right = max(-d + weights[HALF_WIDTH] - right, 0.0)
+                cost += weights[BOUNDARY] * (over_left * over_left + over_right * over_right)
+                if num_others > 0:
+                    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+                    for o in range(num_others):
+                        a, b = collision_inverses[k, o, 0, 0], collision_inverses[k, o, 0, 1] + collision_inverses[k, o, 1, 0]
+                        c = collision_inverses[k, o, 1, 1]
+                        smallest = 1e300
+                        for i in range(num_circles):
+                            ex, ey = x + circle_offsets[i] * cos_yaw, y + circle_offsets[i] * sin_yaw
+                            for j in range(num_circles):
+                                dx, dy = ex - other_circles[k, o, j, 0], ey - other_circles[k, o, j, 1]
+                                quadratic = a * dx * dx + b * dx * dy + c * dy * dy
+                                smallest = min(smallest, quadratic)
+                        cost += weights[COLLISION] * collision_scales[k, o] * math.exp(-0.5 * smallest)
+                if kl_step_weights[k] > 0.0:
+                    dx, dy = x - kl_means[k, 0], y - kl_means[k, 1]
+                    quadratic = (kl_precisions[k, 0, 0] * dx * dx + (kl_precisions[k, 0, 1] + kl_precisions[k, 1, 0]) * dx * dy
+                                 + kl_precisions[k, 1, 1] * dy * dy)
+                    cost += kl_step_weights[k] * (kl_offsets[k] + 0.5 * quadratic)
+            costs_out[m] = cost
+
+
+def search_window(max_speed_mps: float, dt_s: float, spacing_m: float) -> int:
+    """Segments a rollout can move in one step, plus a margin of two."""
+    return int(math.ceil(max_speed_mps * dt_s / spacing_m)) + 2
+
+
+def locate_on_path(vertices: np.ndarray, arc_lengths: np.ndarray, x: float, y: float) -> tuple[int, float]:
+    """The segment and arc length of ``(x, y)`` by a global search (once per planning call)."""
+    s, _, segment = project_window(x, y, vertices, arc_lengths, 0, vertices.shape[0] - 2)
+    return int(segment), float(s)
