@@ -277,3 +277,73 @@ class MultiAgentEpisodeLog:
         """How many steps ``agent`` planned and moved before it arrived (all of them if it never did)."""
         arrival = int(self.arrival_steps[agent])
         return self.num_steps if arrival < 0 else min(arrival, self.num_steps)
+
+
+@dataclass(frozen=True)
+class RoadEpisodeLog:
+    """Everything one road episode produced, as arrays over time steps.
+
+    ``T`` executed steps, ``N`` vehicles, horizon ``H``, ``R`` logged rollouts. Every vehicle drives
+    (and plans) for the whole episode, also after passing its goal, so distances compare across runs.
+
+    Attributes:
+        scenario: the scenario's name; dt_s: step (s).
+        vehicle_names: ``N`` names; has_priority: ``(N,)`` right-of-way flags.
+        vehicle_length_m, vehicle_width_m: the footprint box.
+        network: the road (``pa_compare.roads.RoadNetwork``), for drawing.
+        reference_paths: ``N`` ``(P, 2)`` reference path vertices.
+        goal_progress_m: ``(N,)`` arc length of each goal on its path.
+        conflicts: ``(first, second, first_s_m, second_s_m)`` per conflicting pair.
+        states: ``(T + 1, N, 5)`` bicycle states; controls: ``(T, N, 2)`` executed controls.
+        progress_m, lateral_m: ``(T + 1, N)`` Frenet coordinates on each vehicle's own path.
+        plan_states: ``(T, N, H + 1, 5)``; plan_costs: ``(T, N)``; plan_statuses: ``T`` tuples of ``N``.
+        solve_times_s: ``(T, N)`` planning wall-clock time; prediction_times_s: ``(T,)`` (kept out of recordings).
+        rollouts: ``(T, N, R, H + 1, 5)`` float32; rollout_weights: ``(T, N, R)``.
+        prediction_means: ``(T, N, H, 2)``; prediction_covariances: ``(T, N, H, 2, 2)``;
+        prediction_headings: ``(T, N, H)``; go_weights: ``(T, N)``; mode_means: ``(T, N, 2, H, 2)``.
+        arrival_steps: ``(N,)`` first step whose progress passes the goal, -1 if never.
+        deadlock_speed_mps, deadlock_time_s: the scenario's deadlock definition (``pa_compare.metrics_road``).
+    """
+
+    scenario: str
+    dt_s: float
+    vehicle_names: tuple[str, ...]
+    has_priority: np.ndarray
+    vehicle_length_m: float
+    vehicle_width_m: float
+    network: object
+    reference_paths: tuple[np.ndarray, ...]
+    goal_progress_m: np.ndarray
+    conflicts: tuple[tuple[int, int, float, float], ...]
+    states: np.ndarray
+    controls: np.ndarray
+    progress_m: np.ndarray
+    lateral_m: np.ndarray
+    plan_states: np.ndarray
+    plan_costs: np.ndarray
+    plan_statuses: tuple[tuple[str, ...], ...]
+    solve_times_s: np.ndarray
+    prediction_times_s: np.ndarray
+    rollouts: np.ndarray
+    rollout_weights: np.ndarray
+    prediction_means: np.ndarray
+    prediction_covariances: np.ndarray
+    prediction_headings: np.ndarray
+    go_weights: np.ndarray
+    mode_means: np.ndarray
+    arrival_steps: np.ndarray
+    deadlock_speed_mps: float
+    deadlock_time_s: float
+
+    @property
+    def num_steps(self) -> int:
+        return self.controls.shape[0]
+
+    @property
+    def num_vehicles(self) -> int:
+        return len(self.vehicle_names)
+
+    @property
+    def times_s(self) -> np.ndarray:
+        """``(T + 1,)`` simulation time of each state (s), rounded to 1 ns."""
+        return np.round(self.dt_s * np.arange(self.num_steps + 1), 9)
