@@ -3,8 +3,13 @@
 The hot path's twin of ``pa_compare.road_costs.road_cost_terms`` (same terms, same formulas;
 ``tests/test_road_mppi.py`` checks that they agree at points where every term is active). Each
 sample's bicycle rollout is projected onto the reference path with a windowed nearest-segment
-search that starts from the segment of the previous step: the path is resampled at a fixed spacing,
-so a step of ``v dt`` moves at most ``ceil(v_max dt / spacing)`` segments (``window``).
+search that starts from the segment of the previous step (``follow_on_path``): the path is resampled
+at a fixed spacing, so a step of ``v dt`` moves the closest point about ``ceil(v_max dt / spacing)``
+segments (``window``). Not at most: on the inside of a bend of radius ``R`` at lateral offset ``d``
+the closest point moves ``v dt / (1 - d / R)`` (twice as fast at ``d = R / 2``, which a 5 m turn
+reaches within the lane next to it). So when the closest segment is at the window's edge the window
+moves on until it is not; along any rollout on the road this equals the global projection
+(``tests/test_roads.py``).
 
 Samples are split into the same fixed blocks as the unicycle kernel; which thread runs a block does
 not change the numbers.
@@ -68,7 +73,7 @@ def road_rollout_costs(
                 x, y, yaw, speed, steer = bicycle_advance(x, y, yaw, speed, steer, acceleration, steer_rate, dt_s, parameters)
                 states_out[m, k, 0], states_out[m, k, 1], states_out[m, k, 2] = x, y, yaw
                 states_out[m, k, 3], states_out[m, k, 4] = speed, steer
-                s, d, segment = project_window(x, y, vertices, arc_lengths, segment - 1, segment + window)
+                s, d, segment = follow_on_path(x, y, vertices, arc_lengths, segment, window)
                 cost -= weights[PROGRESS] * (s - previous_s)
                 previous_s = s
                 cost += weights[LATERAL] * d * d
@@ -99,6 +104,25 @@ def road_rollout_costs(
                                  + kl_precisions[k, 1, 1] * dy * dy)
                     cost += kl_step_weights[k] * (kl_offsets[k] + 0.5 * quadratic)
             costs_out[m] = cost
+
+
+@numba.njit(cache=True, inline="always")
+def follow_on_path(x, y, vertices, arc_lengths, segment, window):
+    """Frenet ``(s, d, segment)`` of ``(x, y)`` by a local search from the previous ``segment``.
+
+    Searches segments ``segment - 1 .. segment + window``; while the closest one is at the far (near)
+    edge of that range and the path goes on, searches the next ``window`` segments ahead (behind).
+    """
+    last_segment = vertices.shape[0] - 2
+    low, high = max(segment - 1, 0), min(segment + window, last_segment)
+    s, d, best = project_window(x, y, vertices, arc_lengths, low, high)
+    while best == high and high < last_segment:
+        low, high = high, min(high + window, last_segment)
+        s, d, best = project_window(x, y, vertices, arc_lengths, low, high)
+    while best == low and low > 0:
+        low, high = max(low - window, 0), low
+        s, d, best = project_window(x, y, vertices, arc_lengths, low, high)
+    return s, d, best
 
 
 def search_window(max_speed_mps: float, dt_s: float, spacing_m: float) -> int:

@@ -15,7 +15,7 @@ from pa_compare.dynamics import bicycle_rollout
 from pa_compare.road_costs import ReferencePath
 from pa_compare.roads import Lane, Polyline, RoadError, RoadNetwork, project_window
 from pa_compare.scenarios.road import LANE_WIDTH_M, make_road_scenario
-from planners.road_mppi_kernel import locate_on_path, search_window
+from planners.road_mppi_kernel import follow_on_path, locate_on_path, search_window
 
 DENSE_STEP_M = 2e-3
 EXTENSION_M = 80.0
@@ -170,7 +170,8 @@ def test_resampled_keeps_the_curve():
 
 def test_windowed_projection_equals_the_global_one_along_rollouts_on_the_road():
     # As the road MPPI kernel does: a global search at the start, then a window around the previous
-    # segment. Rollouts from random poses, speeds up to the maximum, the planner's noise on the controls.
+    # segment. Rollouts from random poses, speeds up to the maximum, the planner's noise on the controls;
+    # kept while they stay within a lane width of the path (the neighbouring lanes, the junction).
     rng = np.random.default_rng(4)
     checked = fast = 0
     for name in ("t-junction", "lane-merge"):
@@ -194,8 +195,7 @@ def test_windowed_projection_equals_the_global_one_along_rollouts_on_the_road():
                 for m in np.flatnonzero(on_road):
                     segment = segment0
                     for k in range(1, states.shape[1]):
-                        s, d, segment = project_window(states[m, k, 0], states[m, k, 1], vertices, arc,
-                                                       segment - 1, segment + window)
+                        s, d, segment = follow_on_path(states[m, k, 0], states[m, k, 1], vertices, arc, segment, window)
                         assert (s, d) == pytest.approx((global_s[m, k], global_d[m, k]), abs=1e-9), (name, m, k)
                     checked += 1
                     fast += np.max(states[m, :, 3]) > 14.0
@@ -240,3 +240,25 @@ def test_routes_that_break_or_leave_the_road_are_rejected_naming_the_vehicle():
     far = Lane(2, np.array([[20.0, 1.0], [30.0, 1.0]]), np.array([[20.0, -1.0], [30.0, -1.0]]), predecessors=(1,))
     with pytest.raises(RoadError, match=r"car 'y': the reference path leaves the road at \(10\.50, 0\.00\) m"):
         ReferencePath.from_route(RoadNetwork((near, far)), (1, 2), "car 'y'")
+
+
+def test_the_window_moves_on_inside_a_tight_bend():
+    # Inside a bend of radius 5 m at d = 3 m the closest point moves 1 / (1 - 3/5) = 2.5 times as fast as the
+    # vehicle: at 12 m/s, 6 segments of 0.5 m per 0.1 s step, more than the window of 5.
+    radius, spacing = 5.0, 0.5
+    angles = np.linspace(-math.pi / 2, math.pi, 400)
+    path = Polyline(radius * np.stack((np.cos(angles), np.sin(angles)), axis=1)).resampled(spacing)
+    window = search_window(15.0, 0.1, spacing)
+    inner = radius - 3.0
+    polar = np.arange(-math.pi / 2, math.pi, 0.6)  # 1.2 m per step on the inner circle, 3 m on the path
+    points = inner * np.stack((np.cos(polar), np.sin(polar)), axis=1)
+    expected_s, expected_d = path.project(points)
+    segment, _ = locate_on_path(path.vertices, path.arc_lengths, *points[0])
+    plain_segment, plain_missed = segment, False
+    for point, s_ref, d_ref in zip(points[1:], expected_s[1:], expected_d[1:]):
+        s, d, segment = follow_on_path(point[0], point[1], path.vertices, path.arc_lengths, segment, window)
+        assert (s, d) == pytest.approx((s_ref, d_ref), abs=1e-9)
+        plain_s, _, plain_segment = project_window(point[0], point[1], path.vertices, path.arc_lengths,
+                                                   plain_segment - 1, plain_segment + window)
+        plain_missed |= abs(plain_s - s_ref) > 1e-6
+    assert plain_missed  # the fixed window alone falls behind here
