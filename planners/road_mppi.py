@@ -83,7 +83,9 @@ class RoadMPPIPlanner:
                 if nominal is None:
                     failures += 1
                 else:
-                    self._nominal, last_ess = nominal, ess
+                    # The weighted mean of samples that sit on a bound can pass it by a rounding error
+                    # (weights summing to 1 +- 2 ulp): clip, so the executed control is inside the box.
+                    self._nominal, last_ess = config.bounds.clip(nominal), ess
         status = "ok" if not failures else (
             f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped")
         controls = self._nominal.copy()
