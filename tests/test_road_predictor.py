@@ -220,12 +220,10 @@ def test_car_following_keeps_the_gap_once_the_merge_is_resolved():
     assert conflict.shared_downstream
     main_ref, merging_ref = scenario.references
     rng = np.random.default_rng(4)
-    capped = 0
-    for _ in range(30):
+    bound = 0
+    for _ in range(40):
         lead = rng.uniform(LENGTH_M + 0.5, 20.0)  # main is past the merge point: the merge is resolved
-        behind = rng.uniform(-12.0, LENGTH_M)  # merging is behind it, before or just past its own merge point
-        if behind > lead - 0.5:
-            continue
+        behind = rng.uniform(-12.0, min(LENGTH_M, lead - 0.5))  # merging behind it, before or just past its merge point
         v_main, v_merging = rng.uniform(0.0, 8.0), rng.uniform(2.0, 12.0)
         joint = np.array([state_on(main_ref, conflict.first_s_m + lead, v_main),
                           state_on(merging_ref, conflict.second_s_m + behind, v_merging)])
@@ -233,20 +231,23 @@ def test_car_following_keeps_the_gap_once_the_merge_is_resolved():
         np.testing.assert_array_equal(out.go_weights, [1.0, 1.0])
         leader_s, _ = main_ref.path.project(out.mode_means[0, 0])
         follower_s, _ = merging_ref.path.project(out.mode_means[1, 0])
-        # Downstream coordinates, comparable between the two paths.
-        leader_down, follower_down = leader_s - conflict.first_s_m, follower_s - conflict.second_s_m
-        start_down = behind
-        speeds = np.diff(np.concatenate(([start_down], follower_down))) / DT
-        free = predictor._go_profile(conflict.second_s_m + behind, v_merging) - conflict.second_s_m
-        required = CONFIG.min_gap_m + LENGTH_M + CONFIG.time_headway_s * speeds
-        standing = np.isclose(follower_down, start_down, atol=1e-9)
-        keeps_gap = leader_down - follower_down >= required - 1e-6
-        at_free_speed = np.isclose(follower_down, free, atol=1e-6)
-        assert np.all(keeps_gap | standing | at_free_speed)
+        # Downstream coordinates (past each path's merge point), comparable between the two paths.
+        gap = (leader_s - conflict.first_s_m) - (follower_s - conflict.second_s_m)
+        # The follower's speed at the end of every step, from s_k - s_{k-1} = (v_{k-1} + v_k) dt / 2.
+        steps = np.diff(np.concatenate(([conflict.second_s_m + behind], follower_s)))
+        speeds = [v_merging]
+        for step in steps:
+            speeds.append(2.0 * step / DT - speeds[-1])
+        speeds = np.array(speeds[1:])
         assert np.all(speeds >= -1e-9)  # never predicted to reverse
-        assert np.all(follower_down <= free + 1e-9)  # following only ever holds it back
-        capped += np.any(~at_free_speed)
-    assert capped > 5
+        assert np.all(np.diff(np.concatenate(([v_merging], speeds))) <= CONFIG.go_acceleration_mps2 * DT + 1e-9)
+        assert np.all(speeds <= max(v_merging, CONFIG.go_speed_mps) + 1e-9)
+        required = CONFIG.min_gap_m + LENGTH_M + CONFIG.time_headway_s * speeds
+        # The gap holds at every step, except where the follower starts too close and stands within a step.
+        assert np.all((gap >= required - 1e-9) | (np.abs(speeds) < 1e-9))
+        free = predictor._go_profile(conflict.second_s_m + behind, v_merging)
+        bound += not np.allclose(follower_s, free)
+    assert bound > 10  # the cap was active in many of these cases
 
 
 @pytest.mark.parametrize("name", ["t-junction", "lane-merge"])

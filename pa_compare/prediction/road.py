@@ -10,8 +10,9 @@ calls ``reset()`` and ``predict(joint_state)``.
 For each vehicle, along its reference path, two modes:
 
 - **go**: the speed moves toward ``go_speed_mps`` at ``go_acceleration_mps2``; behind a vehicle
-  that shares the road downstream of a merge, the position is capped to keep a gap of
-  ``min_gap_m + vehicle length + time_headway_s * speed`` to that vehicle's go mode (car following);
+  that shares the road downstream of a merge, the speed is capped at every step so that the gap to
+  that vehicle's go mode stays at least ``min_gap_m + vehicle length + time_headway_s * speed``,
+  with the capped speed itself (car following);
 - **yield**: stop at a stop line ``stop_line_m`` before the first unresolved conflict point, braking
   as hard as needed but no harder than ``max_braking_mps2``.
 
@@ -202,7 +203,7 @@ class RuleBasedRoadPredictor:
             progress[i], lateral[i] = float(s), float(d)
         speeds = joint_state[:, 3]
         go_s = np.stack([self._go_profile(progress[i], speeds[i]) for i in range(count)])  # (N, H)
-        go_s = self._follow_leaders(go_s, progress)
+        go_s = self._follow_leaders(go_s, progress, speeds)
         go_weights, stop_lines = self._go_weights_and_stop_lines(progress, speeds)
         yield_s = np.stack([self._yield_profile(progress[i], speeds[i], stop_lines[i]) for i in range(count)])
         predictions, headings, mode_means = [], np.empty((count, self.horizon_steps)), np.empty((count, 2, self.horizon_steps, 2))
@@ -285,14 +286,18 @@ class RuleBasedRoadPredictor:
                 stop_lines[vehicle] = stop if math.isnan(stop_lines[vehicle]) else min(stop_lines[vehicle], stop)
         return weights, stop_lines
 
-    def _follow_leaders(self, go_s: np.ndarray, progress: np.ndarray) -> np.ndarray:
+    def _follow_leaders(self, go_s: np.ndarray, progress: np.ndarray, speeds: np.ndarray) -> np.ndarray:
         """Cap each go mode behind the go mode of the vehicle ahead, on paths that merge.
 
         Only once the merge is resolved (a vehicle is past it) is there a leader; before that the
-        go and yield weights decide who goes first.
+        go and yield weights decide who goes first. The follower is integrated step by step as the
+        go profile is, with its speed at the end of each step capped so that
+        ``leader - s_k >= min_gap + length + time_headway * v_k`` (``s_k = s_{k-1} + (v_{k-1} + v_k) dt / 2``),
+        and never below zero: a follower already too close brakes to a stand within the step.
         """
         config = self.config
         capped = go_s.copy()
+        dt, headway = self.dt_s, config.time_headway_s
         for conflict in self.conflicts:
             if not conflict.shared_downstream:
                 continue
@@ -304,10 +309,17 @@ class RuleBasedRoadPredictor:
             leader = max(past, key=lambda vehicle: progress[vehicle] - merge[vehicle])
             follower = conflict.second if leader == conflict.first else conflict.first
             leader_arc = capped[leader] - merge[leader] + merge[follower]
-            speeds = np.diff(np.concatenate(([progress[follower]], capped[follower]))) / self.dt_s
-            gap = config.min_gap_m + self.vehicle_length_m + config.time_headway_s * speeds
-            limited = np.minimum(capped[follower], np.maximum(leader_arc - gap, progress[follower]))
-            capped[follower] = np.maximum.accumulate(limited)  # never predicted to reverse
+            s, v = float(progress[follower]), float(speeds[follower])
+            for k in range(self.horizon_steps):
+                change = np.clip(config.go_speed_mps - v, -config.go_acceleration_mps2 * dt,
+                                 config.go_acceleration_mps2 * dt)
+                room = leader_arc[k] - config.min_gap_m - self.vehicle_length_m - s - 0.5 * v * dt
+                v_next = min(v + change, max(room / (0.5 * dt + headway), 0.0))
+                # Another conflict may already hold this vehicle further back: keep the lower position.
+                s_next = min(s + 0.5 * (v + v_next) * dt, capped[follower, k])
+                v = max(2.0 * (s_next - s) / dt - v, 0.0) if s_next < s + 0.5 * (v + v_next) * dt else v_next
+                s = max(s_next, s)  # never predicted to reverse
+                capped[follower, k] = s
         return capped
 
     def _mode_covariances(self, headings: np.ndarray) -> np.ndarray:
