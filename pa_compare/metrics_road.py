@@ -130,7 +130,7 @@ def deadlock(log: RoadEpisodeLog) -> bool:
     run = 0
     for stalled in stalled_states(log):
         run = run + 1 if stalled else 0
-        if run >= window:
+        if run > window:  # window + 1 stalled states in a row span window steps, deadlock_time_s
             return True
     return False
 
