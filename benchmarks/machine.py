@@ -35,3 +35,16 @@ def describe(packages: tuple[str, ...]) -> dict[str, object]:
         "python": platform.python_version(),
         **{name: package_version(name) for name in packages},
     }
+
+
+def load_average() -> list[float] | None:
+    """The 1-, 5- and 15-minute load averages (Unix), ``None`` where the platform has none.
+
+    Recorded at the start and the end of a timing run: on these shared 2-core machines another
+    job's load explains a slow tail better than anything in the code.
+    """
+    try:
+        return [round(value, 2) for value in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+

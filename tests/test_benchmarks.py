@@ -74,3 +74,23 @@ def test_sweep_scaling_benchmark_writes_its_json(tmp_path):
     for entry in report["executors"]:
         assert entry["median_s"] == entry["all_s"][0] > 0
         assert entry["speedup_vs_in_process"] == in_process / entry["median_s"]
+
+
+def test_road_mppi_step_benchmark_quick_writes_its_json(tmp_path):
+    out = tmp_path / "road.json"
+    script = BENCHMARK.with_name("road_mppi_step.py")
+    completed = subprocess.run([sys.executable, str(script), "--quick", "--json", str(out)],
+                               capture_output=True, text=True, timeout=600)
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(out.read_text())
+    assert [(case["others"], case["lambda"]) for case in report["cases"]] == [(1, 0.0), (1, 5.0), (2, 0.0), (2, 5.0)]
+    steps = report["replayed_steps"]
+    for case in report["cases"]:
+        assert case["warm_steps"] == steps[str(case["others"] + 1)] - 1
+        assert 0 < case["warm_median_ms"] <= case["warm_p90_ms"] <= case["warm_max_ms"]
+        assert 0 < case["kernel_median_ms"] and case["cold_ms"] > 0
+        assert case["meets_target"] == (case["warm_median_ms"] <= case["target_ms"])
+    assert [entry["vehicles"] for entry in report["predictor"]] == [2, 3]
+    assert all(0 < entry["median_ms"] <= entry["max_ms"] for entry in report["predictor"])
+    assert report["machine"]["cores"] >= 1 and "load_average_end" in report["machine"]
+

@@ -1,0 +1,225 @@
+"""Milliseconds per road MPPI planning step (one vehicle) and per road prediction, on t-junction states.
+
+What is measured
+    1. ``cases``: the wall-clock time of one ``RoadMPPIPlanner.plan`` call at the authors' settings
+       (400 samples, 20 steps of 0.1 s, temperature 1.7, noise diag(4, 0.1), one iteration per warm
+       step) with every term of the road cost on: the Frenet projection onto the reference path
+       (windowed, compiled), the lane-boundary hinge, the footprint collision term against 1 or 2
+       other vehicles (3 circles each, Gaussian overlap), and the predictability KL at lambda 0 (off)
+       or 5. A step is everything the closed loop pays for: the collision and KL tables, sampling,
+       rollout and cost of every sample, the importance update, the plan's numpy cost breakdown,
+       the 16 logged rollouts and the warm-start shift. The kernel's share is timed on its own
+       (``kernel_median_ms``: one ``road_rollout_costs`` call on the same problems).
+    2. ``predictor``: the wall-clock time of one ``RuleBasedRoadPredictor.predict`` call (every
+       vehicle's two modes, the car following and the merge into one Gaussian each).
+
+The replayed problems
+    Real closed-loop states: one seeded ``t-junction`` episode (seed 0, lambda 5, the scenario's own
+    settings) with its two vehicles (the ego has 1 other vehicle), and one of a three-vehicle
+    variant with an oncoming westbound car on the main road (the ego has 2 others). The ego is the
+    ``minor`` vehicle, whose path turns left through the junction, so the projection works along a
+    bend. At every recorded step the shared predictor predicts all vehicles from the logged joint
+    state and the ego's ``RoadPlanningProblem`` is built exactly as the closed loop builds it
+    (``pa_compare.simulate_road.others_for``). A fresh planner per (case, round) plans the whole
+    sequence in order and so warm-starts from its own previous plan. The first call runs the
+    warm-up iterations and is reported apart (``cold_ms``); median, 90th percentile and maximum
+    are over the remaining (warm, one-iteration) calls of all rounds. Rounds alternate the cases so
+    that a slow spell of the shared machine falls on every case alike; the garbage collector is off
+    while timing. The planner runs its kernel on one thread (its default), as in the sweeps.
+
+    The load average is recorded before and after (``benchmarks/machine.py``): on the shared 2-core
+    machines another job's load shows in the tails first.
+
+How to run
+    ``python benchmarks/road_mppi_step.py [--json PATH] [--rounds N] [--quick]``
+
+    ``--quick`` (CI smoke test): 3 s episodes and one round, in a few seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numba
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import describe, load_average  # noqa: E402
+
+from pa_compare.episodes_road import make_vehicle_planners  # noqa: E402
+from pa_compare.road_costs import RoadPlanningProblem  # noqa: E402
+from pa_compare.road_planning import RoadPlannerSpec, make_road_planner  # noqa: E402
+from pa_compare.scenarios.road import RoadScenario, VehicleSpec, t_junction  # noqa: E402
+from pa_compare.simulate_road import make_road_predictor, others_for, simulate_road  # noqa: E402
+from planners.mppi import kernel_threads  # noqa: E402
+from planners.road_mppi_kernel import road_rollout_costs  # noqa: E402
+
+EPISODE_LAMBDA = 5.0
+EPISODE_SEED = 0
+LAMBDAS = (0.0, 5.0)
+EGO = "minor"
+TARGET_MS = 3.0  # issue 6: one vehicle's MPPI step on the 2-core machine
+
+
+def scenario_with(others: int, max_time_s: float) -> RoadScenario:
+    """The t-junction with ``others + 1`` vehicles: the built-in two, plus an oncoming westbound car."""
+    scenario = t_junction(max_time_s=max_time_s)
+    if others == 1:
+        return scenario
+    oncoming = VehicleSpec("oncoming", (4, 5, 6), start_progress_m=30.0, start_speed_mps=6.0, goal_progress_m=90.0,
+                           has_priority=True)
+    return replace(scenario, vehicles=scenario.vehicles + (oncoming,))
+
+
+def replayed_problems(scenario: RoadScenario) -> tuple[list[RoadPlanningProblem], list[np.ndarray]]:
+    """The ego's planning problems and the joint states of one seeded closed loop of ``scenario``."""
+    planners = make_vehicle_planners(scenario, "mppi", EPISODE_LAMBDA, EPISODE_SEED)
+    log = simulate_road(scenario, planners, scenario.initial_states(EPISODE_SEED))
+    ego = scenario.vehicle_names.index(EGO)
+    predictor = make_road_predictor(scenario)
+    problems, joints = [], []
+    for joint in log.states[:-1]:
+        predictions = predictor.predict(joint)
+        problems.append(RoadPlanningProblem(joint[ego], scenario.references[ego], predictions.predictions[ego],
+                                            others_for(ego, predictions, scenario), scenario.footprint))
+        joints.append(joint)
+    return problems, joints
+
+
+def make_ego_planner(scenario: RoadScenario, predictability_weight: float):
+    cost = replace(scenario.cost, predictability_weight=predictability_weight)
+    spec = RoadPlannerSpec(cost=cost, vehicle=scenario.vehicle, horizon_steps=scenario.horizon_steps,
+                           dt_s=scenario.dt_s, seed=scenario.planner_seed(EPISODE_SEED, 1))
+    return make_road_planner("mppi", spec, **scenario.planner_options)
+
+
+def timed(call: Callable[[], Any]) -> float:
+    started = time.perf_counter()
+    call()
+    return time.perf_counter() - started
+
+
+def plan_sequence(scenario: RoadScenario, predictability_weight: float, problems) -> list[float]:
+    """Seconds per ``plan`` call of a fresh planner over the problems in order (the first is cold)."""
+    planner = make_ego_planner(scenario, predictability_weight)
+    return [timed(lambda: planner.plan(problem)) for problem in problems]
+
+
+def kernel_sequence(scenario: RoadScenario, predictability_weight: float, problems) -> list[float]:
+    """Seconds per kernel call (rollouts and costs of the 400 samples alone) on the same problems."""
+    planner = make_ego_planner(scenario, predictability_weight)
+    planner.plan(problems[0])  # samples from a warm nominal, as in the closed loop
+    durations = []
+    with kernel_threads(planner.config.num_threads):  # as many threads as inside plan
+        for problem in problems[1:]:
+            arguments = planner._kernel_arguments(problem)
+            durations.append(timed(lambda: road_rollout_costs(*arguments, planner._costs, planner._states)))
+    return durations
+
+
+def stats_ms(seconds) -> dict[str, float]:
+    values = 1e3 * np.asarray(seconds, dtype=float)
+    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)),
+            "max_ms": float(np.max(values)), "count": int(values.size)}
+
+
+def run(rounds: int, max_time_s: float) -> dict[str, Any]:
+    replays = {}
+    for others in (1, 2):
+        scenario = scenario_with(others, max_time_s)
+        problems, joints = replayed_problems(scenario)
+        replays[others] = (scenario, problems, joints)
+    cases = [(others, value) for others in (1, 2) for value in LAMBDAS]
+    plans: dict[tuple[int, float], list[list[float]]] = {case: [] for case in cases}
+    kernels: dict[tuple[int, float], list[float]] = {case: [] for case in cases}
+    predictions: dict[int, list[float]] = {others: [] for others in (1, 2)}
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for round_index in range(rounds):
+            order = cases if round_index % 2 == 0 else cases[::-1]
+            for others, value in order:
+                scenario, problems, _ = replays[others]
+                plans[(others, value)].append(plan_sequence(scenario, value, problems))
+                kernels[(others, value)].extend(kernel_sequence(scenario, value, problems))
+            for others in (1, 2):
+                scenario, _, joints = replays[others]
+                predictor = make_road_predictor(scenario)
+                predictions[others].extend(timed(lambda: predictor.predict(joint)) for joint in joints)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    results = []
+    for others, value in cases:
+        cold = [sequence[0] for sequence in plans[(others, value)]]
+        warm = stats_ms(np.concatenate([sequence[1:] for sequence in plans[(others, value)]]))
+        results.append({
+            "others": others, "lambda": value, "cold_ms": float(1e3 * np.median(cold)),
+            "warm_median_ms": warm["median_ms"], "warm_p90_ms": warm["p90_ms"], "warm_max_ms": warm["max_ms"],
+            "warm_steps": warm["count"], "kernel_median_ms": stats_ms(kernels[(others, value)])["median_ms"],
+            "target_ms": TARGET_MS, "meets_target": warm["median_ms"] <= TARGET_MS,
+        })
+    predictor_results = [{"vehicles": others + 1, **stats_ms(predictions[others])} for others in (1, 2)]
+    steps = {others + 1: len(replays[others][1]) for others in (1, 2)}
+    return {"cases": results, "predictor": predictor_results, "replayed_steps": steps}
+
+
+def print_tables(report: dict[str, Any]) -> None:
+    print("\n| other vehicles | lambda | cold (ms) | warm median (ms) | warm p90 (ms) | warm max (ms) | kernel median (ms) |"
+          " warm steps | target |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for case in report["cases"]:
+        verdict = "met" if case["meets_target"] else "missed"
+        print(f"| {case['others']} | {case['lambda']:g} | {case['cold_ms']:.1f} | {case['warm_median_ms']:.2f} | "
+              f"{case['warm_p90_ms']:.2f} | {case['warm_max_ms']:.2f} | {case['kernel_median_ms']:.2f} | "
+              f"{case['warm_steps']} | <= {case['target_ms']:g} ms: {verdict} |")
+    print("\n| vehicles | predict median (ms) | p90 (ms) | max (ms) | calls |")
+    print("|---:|---:|---:|---:|---:|")
+    for entry in report["predictor"]:
+        print(f"| {entry['vehicles']} | {entry['median_ms']:.2f} | {entry['p90_ms']:.2f} | {entry['max_ms']:.2f} | "
+              f"{entry['count']} |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
+    parser.add_argument("--rounds", type=int, default=5, help="times each case plans the whole sequence (default 5)")
+    parser.add_argument("--quick", action="store_true", help="3 s episodes and one round (CI smoke test)")
+    args = parser.parse_args(argv)
+    if args.rounds < 1:
+        parser.error("--rounds: must be >= 1")
+    rounds = 1 if args.quick else args.rounds
+    max_time_s = 3.0 if args.quick else t_junction().max_time_s
+    threads = make_ego_planner(t_junction(), 0.0).config.num_threads
+    machine = {**describe(("numpy", "numba")), "planner_numba_threads": threads, "load_average_start": load_average()}
+    print(f"{machine['cpu']}, {machine['cores']} cores; python {machine['python']}, numpy {machine['numpy']}, "
+          f"numba {machine['numba']}; load average {machine['load_average_start']}")
+    report: dict[str, Any] = {
+        "machine": machine,
+        "settings": {"samples": 400, "horizon": 20, "dt_s": 0.1, "iterations_per_warm_step": 1,
+                     "episode": {"scenario": "t-junction", "seed": EPISODE_SEED, "lambda": EPISODE_LAMBDA,
+                                 "max_time_s": max_time_s, "ego": EGO},
+                     "rounds": rounds, "quick": args.quick},
+    }
+    report.update(run(rounds, max_time_s))
+    machine["load_average_end"] = load_average()
+    machine["numba_threading_layer"] = numba.threading_layer()
+    print(f"replayed steps per sequence: {report['replayed_steps']}; {rounds} round(s); "
+          f"load average at the end {machine['load_average_end']}")
+    print_tables(report)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
