@@ -6,6 +6,7 @@
                                 [--no-record] [--record-all] [--workers N] [--dask ADDRESS] [--fresh]
     pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1 [--lambdas 0,2.5,5] [--runs N]
                                 [the same options as single-agent]
+    pa-compare run t-junction|lane-merge|table-2 [--lambdas 0,2.5,5] [--runs N] [the same options]
 
 A run writes ``DIR/results.csv`` (one row per run, appended as runs finish; an existing one is
 resumed: finished runs are skipped, failed ones retried), ``DIR/summary.md`` (mean +- std per
@@ -35,6 +36,12 @@ MULTI_AGENT_SCENARIOS: dict[str, str] = {
     "double-cross": "four unicycles, two horizontal and two vertical crossings (paper Table 1)",
     "circle-N": "N = 2..8 unicycles on a circle swap with the antipode (scaling), e.g. circle-6",
     "table-1": "swap-sym, swap-unsym and double-cross together: the paper's Table 1",
+}
+# Road scenarios (paper Sec. 5.4.2); "table-2" runs both together.
+ROAD_SCENARIOS: dict[str, str] = {
+    "t-junction": "a minor-road vehicle turns left across a main-road vehicle's lane (paper Table 2)",
+    "lane-merge": "a vehicle in an ending lane merges next to a main-lane vehicle (paper Table 2)",
+    "table-2": "t-junction and lane-merge together: the paper's Table 2",
 }
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -73,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("list", help="name the scenarios and planners")
     run = commands.add_parser("run", help="run an experiment and write its table, figure and recording")
-    run.add_argument("scenario", help=f"one of: {', '.join(SCENARIOS)}")
+    run.add_argument("scenario", help=f"one of: {', '.join([*SCENARIOS, *MULTI_AGENT_SCENARIOS, *ROAD_SCENARIOS])}")
     run.add_argument("--planners", type=_name_list, default=["mppi"], help="comma-separated planner names")
     run.add_argument("--lambdas", type=_float_list, default=None,
                      help="comma-separated predictability weights (default 0,2,5,10,15,20,40)")
@@ -105,10 +112,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _list() -> int:
     print("scenarios:")
-    for name, description in {**SCENARIOS, **MULTI_AGENT_SCENARIOS}.items():
+    for name, description in {**SCENARIOS, **MULTI_AGENT_SCENARIOS, **ROAD_SCENARIOS}.items():
         print(f"  {name:<14} {description}")
     print("planners:")
     for name in sorted(available_planners()):
+        print(f"  {name}")
+    from pa_compare.road_planning import available_road_planners
+
+    print("road planners (t-junction, lane-merge):")
+    for name in sorted(available_road_planners()):
         print(f"  {name}")
     return 0
 
@@ -118,8 +130,10 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.scenario == "table-1" or is_swap_scenario(args.scenario):
         return _run_multi_agent(args)
+    if args.scenario in ROAD_SCENARIOS:
+        return _run_road(args)
     if args.scenario not in SCENARIOS:
-        valid = ", ".join([*SCENARIOS, *MULTI_AGENT_SCENARIOS])
+        valid = ", ".join([*SCENARIOS, *MULTI_AGENT_SCENARIOS, *ROAD_SCENARIOS])
         print(f"error: unknown scenario {args.scenario!r}; valid scenarios: {valid}", file=sys.stderr)
         return EXIT_USAGE
     # Imported here so that `pa-compare list` answers without loading the experiment's modules.
@@ -194,6 +208,27 @@ def _run_multi_agent(args: argparse.Namespace) -> int:
         outcome = run_multi_agent_experiment(
             scenarios, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS)
         )
+    except USAGE_ERRORS as error:
+        return _usage_error(error)
+    return _report(outcome)
+
+
+def _run_road(args: argparse.Namespace) -> int:
+    """``pa-compare run t-junction|lane-merge|table-2``: road planners come from their own registry."""
+    from pa_compare.experiments_road import run_road_experiment
+    from pa_compare.scenarios.road import DEFAULT_LAMBDAS, ROAD_SCENARIOS as ROAD_NAMES, make_road_scenario
+
+    names = ROAD_NAMES if args.scenario == "table-2" else (args.scenario,)
+    try:
+        if args.kl_method is not None:
+            raise ValueError("--kl-method: the road predictions are single Gaussians; there is no mixture KL to choose")
+        scenarios = {}
+        for name in names:
+            scenario = make_road_scenario(name)
+            if args.config is not None:
+                scenario = apply_overrides(scenario, load_overrides(args.config))
+            scenarios[name] = scenario
+        outcome = run_road_experiment(scenarios, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS))
     except USAGE_ERRORS as error:
         return _usage_error(error)
     return _report(outcome)

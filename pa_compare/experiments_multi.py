@@ -21,14 +21,15 @@ from pa_compare.episodes_multi import (
     recorded_metrics,
     run_multi_agent_episode,
 )
+from pa_compare.experiment_runner import ExperimentParts, run_experiment
 from pa_compare.experiments import ExperimentOutcome
 from pa_compare.metrics import MULTI_AGENT_METRICS
 from pa_compare.planning import check_planner_names
-from pa_compare.progress import ProgressPrinter, ProgressReporter
-from pa_compare.results import markdown_table, read_results, summarise
+from pa_compare.progress import ProgressReporter
+from pa_compare.results import markdown_table, summarise
 from pa_compare.scenarios.swapping import SwapScenario, make_swap_scenario
-from pa_compare.sweep import Run, kept_logs, plan_runs, run_sweep
-from pa_compare.sweep_settings import check_settings, settings_of
+from pa_compare.sweep import Run, plan_runs
+from pa_compare.sweep_settings import settings_of
 from pa_compare.types import MultiAgentEpisodeLog
 from pa_compare.validation import check_integer
 
@@ -119,42 +120,30 @@ def run_multi_agent_experiment(
     """
     if not isinstance(scenarios, Mapping):
         scenarios = {name: make_swap_scenario(name) for name in scenarios}
-    out_dir = Path(out_dir)
     planned = plan_multi_agent_runs(scenarios, planners, lambdas, runs, seed)
-    files = {"results": out_dir / "results.csv"}
-    if fresh:
-        files["results"].unlink(missing_ok=True)
-    settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
-    check_settings(out_dir / "settings.json", settings, files["results"].exists())
-    episode = partial(run_multi_agent_episode, scenarios=dict(scenarios))
-    sweep = run_sweep(
-        episode, planned, files["results"], METRIC_COLUMNS,
-        workers=workers, dask_address=dask_address,
-        progress=progress if progress is not None else ProgressPrinter(describe=headline),
-        record_run=partial(record_multi_agent_run, out_dir / "runs") if record_all else None,
+    parts = ExperimentParts(
+        episode=partial(run_multi_agent_episode, scenarios=dict(scenarios)),
+        metric_columns=METRIC_COLUMNS,
+        summary=table_1_markdown,
+        title=lambda finished, planned_runs, sweep: (
+            f"Swapping tasks: {len(finished)} finished runs in results.csv ({len(planned_runs)} planned now, "
+            f"{sweep.failed} failed), base seed {seed}"),
+        headline=headline,
+        figure=_figure,
+        record_variant=_record,
+        variant_stem=lambda run: variant_file_stem(run.scenario, run.planner, run.predictability_weight),
+        record_run=record_multi_agent_run,
     )
-    if record_all:
-        files["runs"] = out_dir / "runs"
-    finished = read_results(files["results"], ok_only=True)
-    title = (f"Swapping tasks: {len(finished)} finished runs in results.csv ({len(planned)} planned now, "
-             f"{sweep.failed} failed), base seed {seed}")
-    summary_text = table_1_markdown(finished, title)
-    files["summary"] = out_dir / "summary.md"
-    files["summary"].write_text(summary_text)
-    # After an interrupt, draw what finished rather than simulate more.
-    logs = dict(sweep.logs) if sweep.interrupted else kept_logs(episode, sweep, planned)
-    if logs:
-        from pa_compare.figures_multi import paths_figure
+    settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
+    return run_experiment(parts, planned, settings, out_dir, record, record_all=record_all, workers=workers,
+                          dask_address=dask_address, fresh=fresh, progress=progress)
 
-        keyed = {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()}
-        files["figure"] = paths_figure(keyed, out_dir / "paths.png", title)
-        if record:
-            rows = {(row["scenario"], row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
-            for run, log in logs.items():
-                stem = variant_file_stem(run.scenario, run.planner, run.predictability_weight)
-                row = rows[run.scenario, run.planner, run.predictability_weight, run.seed]
-                files[f"recording {stem}"] = _record(out_dir / f"{stem}.rrd", run, log, row)
-    return ExperimentOutcome(summary_text, files, sweep.interrupted, finished)
+
+def _figure(logs: Mapping[Run, MultiAgentEpisodeLog], path: Path, title: str) -> Path:
+    from pa_compare.figures_multi import paths_figure
+
+    keyed = {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()}
+    return paths_figure(keyed, path, title)
 
 
 def variant_file_stem(scenario: str, planner: str, predictability_weight: float) -> str:

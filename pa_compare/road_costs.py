@@ -11,17 +11,19 @@ coordinates ``(s_k, d_k)`` of the centre of gravity on the vehicle's reference p
     predictability  lambda gamma^k KL(N(p_k, Sigma_q) || p(x_k))
     effort      w_acc a_k^2 + w_steer_rate steer_rate_k^2       (0 by default)
 
-Footprints are covered by ``C`` equal circles along the body axis (``footprint_circles``). The
-collision overlap of an ego circle at ``p`` with another vehicle's circle whose centre is
-uncertain, ``c ~ N(mu, Sigma)``, is the expected value of a Gaussian-shaped footprint kernel of scale
-``r = r_a + r_b``:
+Footprints are covered by ``C`` equal circles along the body axis (``Footprint``). The collision
+overlap of an ego circle at ``p`` with another vehicle's circle whose centre is uncertain,
+``c ~ N(mu, Sigma)``, is the expected value of a Gaussian-shaped contact kernel of length
+``l = collision_length_fraction * (r_a + r_b)``:
 
-    overlap = E[exp(-|p - c|^2 / (2 r^2))] = r^2 / sqrt(det S) exp(-0.5 (p - mu)^T S^-1 (p - mu)),
-    S = Sigma + Sigma_q + r^2 I.
+    overlap = E[exp(-|p - c|^2 / (2 l^2))] = l^2 / sqrt(det S) exp(-0.5 (p - mu)^T S^-1 (p - mu)),
+    S = Sigma + Sigma_q + l^2 I.
 
 It is probability-like: 1 for coincident certain circles, and a wider prediction spreads the same
 mass thinner instead of blocking more road (SPEC section 8: an unnormalised term makes planners
-silently more conservative as predictions widen). The numba kernel of the road MPPI planner is the
+silently more conservative as predictions widen). With the default fraction 0.5 the kernel is
+``exp(-2) = 0.14`` where two circles touch, 0.31 for two cars side by side touching, and about 0.01
+for two cars driving in adjacent 3.5 m lanes, so lane-keeping neighbours barely repel each other. The numba kernel of the road MPPI planner is the
 hot path's twin of ``road_cost_terms``; ``tests/test_road_mppi.py`` checks that they agree.
 """
 
@@ -177,6 +179,7 @@ class RoadCostConfig:
             5 d^2 + 0.05 (v - 6)^2`` per step.
         boundary_weight: the squared hinge beyond the lane's edge (the vehicle's half width included).
         collision_weight: per step and other vehicle, times the overlap in [0, 1].
+        collision_length_fraction: the contact kernel's length as a fraction of the two circle radii.
         predictability_weight: lambda; discount: gamma in (0, 1]; planned_position_std_m: Sigma_q = std^2 I.
         acceleration_weight, steer_rate_weight: control effort (0: SPEC's road cost has none).
     """
@@ -187,6 +190,7 @@ class RoadCostConfig:
     target_speed_mps: float = 6.0
     boundary_weight: float = 50.0
     collision_weight: float = 50.0
+    collision_length_fraction: float = 0.5
     predictability_weight: float = 0.0
     discount: float = 0.9
     planned_position_std_m: float = 0.1
@@ -198,6 +202,7 @@ class RoadCostConfig:
                      "collision_weight", "predictability_weight", "acceleration_weight", "steer_rate_weight"):
             check_non_negative(name, getattr(self, name))
         check_discount("discount", self.discount)
+        check_positive("collision_length_fraction", self.collision_length_fraction)
         check_positive("planned_position_std_m", self.planned_position_std_m)
 
     @property
@@ -238,10 +243,10 @@ class CollisionTables:
     scales: np.ndarray
 
     @classmethod
-    def build(cls, others: PredictedVehicles, ego_radius_m: float, planned_covariance: np.ndarray) -> "CollisionTables":
-        reach = ego_radius_m + others.radius_m
-        total = others.covariances + planned_covariance + reach**2 * np.eye(2)
-        return cls(np.linalg.inv(total), reach**2 / np.sqrt(np.linalg.det(total)))
+    def build(cls, others: PredictedVehicles, ego_radius_m: float, config: "RoadCostConfig") -> "CollisionTables":
+        length = config.collision_length_fraction * (ego_radius_m + others.radius_m)
+        total = others.covariances + config.planned_covariance + length**2 * np.eye(2)
+        return cls(np.linalg.inv(total), length**2 / np.sqrt(np.linalg.det(total)))
 
 
 def predictability_step_weights(config: RoadCostConfig, horizon_steps: int) -> np.ndarray:
@@ -297,7 +302,7 @@ def collision_overlaps(states: np.ndarray, problem: RoadPlanningProblem, config:
     horizon = states.shape[-2] - 1
     if others.count == 0:
         return np.zeros(states.shape[:-2] + (horizon,))
-    tables = CollisionTables.build(others, problem.footprint.radius_m, config.planned_covariance)
+    tables = CollisionTables.build(others, problem.footprint.radius_m, config)
     ego = problem.footprint.circles(states[..., 1:, :2], states[..., 1:, 2])  # (..., H, C, 2)
     gap = ego[..., :, None, :, None, :] - others.circles[:horizon, :, None, :, :]  # (..., H, O, Ca, Cb, 2)
     inverse = tables.inverses[:horizon, :, None, None]

@@ -16,8 +16,15 @@ from typing import Any, Mapping
 
 
 def settings_of(config: Any) -> dict[str, Any]:
-    """A JSON-ready dict of a (nested) frozen dataclass configuration; tuples become lists."""
-    return json.loads(json.dumps(dataclasses.asdict(config)))
+    """A JSON-ready dict of a (nested) frozen dataclass configuration; tuples and arrays become lists."""
+    return json.loads(json.dumps(dataclasses.asdict(config), default=_as_list))
+
+
+def _as_list(value: Any) -> Any:
+    """Arrays (e.g. lane vertices) as nested lists; anything else JSON cannot take is an error."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"settings: {type(value).__name__} is not JSON serialisable")
 
 
 def _flatten(settings: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

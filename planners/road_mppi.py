@@ -108,7 +108,7 @@ class RoadMPPIPlanner:
         others = problem.others
         if others.circles.shape[0] < horizon and others.count:
             raise ValueError(f"others: predicted over {others.circles.shape[0]} steps, the plan needs {horizon}")
-        tables = CollisionTables.build(others, problem.footprint.radius_m, cost.planned_covariance)
+        tables = CollisionTables.build(others, problem.footprint.radius_m, cost)
         prediction = problem.ego_prediction
         if prediction is None or cost.predictability_weight == 0:
             step_weights, means = np.zeros(horizon), np.zeros((horizon, 2))

@@ -281,6 +281,8 @@ def lane_merge(**overrides: Any) -> RoadScenario:
         VehicleSpec("merging", (4, 5, 3), start_progress_m=60.0, start_speed_mps=6.0, goal_progress_m=140.0,
                     has_priority=False),
     )
+    # The merge's stop line sits further back (SPEC section 8: ~14 m; one nearer blocks every lambda).
+    overrides.setdefault("predictor", RoadPredictorConfig(stop_line_m=14.0))
     return RoadScenario(name="lane-merge", network=lane_merge_network(), vehicles=vehicles, **overrides)
 
 

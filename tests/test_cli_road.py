@@ -1,0 +1,77 @@
+"""The command line for the road scenarios: listing, a tiny sweep, bad input, determinism across executors."""
+
+import csv
+import math
+
+from pa_compare import cli
+from pa_compare.experiments_road import table_2_markdown
+from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
+from pa_compare.results import read_results, result_columns
+
+SHORT = "max_time_s = 1.0\n"
+
+
+def test_list_shows_the_road_scenarios_and_planners(capsys):
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("t-junction", "lane-merge", "table-2", "road planners"):
+        assert name in out
+
+
+def test_a_tiny_road_sweep_writes_rows_summary_and_figure(tmp_path, capsys):
+    config = tmp_path / "short.toml"
+    config.write_text(SHORT)
+    out = tmp_path / "out"
+    code = cli.main(["run", "table-2", "--lambdas", "0,5", "--runs", "1", "--seed", "2", "--out", str(out),
+                     "--config", str(config), "--no-record"])
+    assert code == 0
+    with (out / "results.csv").open() as handle:
+        assert next(csv.reader(handle)) == list(result_columns(list(ROAD_METRICS)))
+    rows = read_results(out / "results.csv")
+    assert [(row["scenario"], row["lambda"], row["seed"]) for row in rows] == [
+        ("t-junction", 0.0, 2.0), ("t-junction", 5.0, 2.0), ("lane-merge", 0.0, 2.0), ("lane-merge", 5.0, 2.0)]
+    assert all(row["status"] == "ok" for row in rows)
+    summary = (out / "summary.md").read_text()
+    assert "## t-junction" in summary and "## lane-merge" in summary and "Paper, Table 2" in summary
+    assert "| Dlk (%) |" in summary
+    assert (out / "paths.png").stat().st_size > 10_000
+    capsys.readouterr()
+
+
+def test_bad_road_input_is_a_usage_error(tmp_path, capsys):
+    assert cli.main(["run", "t-junction", "--planners", "no-such", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown road planner(s) no-such" in err and "mppi" in err
+    assert cli.main(["run", "lane-merge", "--kl-method", "weighted", "--out", str(tmp_path)]) == 2
+    assert "--kl-method" in capsys.readouterr().err
+    config = tmp_path / "bad.toml"
+    config.write_text("max_time_s = 1.0\nno_such_setting = 3\n")
+    assert cli.main(["run", "t-junction", "--config", str(config), "--out", str(tmp_path)]) == 2
+    assert "no_such_setting: unknown setting" in capsys.readouterr().err
+
+
+def test_a_process_pool_gives_the_same_road_rows(tmp_path, capsys):
+    config = tmp_path / "short.toml"
+    config.write_text(SHORT)
+    common = ["run", "t-junction", "--lambdas", "2.5", "--runs", "2", "--config", str(config), "--no-record"]
+    assert cli.main([*common, "--out", str(tmp_path / "here")]) == 0
+    assert cli.main([*common, "--out", str(tmp_path / "pool"), "--workers", "2"]) == 0
+
+    def behaviour(folder):
+        rows = sorted(read_results(tmp_path / folder / "results.csv"), key=lambda row: row["seed"])
+        return [{k: ("nan" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()
+                 if k not in ROAD_WALL_CLOCK_METRICS} for row in rows]
+
+    assert behaviour("here") == behaviour("pool")
+    capsys.readouterr()
+
+
+def test_table_2_shows_shares_of_runs_in_percent():
+    base = {name: 0.0 for name in ROAD_METRICS}
+    rows = [{**base, "scenario": "t-junction", "planner": "mppi", "lambda": 0.0, "seed": seed, "deadlock": value,
+             "priority_first": 1.0, "distance_m": 10.0 * (seed + 1)} for seed, value in enumerate((1.0, 0.0, 0.0, 1.0))]
+    text = table_2_markdown(rows, "title")
+    line = next(line for line in text.splitlines() if line.startswith("| Dlk (%) |"))
+    assert line == "| Dlk (%) | 50.0 |"
+    line = next(line for line in text.splitlines() if line.startswith("| Dist (m) |"))
+    assert line == f"| Dist (m) | 25 +- {math.sqrt(125):.2g} |"
