@@ -22,7 +22,7 @@ def make_vehicle_planners(scenario: RoadScenario, planner: str, predictability_w
     return [
         make_road_planner(planner, RoadPlannerSpec(cost=cost, vehicle=scenario.vehicle, horizon_steps=scenario.horizon_steps,
                                                    dt_s=scenario.dt_s, seed=scenario.planner_seed(run_seed, index)),
-                          **scenario.planner_options)
+                          **scenario.planner_options.get(planner, {}))
         for index in range(scenario.num_vehicles)
     ]
 

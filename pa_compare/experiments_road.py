@@ -83,6 +83,10 @@ def plan_road_runs(scenarios: Mapping[str, RoadScenario], planners: Sequence[str
             raise ValueError(f"name: the scenario run as {key!r} is named {scenario.name!r}; names cannot be overridden")
     planned = [run for name in scenarios for run in plan_runs(name, planners, lambdas, runs, seed)]
     for scenario in scenarios.values():
+        unknown_options = sorted(set(scenario.planner_options) - set(registry))
+        if unknown_options:
+            raise KeyError(f"planner_options: unknown road planner(s) {', '.join(unknown_options)}; "
+                           f"valid road planners: {', '.join(sorted(registry))}")
         for planner in planners:
             make_vehicle_planners(scenario, planner, 0.0, seed)
         for index in range(runs):

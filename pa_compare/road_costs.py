@@ -189,7 +189,7 @@ class RoadCostConfig:
     speed_weight: float = 0.05
     target_speed_mps: float = 6.0
     boundary_weight: float = 50.0
-    collision_weight: float = 50.0
+    collision_weight: float = 20.0
     collision_length_fraction: float = 0.5
     predictability_weight: float = 0.0
     discount: float = 0.9

@@ -8,7 +8,8 @@ from pa_compare.experiments_road import table_2_markdown
 from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
 from pa_compare.results import read_results, result_columns
 
-SHORT = "max_time_s = 1.0\n"
+# Short episodes and few samples keep the test fast; the planner options table also checks the override path.
+SHORT = "max_time_s = 1.0\n[planner_options.mppi]\nnum_samples = 64\n"
 
 
 def test_list_shows_the_road_scenarios_and_planners(capsys):

@@ -68,9 +68,9 @@ class VehicleSpec:
                              f"({self.start_progress_m}), got {self.goal_progress_m}")
 
 
-def _default_planner_options() -> dict[str, Any]:
-    return {"num_samples": 400, "temperature": 1.7, "noise_covariance": ((4.0, 0.0), (0.0, 0.1)),
-            "warmup_iterations": 10, "iterations_per_step": 1, "num_logged_rollouts": 16}
+def _default_planner_options() -> dict[str, dict[str, Any]]:
+    return {"mppi": {"num_samples": 400, "temperature": 1.7, "noise_covariance": ((4.0, 0.0), (0.0, 0.1)),
+                     "warmup_iterations": 10, "iterations_per_step": 1, "num_logged_rollouts": 16}}
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,8 @@ class RoadScenario:
             slower than ``deadlock_speed_mps`` for ``deadlock_time_s`` on end, with no collision.
         cost: the road cost (lambda is set per run).
         predictor: the rule-based prediction model's settings.
-        planner_options: settings of the road MPPI planner (``planners.road_mppi.RoadMPPIConfig``).
+        planner_options: per road planner name, settings passed to its factory (for ``mppi``:
+            ``planners.mppi.MPPIConfig`` fields).
         source: where the scenario came from (a file name for imported ones), used in error messages.
     """
 
@@ -109,7 +110,7 @@ class RoadScenario:
     deadlock_time_s: float = 3.0
     cost: RoadCostConfig = RoadCostConfig()
     predictor: RoadPredictorConfig = RoadPredictorConfig()
-    planner_options: dict[str, Any] = field(default_factory=_default_planner_options)
+    planner_options: dict[str, dict[str, Any]] = field(default_factory=_default_planner_options)
     source: str = "built-in"
 
     def __post_init__(self) -> None:
