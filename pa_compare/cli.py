@@ -41,6 +41,7 @@ MULTI_AGENT_SCENARIOS: dict[str, str] = {
 ROAD_SCENARIOS: dict[str, str] = {
     "t-junction": "a minor-road vehicle turns left across a main-road vehicle's lane (paper Table 2)",
     "lane-merge": "a vehicle in an ending lane merges next to a main-lane vehicle (paper Table 2)",
+    "t-junction-3": "the T-junction with oncoming traffic: the turning vehicle crosses one lane, merges into the other",
     "table-2": "t-junction and lane-merge together: the paper's Table 2",
 }
 EXIT_USAGE = 2

@@ -6,6 +6,9 @@ Right-hand traffic, lanes 3.5 m wide, metres in a world frame with y up.
   and a minor road from the south (northbound lane centre x = +1.75). The ``main`` vehicle drives
   east on the main road; the ``minor`` vehicle comes up the minor road and turns left into the
   westbound lane, crossing the eastbound lane in front of ``main``. Right of way: main road.
+- ``t-junction-3``: the T-junction with a third vehicle, ``oncoming``, driving west on the main road;
+  the left-turning ``minor`` vehicle must cross ``main``'s lane and merge into ``oncoming``'s (two
+  conflicts for ``minor``: a crossing and a merge, where the predictor's car following applies).
 - ``lane-merge``: a main lane (centre y = 0) and a lane to its left (centre y = 3.5) that ends: over
   ``x in [0, 30]`` m its centre line moves onto the main lane (a cosine taper) and continues as the
   main lane. The ``main`` vehicle keeps its lane; the ``merging`` vehicle merges. Right of way: main
@@ -34,7 +37,8 @@ from pa_compare.road_costs import Footprint, ReferencePath, RoadCostConfig, chec
 from pa_compare.roads import Lane, RoadError, RoadNetwork
 from pa_compare.validation import check_finite, check_non_negative, check_positive, check_positive_int, episode_steps
 
-ROAD_SCENARIOS: tuple[str, ...] = ("t-junction", "lane-merge")
+ROAD_SCENARIOS: tuple[str, ...] = ("t-junction", "lane-merge")  # paper Table 2
+EXTRA_ROAD_SCENARIOS: tuple[str, ...] = ("t-junction-3",)
 DEFAULT_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
 LANE_WIDTH_M = 3.5
 
@@ -274,6 +278,14 @@ def t_junction(**overrides: Any) -> RoadScenario:
     return RoadScenario(name="t-junction", network=t_junction_network(), vehicles=vehicles, **overrides)
 
 
+def t_junction_3(**overrides: Any) -> RoadScenario:
+    """``t-junction`` plus ``oncoming``, 30 m east of the junction driving west at 6 m/s."""
+    base = t_junction()
+    oncoming = VehicleSpec("oncoming", (4, 5, 6), start_progress_m=27.0, start_speed_mps=6.0, goal_progress_m=85.0,
+                           has_priority=True)
+    return RoadScenario(name="t-junction-3", network=base.network, vehicles=base.vehicles + (oncoming,), **overrides)
+
+
 def lane_merge(**overrides: Any) -> RoadScenario:
     """``main`` and ``merging`` side by side, about 40 m before the merge point, both at 6 m/s."""
     vehicles = (
@@ -287,15 +299,19 @@ def lane_merge(**overrides: Any) -> RoadScenario:
     return RoadScenario(name="lane-merge", network=lane_merge_network(), vehicles=vehicles, **overrides)
 
 
-_BUILDERS = {"t-junction": t_junction, "lane-merge": lane_merge}
+_BUILDERS = {"t-junction": t_junction, "lane-merge": lane_merge, "t-junction-3": t_junction_3}
+
+
+def road_scenario_names() -> tuple[str, ...]:
+    return ROAD_SCENARIOS + EXTRA_ROAD_SCENARIOS
 
 
 def is_road_scenario(name: str) -> bool:
-    return name in ROAD_SCENARIOS
+    return name in _BUILDERS
 
 
 def make_road_scenario(name: str, **overrides: Any) -> RoadScenario:
     """The built-in road scenario ``name``; unknown names raise listing the valid ones."""
     if name not in _BUILDERS:
-        raise KeyError(f"unknown road scenario {name!r}; valid: {', '.join(ROAD_SCENARIOS)}")
+        raise KeyError(f"unknown road scenario {name!r}; valid: {', '.join(road_scenario_names())}")
     return _BUILDERS[name](**overrides)
