@@ -1,12 +1,14 @@
-"""One road run as a sweep episode ``run -> (metrics, episode log)``.
+"""One road run as a sweep episode ``run -> (metrics, episode log)``, and its per-run recording.
 
 Everything is built inside the process that runs the episode (planners, the prediction model), so
-``functools.partial(run_road_episode, scenarios=...)`` pickles into spawn and Dask workers.
+``functools.partial(run_road_episode, scenarios=...)`` and ``functools.partial(record_road_run, runs_dir)``
+pickle into spawn and Dask workers.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 from typing import Mapping
 
 from pa_compare.road_planning import RoadPlannerSpec, make_road_planner
@@ -37,3 +39,31 @@ def run_road_episode(run: Run, scenarios: Mapping[str, RoadScenario] | None = No
     planners = make_vehicle_planners(scenario, run.planner, run.predictability_weight, run.seed)
     log = simulate_road(scenario, planners, scenario.initial_states(run.seed))
     return road_metrics(log), log
+
+
+def recorded_road_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
+    """The metrics shown in a recording: all but the wall-clock ones, which differ between runs."""
+    from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
+
+    return {name: float(metrics[name]) for name in ROAD_METRICS if name not in ROAD_WALL_CLOCK_METRICS}
+
+
+def road_variant(run: Run) -> str:
+    """The entity prefix of a run's variant in a recording, e.g. ``t-junction/mppi/lambda_2p5``."""
+    from pa_compare.recording import variant_path
+
+    return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
+
+
+def record_road_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log: RoadEpisodeLog) -> Path:
+    """Write one run to its own ``.rrd`` in ``runs_dir`` (inside the worker that simulated it).
+
+    The recording id is the file's name, fixed by the run, so the same run gives the same recording.
+    """
+    # Imported here: rerun is loaded only by workers that record.
+    from pa_compare.recording import RoadRecorder, run_recording_path
+
+    path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
+    recorder = RoadRecorder(recording_id=path.stem)
+    recorder.log_road_episode(road_variant(run), log, recorded_road_metrics(metrics))
+    return recorder.save(path)

@@ -35,6 +35,9 @@ The 2-D view's origin is ``V/scene`` rather than the flipped ``V/scene/world`` i
 ignores the transform logged on its own origin entity (rerun-io/rerun#8440): the flip must sit on a
 child of the origin.
 
+``MultiAgentRecorder`` (swapping tasks) and ``RoadRecorder`` (road episodes) follow the same
+conventions; their entity layouts are given where they are defined below.
+
 Determinism: the same inputs give recordings that ``rerun rrd compare`` reports equal. Wall-clock
 ``log_time`` stamping is disabled; the automatic recording properties (their start time is the
 wall clock) are not sent; the chunk batcher cuts chunks by size and at an explicit flush after
@@ -62,7 +65,9 @@ from pa_compare.metrics import (
     plan_changes_aligned,
     total_turn,
 )
-from pa_compare.types import EpisodeLog
+from pa_compare.metrics_road import accelerations, speeds, vehicle_corners, yaw_rates
+from pa_compare.roads import Polyline
+from pa_compare.types import EpisodeLog, RoadEpisodeLog
 from pa_compare.validation import check_positive, check_positive_int
 
 APPLICATION_ID = "pa-compare"
@@ -839,4 +844,359 @@ def _log_multi_summary(stream, variant: str, log, metrics: dict[str, float]) -> 
         "", "Passing side per pair (total rotation of the relative vector, rad):", "",
         "| pair | rotation | side |", "|---|---|---|", *sides,
     ]
+    stream.log(f"{variant}/summary", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+
+
+# --- road episodes (t-junction, lane merge) ---------------------------------------------------
+#
+# Entity layout of one road variant ``V`` (e.g. ``t-junction/mppi/lambda_2p5``, see ``road_variant``
+# in ``pa_compare.episodes_road``); ``<name>`` is a vehicle's name (``main``, ``minor``...)::
+#
+#     V/scene/world                                  static y-up flip
+#     V/scene/world/road/boundaries                  static: every lane's left and right boundary
+#     V/scene/world/road/centre_lines                static: every lane's centre line, labelled by lane id
+#     V/scene/world/road/conflicts                   static: the predictor's conflict points
+#     V/scene/world/vehicles/<name>/reference        static: the vehicle's reference path
+#     V/scene/world/vehicles/<name>/goal             static: where it has arrived (goal progress)
+#     V/scene/world/vehicles/<name>/footprint        closed outline of its box (corners)  steps 0..T
+#     V/scene/world/vehicles/<name>/body             translucent fill of the box            steps 0..T
+#     V/scene/world/vehicles/<name>/heading          heading arrow from the centre         steps 0..T
+#     V/scene/world/vehicles/<name>/executed         executed path so far                  steps 0..T
+#     V/scene/world/vehicles/<name>/plan             its MPPI plan                         steps 0..T-1
+#     V/scene/world/vehicles/<name>/rollouts         its best rollouts, faint              steps 0..T-1
+#     V/scene/world/prediction/<name>/mean           the shared model's merged Gaussian    steps 0..T-1
+#     V/scene/world/prediction/<name>/ellipses       its covariance ellipses               steps 0..T-1
+#     V/scene/world/prediction/<name>/go, .../yield  the two modes' means before merging   steps 0..T-1
+#     V/metrics/<series>/<name>                      ROAD_SERIES time series per vehicle
+#     V/summary                                      static markdown: metrics, arrivals, conflicts
+#     V/planner_status                               text log, only for steps with a status not "ok"
+#
+# Boxes are closed ``LineStrips2D`` of the footprint corners because ``Boxes2D`` has no rotation in
+# Rerun 0.41 (rerun-io/rerun#3247) and draws outlines anyway.
+
+#: Per-vehicle series under ``V/metrics/<series>/<vehicle>`` and their titles, in blueprint order.
+ROAD_SERIES: dict[str, str] = {
+    "speed_mps": "speed (m/s)",
+    "go_weight": "predicted go weight",
+    "acceleration_mps2": "acceleration (m/s^2)",
+    "yaw_rate_radps": "yaw rate (rad/s)",
+    "plan_cost": "planned cost",
+}
+_ROAD_BOUNDARY_COLOUR = np.array([200, 200, 200], dtype=np.uint8)
+_ROAD_CENTRE_COLOUR = np.array([110, 110, 110], dtype=np.uint8)
+_CONFLICT_COLOUR = np.array([255, 60, 60], dtype=np.uint8)
+ROAD_VIEW_MARGIN_M = 10.0  # room around the starts, goals and conflict points in the 2-D view
+
+
+@dataclass(frozen=True)
+class RoadRecordingConfig(RecordingConfig):
+    """``RecordingConfig`` for road episodes.
+
+    Attributes:
+        prediction_modes: also draw the go and yield modes' means (faint), not only the merged Gaussian.
+        max_rollouts, heading_arrow_m: as in ``RecordingConfig``, with road-sized defaults.
+    """
+
+    max_rollouts: int = 8
+    heading_arrow_m: float = 3.5  # from the centre: 1.25 m past the front bumper of a 4.5 m car
+    prediction_modes: bool = True
+
+
+# Shade of each variant's vehicle colours, by logging order: > 0 toward white, < 0 toward black.
+_VARIANT_SHADES = (0.0, 0.5, -0.35, 0.75, -0.55)
+
+
+def vehicle_colours(count: int, variant_index: int = 0) -> np.ndarray:
+    """``(count, 3)`` uint8: one Tableau colour per vehicle, in a lighter or darker shade per variant.
+
+    Vehicles keep their hue in every variant (the first vehicle is blue everywhere); the shade tells
+    the variants apart in the shared time-series views.
+    """
+    base = _VARIANT_COLOURS[np.arange(count) % len(_VARIANT_COLOURS)].astype(float)
+    shade = _VARIANT_SHADES[variant_index % len(_VARIANT_SHADES)]
+    target = 255.0 if shade > 0 else 0.0
+    return np.round(base + abs(shade) * (target - base)).astype(np.uint8)
+
+
+def footprint_outlines(corners: np.ndarray) -> np.ndarray:
+    """``(..., 4, 2)`` box corners -> ``(..., 5, 2)`` float32 closed outlines (first corner repeated)."""
+    corners = np.asarray(corners)
+    return np.concatenate([corners, corners[..., :1, :]], axis=-2).astype(np.float32)
+
+
+def footprint_fill_strips(states: np.ndarray, length_m: float, width_m: float) -> tuple[np.ndarray, float]:
+    """Two-point strips along each body axis that, drawn with radius ``width / 2``, fill the box.
+
+    The strip runs between the points ``width / 2`` inside the rear and the front bumper, so its
+    round caps end at the bumpers (for a box longer than wide).
+
+    Args:
+        states: ``(..., 5)`` bicycle states (position and yaw are used).
+
+    Returns:
+        ``(..., 2, 2)`` float32 strips and the radius (m).
+    """
+    radius = 0.5 * width_m
+    reach = max(0.5 * length_m - radius, 0.0)
+    yaw = states[..., 2]
+    axis = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
+    centre = states[..., :2]
+    return np.stack([centre - reach * axis, centre + reach * axis], axis=-2).astype(np.float32), float(radius)
+
+
+def road_view_bounds(log: RoadEpisodeLog) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``(x_range, y_range)`` (m, world frame) framing where the vehicles interact.
+
+    The starts, the goals and the conflict points, with ``ROAD_VIEW_MARGIN_M`` around them: the
+    road (120 m of main road) and the extended paths vehicles keep driving after their goal are
+    much larger, and framing all of it would shrink the cars to a few pixels.
+    """
+    paths = [Polyline(path) for path in log.reference_paths]
+    goals = [path.pose_at(np.array(s))[0] for path, s in zip(paths, log.goal_progress_m)]
+    conflicts = [paths[first].pose_at(np.array(first_s))[0] for first, _, first_s, _ in log.conflicts]
+    points = np.concatenate([log.states[0, :, :2], np.reshape(goals, (-1, 2)), np.reshape(conflicts, (-1, 2))])
+    low, high = points.min(axis=0) - ROAD_VIEW_MARGIN_M, points.max(axis=0) + ROAD_VIEW_MARGIN_M
+    return (float(low[0]), float(high[0])), (float(low[1]), float(high[1]))
+
+
+@dataclass(frozen=True)
+class _RoadVariant:
+    """What the road blueprint needs to know about one logged variant: its name, scenario and frame (m)."""
+
+    variant: str
+    scenario: str
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+
+
+class RoadRecorder(_SavingRecorder):
+    """One ``.rrd`` holding road episodes (``RoadEpisodeLog``), one entity prefix per variant.
+
+    Example::
+
+        recorder = RoadRecorder("t-junction_lambda_2p5")
+        recorder.log_road_episode("t-junction/mppi/lambda_2p5", log, metrics)
+        recorder.save("recordings/road/t-junction_lambda_2p5.rrd")
+    """
+
+    def __init__(self, recording_id: str, config: RoadRecordingConfig | None = None) -> None:
+        """Create the stream; nothing is written until ``save``.
+
+        Args:
+            recording_id: a fixed string, so the same inputs give the same recording.
+            config: what to draw; defaults to ``RoadRecordingConfig()``.
+        """
+        if not recording_id:
+            raise ValueError("recording_id: must be a non-empty string")
+        self.config = config if config is not None else RoadRecordingConfig()
+        self._stream = _new_stream(recording_id)
+        self._variants: list[_RoadVariant] = []
+        self._saved_to: Path | None = None
+
+    @property
+    def variants(self) -> tuple[str, ...]:
+        return tuple(recorded.variant for recorded in self._variants)
+
+    def log_road_episode(self, variant: str, log: RoadEpisodeLog, metrics: dict[str, float]) -> None:
+        """Log one ``RoadEpisodeLog`` under ``variant`` (unique in this recording).
+
+        Args:
+            variant: entity prefix, e.g. ``"t-junction/mppi/lambda_2p5"``.
+            log: the episode.
+            metrics: final scalar metrics shown once as a static table (leave wall-clock ones out:
+                they would make two recordings of the same episode differ).
+        """
+        self._check_open()
+        check_variant(variant)
+        if variant in self.variants:
+            raise ValueError(f"variant: {variant!r} is already in this recording")
+        for name in log.vehicle_names:
+            if not _ENTITY_PART.match(name):
+                raise ValueError(f"vehicle_names: {name!r} is not entity-safe (letters, digits, '_', '-')")
+        stream = self._stream
+        # Each scene shows one variant: base colours there; shades tell variants apart in the shared plots.
+        colours = vehicle_colours(log.num_vehicles)
+        series_colours = vehicle_colours(log.num_vehicles, len(self._variants))
+        _log_road_static(stream, variant, log, colours)
+        for metric in ROAD_SERIES:
+            for vehicle, name in enumerate(log.vehicle_names):
+                stream.log(f"{variant}/metrics/{metric}/{name}",
+                           rr.SeriesLines(colors=series_colours[vehicle], widths=2.0, names=f"{variant} {name}"),
+                           static=True)
+        _log_road_steps(stream, variant, log, colours, self.config)
+        _send_road_series(stream, variant, log)
+        _log_road_summary(stream, variant, log, metrics)
+        # Cut this variant's chunks here, at a point fixed by the data rather than by a timer.
+        stream.flush()
+        self._variants.append(_RoadVariant(variant, log.scenario, *road_view_bounds(log)))
+
+    def blueprint(self) -> rrb.Blueprint:
+        """One 2-D view per variant side by side (framed on its vehicles), time series and summaries below."""
+        if not self._variants:
+            raise ValueError("blueprint: no variant has been logged")
+        # Variants of one scenario share one frame, so the views compare at the same scale.
+        frames: dict[str, tuple[float, float, float, float]] = {}
+        for r in self._variants:
+            x0, x1, y0, y1 = frames.get(r.scenario, (*r.x_range_m, *r.y_range_m))
+            frames[r.scenario] = (min(x0, r.x_range_m[0]), max(x1, r.x_range_m[1]),
+                                  min(y0, r.y_range_m[0]), max(y1, r.y_range_m[1]))
+        scenes = []
+        for r in self._variants:
+            x0, x1, y0, y1 = frames[r.scenario]
+            # The view's frame is the flipped one (y down): world y in [a, b] is view y in [-b, -a].
+            bounds = rrb.VisualBounds2D(x_range=(x0, x1), y_range=(-y1, -y0))
+            scenes.append(rrb.Spatial2DView(origin=f"/{r.variant}/scene", name=r.variant, visual_bounds=bounds))
+        series = [
+            rrb.TimeSeriesView(name=title, contents=[f"/{r.variant}/metrics/{metric}/**" for r in self._variants])
+            for metric, title in ROAD_SERIES.items()
+        ]
+        summaries = rrb.Tabs(*[rrb.TextDocumentView(origin=f"/{r.variant}/summary", name=r.variant)
+                               for r in self._variants], name="final metrics")
+        return rrb.Blueprint(
+            rrb.Vertical(
+                rrb.Horizontal(*scenes, name="scenes"),
+                # Speed shows a deadlock at a glance, so it gets its own pane.
+                rrb.Horizontal(series[0], rrb.Tabs(*series[1:], name="per-step series"), summaries,
+                               column_shares=[2, 2, 1], name="time series"),
+                row_shares=[3, 2],
+            ),
+            # Collapsed: the slider and play controls stay, the per-entity rows (many here) do not.
+            rrb.TimePanel(timeline="sim_time", state="collapsed"),
+            rrb.BlueprintPanel(state="collapsed"),
+            rrb.SelectionPanel(state="collapsed"),
+        )
+
+
+def _log_road_static(stream: rr.RecordingStream, variant: str, log, colours: np.ndarray) -> None:
+    """The flip, the lanes, the conflict points and each vehicle's reference path and goal: once, static."""
+    world = _world(variant)
+    stream.log(world, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+    lanes = log.network.lanes
+    boundaries = [np.asarray(side, dtype=np.float32) for lane in lanes for side in (lane.left, lane.right)]
+    stream.log(f"{world}/road/boundaries",
+               rr.LineStrips2D(boundaries, colors=_ROAD_BOUNDARY_COLOUR, radii=_ui(1.5), draw_order=0.0), static=True)
+    stream.log(f"{world}/road/centre_lines",
+               rr.LineStrips2D([np.asarray(lane.centre.vertices, dtype=np.float32) for lane in lanes],
+                               colors=_ROAD_CENTRE_COLOUR, radii=_ui(0.5), labels=[f"lane {lane.lane_id}" for lane in lanes],
+                               show_labels=False, draw_order=0.5),
+               static=True)
+    if log.conflicts:
+        points = [Polyline(log.reference_paths[first]).pose_at(np.array(first_s))[0]
+                  for first, _, first_s, _ in log.conflicts]
+        labels = [f"conflict {log.vehicle_names[first]}-{log.vehicle_names[second]}"
+                  for first, second, _, _ in log.conflicts]
+        stream.log(f"{world}/road/conflicts",
+                   rr.Points2D(np.asarray(points, dtype=np.float32), radii=0.6, colors=_CONFLICT_COLOUR, labels=labels,
+                               show_labels=False, draw_order=5.0),
+                   static=True)
+    for vehicle, name in enumerate(log.vehicle_names):
+        path = Polyline(log.reference_paths[vehicle])
+        base = f"{world}/vehicles/{name}"
+        stream.log(f"{base}/reference",
+                   rr.LineStrips2D([path.vertices.astype(np.float32)], colors=_with_alpha(colours[vehicle], 0.35),
+                                   radii=_ui(1.0), draw_order=1.0),
+                   static=True)
+        goal, _ = path.pose_at(np.array(log.goal_progress_m[vehicle]))
+        stream.log(f"{base}/goal",
+                   rr.Points2D(np.asarray(goal, np.float32)[None], radii=0.8, colors=colours[vehicle],
+                               labels=[f"goal {name}"], show_labels=True, draw_order=5.0),
+                   static=True)
+
+
+def _log_road_steps(stream: rr.RecordingStream, variant: str, log, colours: np.ndarray,
+                    config: RoadRecordingConfig) -> None:
+    """Per step: footprints, headings and paths, then (planning steps only) plans, rollouts, predictions."""
+    world = _world(variant)
+    times_ns = _duration_ns(log.times_s)
+    positions = np.asarray(log.states[..., :2], dtype=np.float32)  # (T + 1, N, 2)
+    outlines = footprint_outlines(vehicle_corners(log))  # (T + 1, N, 5, 2)
+    bodies, body_radius_m = footprint_fill_strips(log.states, log.vehicle_length_m, log.vehicle_width_m)
+    horizon = log.prediction_means.shape[2]
+    rows = np.arange(config.ellipse_every_steps - 1, horizon, config.ellipse_every_steps)
+    for step in range(log.num_steps + 1):
+        _set_step(stream, step, times_ns[step])
+        for vehicle, name in enumerate(log.vehicle_names):
+            base = f"{world}/vehicles/{name}"
+            colour = colours[vehicle]
+            stream.log(f"{base}/footprint", rr.LineStrips2D([outlines[step, vehicle]], colors=colour, radii=_ui(1.25),
+                                                            labels=[name], show_labels=True, draw_order=6.0))
+            # 2-D views have no filled polygons: a strip as wide as the car fills the box (round ends inside it).
+            stream.log(f"{base}/body", rr.LineStrips2D([bodies[step, vehicle]], colors=_with_alpha(colour, 0.45),
+                                                       radii=body_radius_m, draw_order=5.5))
+            yaw = log.states[step, vehicle, 2]
+            stream.log(f"{base}/heading", rr.Arrows2D(
+                origins=positions[step, vehicle][None],
+                vectors=(config.heading_arrow_m * np.array([[np.cos(yaw), np.sin(yaw)]])).astype(np.float32),
+                colors=colour, radii=_ui(1.0), draw_order=6.0))
+            stream.log(f"{base}/executed", rr.LineStrips2D([positions[: step + 1, vehicle]], colors=colour,
+                                                           radii=_ui(1.5), draw_order=4.0))
+            if step == log.num_steps:
+                continue
+            stream.log(f"{base}/plan", rr.LineStrips2D([log.plan_states[step, vehicle, :, :2].astype(np.float32)],
+                                                       colors=_PLAN_COLOUR, radii=_ui(2.0), draw_order=3.0))
+            if config.max_rollouts and log.rollouts.shape[2]:
+                strips, _ = best_rollouts(log.rollouts[step, vehicle], log.rollout_weights[step, vehicle],
+                                          config.max_rollouts)
+                stream.log(f"{base}/rollouts", rr.LineStrips2D(strips, colors=_with_alpha(colour, 0.25),
+                                                               radii=_ui(0.5), draw_order=1.5))
+            _log_road_prediction(stream, world, log, step, vehicle, colour, rows, config)
+        if step < log.num_steps and any(status != "ok" for status in log.plan_statuses[step]):
+            text = ", ".join(f"{name}: {status}" for name, status in zip(log.vehicle_names, log.plan_statuses[step])
+                             if status != "ok")
+            stream.log(f"{variant}/planner_status", rr.TextLog(f"step {step}: {text}", level=rr.TextLogLevel.WARN))
+    stream.reset_time()
+
+
+def _log_road_prediction(stream: rr.RecordingStream, world: str, log: RoadEpisodeLog, step: int, vehicle: int,
+                         colour: np.ndarray, rows: np.ndarray, config: RoadRecordingConfig) -> None:
+    """The shared model's prediction of ``vehicle`` at ``step``: merged mean, ellipses, optionally the modes."""
+    base = f"{world}/prediction/{log.vehicle_names[vehicle]}"
+    means = np.asarray(log.prediction_means[step, vehicle], dtype=float)  # (H, 2)
+    stream.log(f"{base}/mean", rr.LineStrips2D([means.astype(np.float32)], colors=_with_alpha(colour, 0.9),
+                                               radii=_ui(3.0), draw_order=2.0))
+    outlines = covariance_ellipse_points(means[rows], log.prediction_covariances[step, vehicle, rows],
+                                         config.ellipse_sigma, config.ellipse_points)
+    stream.log(f"{base}/ellipses", rr.LineStrips2D(outlines, colors=_with_alpha(colour, 0.6), radii=_ui(1.0),
+                                                   draw_order=2.0))
+    if not config.prediction_modes:
+        return
+    go_weight = float(np.clip(log.go_weights[step, vehicle], 0.0, 1.0))
+    for mode, (label, weight) in enumerate((("go", go_weight), ("yield", 1.0 - go_weight))):
+        # Opacity follows the mode's weight, so the mode the model believes in stands out.
+        stream.log(f"{base}/{label}", rr.LineStrips2D(
+            [np.asarray(log.mode_means[step, vehicle, mode], dtype=np.float32)],
+            colors=_with_alpha(colour, 0.15 + 0.5 * weight), radii=_ui(1.0), labels=[label], show_labels=False,
+            draw_order=1.8))
+
+
+def _send_road_series(stream: rr.RecordingStream, variant: str, log: RoadEpisodeLog) -> None:
+    """Per vehicle: speed (states, steps 0..T); go weight, executed acceleration and yaw rate, plan cost (0..T-1)."""
+    steps = np.arange(log.num_steps + 1)
+    values = {
+        "speed_mps": (steps, speeds(log)),
+        "go_weight": (steps[:-1], log.go_weights),
+        "acceleration_mps2": (steps[:-1], accelerations(log)),
+        "yaw_rate_radps": (steps[:-1], yaw_rates(log)),
+        "plan_cost": (steps[:-1], log.plan_costs),
+    }
+    series = [(f"metrics/{metric}/{name}", values[metric][0], values[metric][1][:, vehicle])
+              for metric in ROAD_SERIES for vehicle, name in enumerate(log.vehicle_names)]
+    _send_columns(stream, variant, series, _duration_ns(log.times_s))
+
+
+def _log_road_summary(stream: rr.RecordingStream, variant: str, log: RoadEpisodeLog, metrics: dict[str, float]) -> None:
+    """The final metrics, each vehicle's arrival and the conflict points, as one static markdown document."""
+    arrivals = ", ".join(f"{name}: {log.dt_s * step:.1f} s" if step >= 0 else f"{name}: not arrived"
+                         for name, step in zip(log.vehicle_names, log.arrival_steps))
+    priority = ", ".join(name for name, flag in zip(log.vehicle_names, log.has_priority) if flag) or "none"
+    conflicts = [f"| {log.vehicle_names[a]} at {sa:.1f} m | {log.vehicle_names[b]} at {sb:.1f} m |"
+                 for a, b, sa, sb in log.conflicts]
+    lines = [
+        f"### {variant}", "",
+        f"{log.scenario}: {log.num_steps} steps of {log.dt_s:g} s; right of way: {priority}; arrivals: {arrivals}", "",
+        "| metric | value |", "|---|---|", *[f"| {name} | {float(value):.6g} |" for name, value in metrics.items()],
+    ]
+    if conflicts:
+        lines += ["", "Conflict points (arc length on each reference path):", "", "| vehicle | vehicle |", "|---|---|",
+                  *conflicts]
     stream.log(f"{variant}/summary", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
