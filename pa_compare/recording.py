@@ -1103,70 +1103,84 @@ def _log_road_static(stream: rr.RecordingStream, variant: str, log, colours: np.
                    static=True)
 
 
-def _log_road_steps(stream: rr.RecordingStream, variant: str, log, colours: np.ndarray,
+def _log_road_steps(stream: rr.RecordingStream, variant: str, log: RoadEpisodeLog, colours: np.ndarray,
                     config: RoadRecordingConfig) -> None:
-    """Per step: footprints, headings and paths, then (planning steps only) plans, rollouts, predictions."""
+    """Per vehicle: footprints, headings and paths (steps 0..T), plans, rollouts and predictions (0..T-1).
+
+    Sent column-wise, one ``send_columns`` per entity (a log call per step and entity costs ~0.5 ms,
+    which made recording a 15 s episode as slow as simulating it); what does not change over time
+    (colours, radii, labels) is logged once as static data of the same entity.
+    """
     world = _world(variant)
     times_ns = _duration_ns(log.times_s)
+    state_steps, plan_steps = np.arange(log.num_steps + 1), np.arange(log.num_steps)
     positions = np.asarray(log.states[..., :2], dtype=np.float32)  # (T + 1, N, 2)
     outlines = footprint_outlines(vehicle_corners(log))  # (T + 1, N, 5, 2)
     bodies, body_radius_m = footprint_fill_strips(log.states, log.vehicle_length_m, log.vehicle_width_m)
+    yaw = log.states[..., 2]
+    arrows = (config.heading_arrow_m * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)).astype(np.float32)
     horizon = log.prediction_means.shape[2]
     rows = np.arange(config.ellipse_every_steps - 1, horizon, config.ellipse_every_steps)
-    for step in range(log.num_steps + 1):
-        _set_step(stream, step, times_ns[step])
-        for vehicle, name in enumerate(log.vehicle_names):
-            base = f"{world}/vehicles/{name}"
-            colour = colours[vehicle]
-            stream.log(f"{base}/footprint", rr.LineStrips2D([outlines[step, vehicle]], colors=colour, radii=_ui(1.25),
-                                                            labels=[name], show_labels=True, draw_order=6.0))
-            # 2-D views have no filled polygons: a strip as wide as the car fills the box (round ends inside it).
-            stream.log(f"{base}/body", rr.LineStrips2D([bodies[step, vehicle]], colors=_with_alpha(colour, 0.45),
-                                                       radii=body_radius_m, draw_order=5.5))
-            yaw = log.states[step, vehicle, 2]
-            stream.log(f"{base}/heading", rr.Arrows2D(
-                origins=positions[step, vehicle][None],
-                vectors=(config.heading_arrow_m * np.array([[np.cos(yaw), np.sin(yaw)]])).astype(np.float32),
-                colors=colour, radii=_ui(1.0), draw_order=6.0))
-            stream.log(f"{base}/executed", rr.LineStrips2D([positions[: step + 1, vehicle]], colors=colour,
-                                                           radii=_ui(1.5), draw_order=4.0))
-            if step == log.num_steps:
-                continue
-            stream.log(f"{base}/plan", rr.LineStrips2D([log.plan_states[step, vehicle, :, :2].astype(np.float32)],
-                                                       colors=_PLAN_COLOUR, radii=_ui(2.0), draw_order=3.0))
-            if config.max_rollouts and log.rollouts.shape[2]:
-                strips, _ = best_rollouts(log.rollouts[step, vehicle], log.rollout_weights[step, vehicle],
-                                          config.max_rollouts)
-                stream.log(f"{base}/rollouts", rr.LineStrips2D(strips, colors=_with_alpha(colour, 0.25),
-                                                               radii=_ui(0.5), draw_order=1.5))
-            _log_road_prediction(stream, world, log, step, vehicle, colour, rows, config)
-        if step < log.num_steps and any(status != "ok" for status in log.plan_statuses[step]):
+
+    def send(entity: str, archetype, steps: np.ndarray, style, lengths=None, **columns) -> None:
+        stream.log(entity, style, static=True)
+        if steps.size == 0:
+            return
+        batch = archetype.columns(**columns)
+        stream.send_columns(
+            entity,
+            indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times_ns[steps])],
+            columns=batch if lengths is None else batch.partition(lengths),
+        )
+
+    strips = rr.LineStrips2D
+    for vehicle, name in enumerate(log.vehicle_names):
+        base, colour = f"{world}/vehicles/{name}", colours[vehicle]
+        send(f"{base}/footprint", strips, state_steps,
+             strips.from_fields(colors=colour, radii=_ui(1.25), labels=[name], show_labels=True, draw_order=6.0),
+             strips=list(outlines[:, vehicle]))
+        # 2-D views have no filled polygons: a strip as wide as the car fills the box (round ends inside it).
+        send(f"{base}/body", strips, state_steps,
+             strips.from_fields(colors=_with_alpha(colour, 0.45), radii=body_radius_m, draw_order=5.5),
+             strips=list(bodies[:, vehicle]))
+        send(f"{base}/heading", rr.Arrows2D, state_steps,
+             rr.Arrows2D.from_fields(colors=colour, radii=_ui(1.0), draw_order=6.0),
+             origins=positions[:, vehicle], vectors=arrows[:, vehicle])
+        send(f"{base}/executed", strips, state_steps, strips.from_fields(colors=colour, radii=_ui(1.5), draw_order=4.0),
+             strips=[positions[: step + 1, vehicle] for step in state_steps])
+        send(f"{base}/plan", strips, plan_steps, strips.from_fields(colors=_PLAN_COLOUR, radii=_ui(2.0), draw_order=3.0),
+             strips=list(log.plan_states[:, vehicle, :, :2].astype(np.float32)))
+        if config.max_rollouts and log.rollouts.shape[2]:
+            best = [best_rollouts(log.rollouts[step, vehicle], log.rollout_weights[step, vehicle], config.max_rollouts)[0]
+                    for step in plan_steps]
+            send(f"{base}/rollouts", strips, plan_steps,
+                 strips.from_fields(colors=_with_alpha(colour, 0.25), radii=_ui(0.5), draw_order=1.5),
+                 lengths=[len(b) for b in best], strips=[strip for b in best for strip in b])
+        prediction = f"{world}/prediction/{name}"
+        send(f"{prediction}/mean", strips, plan_steps,
+             strips.from_fields(colors=_with_alpha(colour, 0.9), radii=_ui(3.0), draw_order=2.0),
+             strips=list(log.prediction_means[:, vehicle].astype(np.float32)))
+        ellipses = covariance_ellipse_points(log.prediction_means[:, vehicle, rows],
+                                             log.prediction_covariances[:, vehicle, rows],
+                                             config.ellipse_sigma, config.ellipse_points)  # (T, E, P + 1, 2)
+        send(f"{prediction}/ellipses", strips, plan_steps,
+             strips.from_fields(colors=_with_alpha(colour, 0.6), radii=_ui(1.0), draw_order=2.0),
+             lengths=[rows.size] * log.num_steps, strips=list(ellipses.reshape(-1, *ellipses.shape[-2:])))
+        if config.prediction_modes:
+            go_weight = np.clip(log.go_weights[:, vehicle], 0.0, 1.0)
+            for mode, (label, weight) in enumerate((("go", go_weight), ("yield", 1.0 - go_weight))):
+                # Opacity follows the mode's weight, so the mode the model believes in stands out.
+                send(f"{prediction}/{label}", strips, plan_steps,
+                     strips.from_fields(radii=_ui(1.0), labels=[label], show_labels=False, draw_order=1.8),
+                     strips=list(log.mode_means[:, vehicle, mode].astype(np.float32)),
+                     colors=np.stack([_with_alpha(colour, 0.15 + 0.5 * w) for w in weight]))
+    for step in plan_steps:
+        if any(status != "ok" for status in log.plan_statuses[step]):
+            _set_step(stream, int(step), times_ns[step])
             text = ", ".join(f"{name}: {status}" for name, status in zip(log.vehicle_names, log.plan_statuses[step])
                              if status != "ok")
             stream.log(f"{variant}/planner_status", rr.TextLog(f"step {step}: {text}", level=rr.TextLogLevel.WARN))
     stream.reset_time()
-
-
-def _log_road_prediction(stream: rr.RecordingStream, world: str, log: RoadEpisodeLog, step: int, vehicle: int,
-                         colour: np.ndarray, rows: np.ndarray, config: RoadRecordingConfig) -> None:
-    """The shared model's prediction of ``vehicle`` at ``step``: merged mean, ellipses, optionally the modes."""
-    base = f"{world}/prediction/{log.vehicle_names[vehicle]}"
-    means = np.asarray(log.prediction_means[step, vehicle], dtype=float)  # (H, 2)
-    stream.log(f"{base}/mean", rr.LineStrips2D([means.astype(np.float32)], colors=_with_alpha(colour, 0.9),
-                                               radii=_ui(3.0), draw_order=2.0))
-    outlines = covariance_ellipse_points(means[rows], log.prediction_covariances[step, vehicle, rows],
-                                         config.ellipse_sigma, config.ellipse_points)
-    stream.log(f"{base}/ellipses", rr.LineStrips2D(outlines, colors=_with_alpha(colour, 0.6), radii=_ui(1.0),
-                                                   draw_order=2.0))
-    if not config.prediction_modes:
-        return
-    go_weight = float(np.clip(log.go_weights[step, vehicle], 0.0, 1.0))
-    for mode, (label, weight) in enumerate((("go", go_weight), ("yield", 1.0 - go_weight))):
-        # Opacity follows the mode's weight, so the mode the model believes in stands out.
-        stream.log(f"{base}/{label}", rr.LineStrips2D(
-            [np.asarray(log.mode_means[step, vehicle, mode], dtype=np.float32)],
-            colors=_with_alpha(colour, 0.15 + 0.5 * weight), radii=_ui(1.0), labels=[label], show_labels=False,
-            draw_order=1.8))
 
 
 def _send_road_series(stream: rr.RecordingStream, variant: str, log: RoadEpisodeLog) -> None:

@@ -95,12 +95,12 @@ def _temporal_rows(chunks: list, entity: str) -> dict[str, list]:
     return {name: [values[i] for i in order] for name, values in rows.items()}
 
 
-def _static_row(chunks: list, entity: str) -> dict[str, list]:
-    """The one static row of ``entity``; fails unless it was logged exactly once and never per step."""
+def _static_row(chunks: list, entity: str, only: bool = True) -> dict[str, list]:
+    """The one static row of ``entity``; with ``only``, fails if the entity also has rows per step."""
     static = [c.to_record_batch() for c in chunks if c.entity_path == f"/{entity}" and c.is_static]
     temporal = [c for c in chunks if c.entity_path == f"/{entity}" and not c.is_static]
     assert len(static) == 1 and static[0].num_rows == 1, f"expected one static row at /{entity}"
-    assert not temporal, f"/{entity} also has temporal rows"
+    assert not (only and temporal), f"/{entity} also has temporal rows"
     return {name: static[0].column(name).to_pylist()[0] for name in static[0].schema.names}
 
 
@@ -196,6 +196,15 @@ def test_lanes_and_reference_paths_are_static_and_logged_once(chunks, episodes):
         for vehicle, name in enumerate(log.vehicle_names):
             reference = _static_row(chunks, f"{world}/vehicles/{name}/reference")["LineStrips2D:strips"]
             np.testing.assert_allclose(reference[0], log.reference_paths[vehicle], rtol=1e-6, atol=1e-5)
+            goal = np.array(_static_row(chunks, f"{world}/vehicles/{name}/goal")["Points2D:positions"][0])
+            s, d = Polyline(log.reference_paths[vehicle]).project(goal)
+            assert s == pytest.approx(log.goal_progress_m[vehicle], abs=1e-4) and d == pytest.approx(0.0, abs=1e-4)
+        # Each conflict point lies on both vehicles' paths, at the arc lengths the log gives.
+        conflicts = _static_row(chunks, f"{world}/road/conflicts")["Points2D:positions"]
+        for point, (first, second, first_s, second_s) in zip(conflicts, log.conflicts, strict=True):
+            for vehicle, arc in ((first, first_s), (second, second_s)):
+                s, d = Polyline(log.reference_paths[vehicle]).project(np.array(point))
+                assert s == pytest.approx(arc, abs=0.5) and abs(d) < 0.5
         transform = _static_row(chunks, world)
         np.testing.assert_allclose(transform["Transform3D:scale"], [[1.0, -1.0, 1.0]])
 
@@ -219,7 +228,16 @@ def test_footprints_are_the_boxes_of_the_logged_states(chunks, episodes):
             np.testing.assert_allclose(outlines[:, :4].mean(axis=1), states[:, :2], atol=1e-5)
             side = outlines[:, 1] - outlines[:, 0]
             np.testing.assert_allclose(np.arctan2(side[:, 1], side[:, 0]), np.angle(np.exp(1j * states[:, 2])), atol=1e-5)
-            assert rows["LineStrips2D:labels"][0] == [name]
+            assert _static_row(chunks, f"{variant}/scene/world/vehicles/{name}/footprint", only=False)[
+                "LineStrips2D:labels"] == [name]
+            # The fill: a strip through the body axis, as wide as the car, ending w/2 inside each bumper.
+            body = f"{variant}/scene/world/vehicles/{name}/body"
+            fill = np.array([strips[0] for strips in _temporal_rows(chunks, body)["LineStrips2D:strips"]])
+            half_width = log.vehicle_width_m / 2
+            assert _static_row(chunks, body, only=False)["LineStrips2D:radii"] == [pytest.approx(half_width)]
+            np.testing.assert_allclose(fill.mean(axis=1), states[:, :2], atol=1e-5)
+            np.testing.assert_allclose(np.linalg.norm(fill[:, 1] - fill[:, 0], axis=-1),
+                                       log.vehicle_length_m - 2 * half_width, atol=1e-5)
 
 
 def test_ellipses_have_the_axes_and_moments_of_the_prediction_covariance(chunks, episodes):
