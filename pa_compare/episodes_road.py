@@ -42,10 +42,13 @@ def run_road_episode(run: Run, scenarios: Mapping[str, RoadScenario] | None = No
 
 
 def recorded_road_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
-    """The metrics shown in a recording: all but the wall-clock ones, which differ between runs."""
+    """The metrics shown in a recording, in ``ROAD_METRICS`` order: every road metric ``metrics`` holds
+    but the wall-clock ones, which differ between runs. Other keys (a results row's run columns) are
+    left out, so a metrics dict, a results row or an already filtered dict all give the same table."""
     from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
 
-    return {name: float(metrics[name]) for name in ROAD_METRICS if name not in ROAD_WALL_CLOCK_METRICS}
+    return {name: float(metrics[name]) for name in ROAD_METRICS
+            if name in metrics and name not in ROAD_WALL_CLOCK_METRICS}
 
 
 def road_variant(run: Run) -> str:
@@ -55,15 +58,23 @@ def road_variant(run: Run) -> str:
     return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
 
 
+def record_road_log(path: Path, run: Run, log: RoadEpisodeLog, metrics: Mapping[str, object]) -> Path:
+    """Write one run's episode to ``path`` (``.rrd``) under its variant; the file's stem is the recording id."""
+    # Imported here: rerun is loaded only by processes that record.
+    from pa_compare.recording import RoadRecorder
+
+    path = Path(path)
+    recorder = RoadRecorder(recording_id=path.stem)
+    recorder.log_road_episode(road_variant(run), log, recorded_road_metrics(metrics))
+    return recorder.save(path)
+
+
 def record_road_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log: RoadEpisodeLog) -> Path:
     """Write one run to its own ``.rrd`` in ``runs_dir`` (inside the worker that simulated it).
 
     The recording id is the file's name, fixed by the run, so the same run gives the same recording.
     """
-    # Imported here: rerun is loaded only by workers that record.
-    from pa_compare.recording import RoadRecorder, run_recording_path
+    from pa_compare.recording import run_recording_path
 
     path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
-    recorder = RoadRecorder(recording_id=path.stem)
-    recorder.log_road_episode(road_variant(run), log, recorded_road_metrics(metrics))
-    return recorder.save(path)
+    return record_road_log(path, run, log, metrics)

@@ -871,8 +871,9 @@ def _log_multi_summary(stream, variant: str, log, metrics: dict[str, float]) -> 
 #     V/summary                                      static markdown: metrics, arrivals, conflicts
 #     V/planner_status                               text log, only for steps with a status not "ok"
 #
-# Boxes are closed ``LineStrips2D`` of the footprint corners because ``Boxes2D`` has no rotation in
-# Rerun 0.41 (rerun-io/rerun#3247) and draws outlines anyway.
+# Per-step entities are sent column-wise and carry their style (colour, radius, label) as one static
+# row. Boxes are closed ``LineStrips2D`` of the footprint corners because ``Boxes2D`` has no rotation
+# in Rerun 0.41 (rerun-io/rerun#3247) and draws outlines only.
 
 #: Per-vehicle series under ``V/metrics/<series>/<vehicle>`` and their titles, in blueprint order.
 ROAD_SERIES: dict[str, str] = {
@@ -1067,7 +1068,7 @@ class RoadRecorder(_SavingRecorder):
         )
 
 
-def _log_road_static(stream: rr.RecordingStream, variant: str, log, colours: np.ndarray) -> None:
+def _log_road_static(stream: rr.RecordingStream, variant: str, log: RoadEpisodeLog, colours: np.ndarray) -> None:
     """The flip, the lanes, the conflict points and each vehicle's reference path and goal: once, static."""
     world = _world(variant)
     stream.log(world, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)

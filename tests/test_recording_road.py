@@ -21,6 +21,7 @@ import pytest
 rr_chunk = pytest.importorskip("rerun.chunk")
 
 from pa_compare.episodes_road import (  # noqa: E402
+    record_road_log,
     record_road_run,
     recorded_road_metrics,
     road_variant,
@@ -48,7 +49,7 @@ ELLIPSE_SIGMA = 2.0
 
 def _short_scenario():
     base = make_road_scenario(SCENARIO)
-    options = {**base.planner_options, "num_samples": 64, "warmup_iterations": 2}
+    options = {"mppi": {**base.planner_options["mppi"], "num_samples": 64, "warmup_iterations": 2}}
     return make_road_scenario(SCENARIO, max_time_s=1.5, planner_options=options)
 
 
@@ -404,6 +405,14 @@ def test_record_road_run_writes_the_run_file_under_its_variant(tmp_path, episode
     paths = {chunk.entity_path for chunk in rr_chunk.RrdReader(path).stream().to_chunks()}
     assert f"/{variant}/summary" in paths and f"/{variant}/scene/world/road/boundaries" in paths
     assert not list((tmp_path / "runs").glob("*.partial.rrd"))
+    # A results row (run columns, every metric) and the already filtered metrics give the same summary.
+    row = {**run.key_row(), "status": "ok", **metrics}
+    texts = []
+    for name, given in (("row", row), ("filtered", recorded_road_metrics(metrics))):
+        written = record_road_log(tmp_path / f"{name}.rrd", run, log, given)
+        chunks = rr_chunk.RrdReader(written).stream().to_chunks()
+        texts.append(_static_row(chunks, f"{variant}/summary")["TextDocument:text"][0])
+    assert texts[0] == texts[1] and "median_solve_time_ms" not in texts[0]
 
 
 def test_bad_names_a_variant_twice_and_logging_after_save_are_errors(tmp_path, episodes):
