@@ -17,7 +17,7 @@ import numpy as np
 from pa_compare.episodes_road import make_vehicle_planners, run_road_episode
 from pa_compare.experiment_runner import ExperimentParts, run_experiment
 from pa_compare.experiments import ExperimentOutcome
-from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
+from pa_compare.metrics_road import ROAD_METRICS
 from pa_compare.progress import ProgressReporter
 from pa_compare.results import markdown_table, summarise
 from pa_compare.road_planning import available_road_planners
@@ -140,21 +140,16 @@ def variant_file_stem(run: Run) -> str:
     return f"{run.scenario}{planner_part}_lambda_{number_name(run.predictability_weight)}"
 
 
-def recorded_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
-    """The metrics shown in a recording: all but the wall-clock ones, which differ between runs."""
-    return {name: float(metrics[name]) for name in METRIC_COLUMNS if name not in ROAD_WALL_CLOCK_METRICS}
-
-
 def _record(path: Path, run: Run, log: RoadEpisodeLog, row: Mapping[str, object]) -> Path:
     from pa_compare.episodes_road import record_road_log
 
-    return record_road_log(path, run, log, recorded_metrics(row))
+    return record_road_log(path, run, log, row)
 
 
 def _record_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log: RoadEpisodeLog) -> Path:
     from pa_compare.episodes_road import record_road_run
 
-    return record_road_run(runs_dir, run, recorded_metrics(metrics), log)
+    return record_road_run(runs_dir, run, metrics, log)
 
 
 def _figure(logs: Mapping[Run, RoadEpisodeLog], path: Path, title: str) -> Path:

@@ -272,7 +272,6 @@ def road_cost_terms(states: np.ndarray, controls: np.ndarray, problem: RoadPlann
         raise ValueError(f"states: expected shape (..., {horizon + 1}, 5), got {states.shape}")
     positions = states[..., :, :2]
     s, d = problem.reference.path.project(positions)  # (..., H + 1)
-    s, d = s, d
     room_left, room_right = problem.reference.room_at(s[..., 1:])
     half_width = problem.footprint.width_m / 2
     lateral = d[..., 1:]

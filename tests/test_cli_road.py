@@ -1,4 +1,4 @@
-"""The command line for the road scenarios: listing, a tiny sweep, bad input, determinism across executors."""
+"""The command line for the road scenarios: listing, a tiny sweep with recordings, bad input, the same rows on a pool."""
 
 import csv
 import math
@@ -24,7 +24,7 @@ def test_a_tiny_road_sweep_writes_rows_summary_and_figure(tmp_path, capsys):
     config.write_text(SHORT)
     out = tmp_path / "out"
     code = cli.main(["run", "table-2", "--lambdas", "0,5", "--runs", "1", "--seed", "2", "--out", str(out),
-                     "--config", str(config), "--no-record"])
+                     "--config", str(config), "--record-all"])
     assert code == 0
     with (out / "results.csv").open() as handle:
         assert next(csv.reader(handle)) == list(result_columns(list(ROAD_METRICS)))
@@ -36,6 +36,9 @@ def test_a_tiny_road_sweep_writes_rows_summary_and_figure(tmp_path, capsys):
     assert "## t-junction" in summary and "## lane-merge" in summary and "Paper, Table 2" in summary
     assert "| Dlk (%) |" in summary
     assert (out / "paths.png").stat().st_size > 10_000
+    assert sorted(p.name for p in out.glob("*.rrd")) == [
+        "lane-merge_lambda_0.rrd", "lane-merge_lambda_5.rrd", "t-junction_lambda_0.rrd", "t-junction_lambda_5.rrd"]
+    assert len(list((out / "runs").glob("*.rrd"))) == 4
     capsys.readouterr()
 
 

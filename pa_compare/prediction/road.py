@@ -36,6 +36,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from pa_compare.road_costs import ReferencePath
+from pa_compare.roads import Polyline
 from pa_compare.types import Prediction
 from pa_compare.validation import check_finite, check_non_negative, check_positive
 
@@ -152,7 +153,10 @@ def find_conflicts(references: Sequence[ReferencePath], conflict_distance_m: flo
         for j in range(i + 1, len(references)):
             path_i, path_j = references[i].path, references[j].path
             limit_i = path_i.length_m if horizon_m is None else horizon_m[i]
-            near = path_j.distance(path_i.vertices) < conflict_distance_m
+            limit_j = path_j.length_m if horizon_m is None else horizon_m[j]
+            # Only the part of path j up to its own limit can be in conflict.
+            part_j = Polyline(path_j.vertices[path_j.arc_lengths <= limit_j + 1e-9])
+            near = part_j.distance(path_i.vertices) < conflict_distance_m
             near &= path_i.arc_lengths <= limit_i
             if not np.any(near):
                 continue
