@@ -441,7 +441,7 @@ def _read_names(document: bytes, path: Path) -> dict[int, str]:
     try:
         root = etree.fromstring(document, _parser())
     except etree.XMLSyntaxError as error:
-        raise CommonRoadError(f"{path}: broken XML: {error}") from error
+        raise CommonRoadError(f"{path}: broken XML at line {error.lineno}: {error.msg}") from error
     if root.tag != "commonRoad":
         raise CommonRoadError(f"{path}: the root element is <{root.tag}>, not <commonRoad>: not a CommonRoad file")
     _schema_errors(document, path)
