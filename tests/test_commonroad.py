@@ -287,3 +287,22 @@ def test_goal_behind_the_start(tmp_path):
 def test_missing_file_is_file_not_found(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing.xml"):
         load_commonroad(tmp_path / "nothing.xml")
+
+
+# --- what ``pa-compare run FILE.xml`` will do -------------------------------------------------------
+
+def test_a_loaded_file_runs_as_a_road_episode_after_pickling():
+    """The hand-written file, pickled as a sweep passes scenarios to workers, runs through the closed loop:
+    the log starts at the scenario's seeded starts, on the file's routes, with the file's priorities."""
+    import pickle
+
+    from pa_compare.episodes_road import run_road_episode
+    from pa_compare.sweep import Run
+
+    scenario = pickle.loads(pickle.dumps(load_commonroad(MINIMAL, max_time_s=0.3)))
+    _, log = run_road_episode(Run("minimal", "mppi", 2.5, seed=3, run_index=0), {"minimal": scenario})
+    assert log.vehicle_names == ("vehicle_10", "vehicle_11")
+    assert log.num_steps == 3
+    np.testing.assert_allclose(log.states[0], scenario.initial_states(3))
+    np.testing.assert_array_equal(log.has_priority, [False, True])
+    np.testing.assert_allclose(log.goal_progress_m, [75.0, 80.0], atol=1e-9)

@@ -38,7 +38,11 @@ Mapping (pa-compare -> CommonRoad -> pa-compare)
       schema ignore comments). Without it a vehicle is named ``vehicle_<id>``.
 ``RoadScenario``: ``name`` is the file's stem, ``dt_s`` the file's ``timeStepSize``, ``max_time_s`` the latest
     goal time step times ``dt_s``. CommonRoad has no place for the rest (vehicle geometry, cost, predictor,
-    planner, perturbations): those are ``RoadScenario``'s defaults or ``**scenario_overrides``.
+    planner, perturbations): those are ``RoadScenario``'s defaults or ``**scenario_overrides``. So a
+    built-in's own settings are not in its file (``lane-merge`` sets ``predictor.stop_line_m``): pass them,
+    e.g. ``load_commonroad(path, predictor=make_road_scenario("lane-merge").predictor)``.
+To run a file: ``scenario = load_commonroad(path)``, then the road experiment with ``{scenario.name: scenario}``
+    as its scenarios (the name is the file's stem, so ``pa-compare run FILE.xml`` runs as ``FILE``).
 Ids: CommonRoad wants ids unique over lanelets, traffic signs and planning problems: lanelets keep the lane
     ids, signs and planning problems are numbered after the largest lane id.
 Numbers are written with ``DECIMALS`` decimals; the exporter rounds every value first (commonroad-io truncates),
