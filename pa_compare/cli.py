@@ -6,7 +6,12 @@
                                 [--no-record] [--record-all] [--workers N] [--dask ADDRESS] [--fresh]
     pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1 [--lambdas 0,2.5,5] [--runs N]
                                 [the same options as single-agent]
-    pa-compare run t-junction|lane-merge|table-2 [--lambdas 0,2.5,5] [--runs N] [the same options]
+    pa-compare run t-junction|lane-merge|t-junction-3|table-2|FILE.xml [--lambdas 0,2.5,5] [--runs N] [...]
+    pa-compare export t-junction|lane-merge|t-junction-3 FILE.xml      (CommonRoad XML)
+
+``FILE.xml`` is a CommonRoad scenario (lanelets, planning problems), read with the ``commonroad``
+extra; settings CommonRoad has no place for (costs, predictor, planner) come from the defaults or
+``--config``.
 
 A run writes ``DIR/results.csv`` (one row per run, appended as runs finish; an existing one is
 resumed: finished runs are skipped, failed ones retried), ``DIR/summary.md`` (mean +- std per
@@ -80,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pa-compare", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("list", help="name the scenarios and planners")
+    export = commands.add_parser("export", help="write a built-in road scenario as CommonRoad XML")
+    export.add_argument("scenario", help="t-junction, lane-merge or t-junction-3")
+    export.add_argument("path", type=Path, help="the .xml file to write")
     run = commands.add_parser("run", help="run an experiment and write its table, figure and recording")
     run.add_argument("scenario", help=f"one of: {', '.join([*SCENARIOS, *MULTI_AGENT_SCENARIOS, *ROAD_SCENARIOS])}")
     run.add_argument("--planners", type=_name_list, default=["mppi"], help="comma-separated planner names")
@@ -108,6 +116,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "list":
         return _list()
+    if args.command == "export":
+        return _export(args)
     return _run(args)
 
 
@@ -131,7 +141,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.scenario == "table-1" or is_swap_scenario(args.scenario):
         return _run_multi_agent(args)
-    if args.scenario in ROAD_SCENARIOS:
+    if args.scenario in ROAD_SCENARIOS or args.scenario.endswith(".xml"):
         return _run_road(args)
     if args.scenario not in SCENARIOS:
         valid = ", ".join([*SCENARIOS, *MULTI_AGENT_SCENARIOS, *ROAD_SCENARIOS])
@@ -225,14 +235,33 @@ def _run_road(args: argparse.Namespace) -> int:
             raise ValueError("--kl-method: the road predictions are single Gaussians; there is no mixture KL to choose")
         scenarios = {}
         for name in names:
-            scenario = make_road_scenario(name)
+            if name.endswith(".xml"):
+                from pa_compare.scenarios.commonroad import load_commonroad
+
+                scenario = load_commonroad(name)
+                if args.out is None:
+                    args.out = Path("recordings") / scenario.name
+            else:
+                scenario = make_road_scenario(name)
             if args.config is not None:
                 scenario = apply_overrides(scenario, load_overrides(args.config))
-            scenarios[name] = scenario
+            scenarios[scenario.name] = scenario
         outcome = run_road_experiment(scenarios, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS))
     except USAGE_ERRORS as error:
         return _usage_error(error)
     return _report(outcome)
+
+
+def _export(args: argparse.Namespace) -> int:
+    """``pa-compare export SCENARIO FILE.xml``: a built-in road scenario as CommonRoad XML."""
+    from pa_compare.scenarios.commonroad import export_commonroad
+    from pa_compare.scenarios.road import make_road_scenario
+
+    try:
+        print(f"wrote {export_commonroad(make_road_scenario(args.scenario), args.path)}")
+    except USAGE_ERRORS as error:
+        return _usage_error(error)
+    return 0
 
 
 if __name__ == "__main__":

@@ -3,6 +3,8 @@
 import csv
 import math
 
+import pytest
+
 from pa_compare import cli
 from pa_compare.experiments_road import table_2_markdown
 from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
@@ -79,3 +81,27 @@ def test_table_2_shows_shares_of_runs_in_percent():
     assert line == "| Dlk (%) | 50.0 |"
     line = next(line for line in text.splitlines() if line.startswith("| Dist (m) |"))
     assert line == f"| Dist (m) | 25 +- {math.sqrt(125):.2g} |"
+
+
+def test_export_then_run_a_commonroad_file(tmp_path, capsys):
+    pytest.importorskip("commonroad", reason="the CommonRoad tests need the extra: pip install -e '.[dev,commonroad]'")
+    path = tmp_path / "my-merge.xml"
+    assert cli.main(["export", "lane-merge", str(path)]) == 0
+    config = tmp_path / "short.toml"
+    config.write_text(SHORT)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--runs", "1", "--lambdas", "0", "--config", str(config), "--out", str(out),
+                     "--no-record"]) == 0
+    rows = read_results(out / "results.csv")
+    assert [(row["scenario"], row["status"]) for row in rows] == [("my-merge", "ok")]
+    capsys.readouterr()
+
+
+def test_a_broken_commonroad_file_is_a_usage_error_naming_the_file(tmp_path, capsys):
+    pytest.importorskip("commonroad", reason="the CommonRoad tests need the extra: pip install -e '.[dev,commonroad]'")
+    path = tmp_path / "broken.xml"
+    path.write_text("<commonRoad")
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert str(path) in capsys.readouterr().err
+    assert cli.main(["export", "no-such-scenario", str(tmp_path / "x.xml")]) == 2
+    assert "unknown road scenario 'no-such-scenario'" in capsys.readouterr().err

@@ -221,11 +221,18 @@ def _straight_lane(lane_id: int, start: tuple[float, float], end: tuple[float, f
     return _lane_around(lane_id, centre, successors, predecessors)
 
 
-def _lane_around(lane_id: int, centre: np.ndarray, successors=(), predecessors=()) -> Lane:
-    """A lane of ``LANE_WIDTH_M`` around a centre polyline (boundaries offset along its normals)."""
-    tangent = np.gradient(centre, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = np.stack((-tangent[:, 1], tangent[:, 0]), axis=1)
+def _lane_around(lane_id: int, centre: np.ndarray, successors=(), predecessors=(),
+                 headings: np.ndarray | None = None) -> Lane:
+    """A lane of ``LANE_WIDTH_M`` around a centre polyline, boundaries offset along its normals.
+
+    ``headings`` (rad, one per vertex) are the curve's exact directions; without them they are
+    estimated from the vertices, which is exact only for straight lanes (at a curve's ends a one-sided
+    estimate would leave the boundaries a few centimetres off their neighbours' ends).
+    """
+    if headings is None:
+        tangent = np.gradient(centre, axis=0)
+        headings = np.arctan2(tangent[:, 1], tangent[:, 0])
+    normal = np.stack((-np.sin(headings), np.cos(headings)), axis=1)
     half = LANE_WIDTH_M / 2
     return Lane(lane_id, centre + half * normal, centre - half * normal, tuple(successors), tuple(predecessors))
 
@@ -246,7 +253,7 @@ def t_junction_network() -> RoadNetwork:
         _straight_lane(5, (w, half), (-w, half), successors=(6,), predecessors=(4,)),
         _straight_lane(6, (-w, half), (-60.0, half), predecessors=(5, 8)),
         _straight_lane(7, (half, -60.0), (half, -w), successors=(8,)),
-        _lane_around(8, turn, successors=(6,), predecessors=(7,)),
+        _lane_around(8, turn, successors=(6,), predecessors=(7,), headings=angles + math.pi / 2),
     )
     return RoadNetwork(lanes)
 
@@ -257,12 +264,13 @@ def lane_merge_network() -> RoadNetwork:
     w = LANE_WIDTH_M
     taper_x = np.linspace(0.0, 30.0, 31)
     taper = np.stack((taper_x, w * 0.5 * (1.0 + np.cos(math.pi * taper_x / 30.0))), axis=1)
+    taper_slope = -w * 0.5 * math.pi / 30.0 * np.sin(math.pi * taper_x / 30.0)
     lanes = (
         _straight_lane(1, (-80.0, 0.0), (0.0, 0.0), successors=(2,)),
         _straight_lane(2, (0.0, 0.0), (30.0, 0.0), successors=(3,), predecessors=(1,)),
         _straight_lane(3, (30.0, 0.0), (80.0, 0.0), predecessors=(2, 5)),
         _straight_lane(4, (-80.0, w), (0.0, w), successors=(5,)),
-        _lane_around(5, taper, successors=(3,), predecessors=(4,)),
+        _lane_around(5, taper, successors=(3,), predecessors=(4,), headings=np.arctan(taper_slope)),
     )
     return RoadNetwork(lanes)
 

@@ -196,8 +196,8 @@
   <lanelet id="8">
     <leftBound>
       <point>
-        <x>0.000937</x>
-        <y>-3.557258</y>
+        <x>0.0</x>
+        <y>-3.5</y>
       </point>
       <point>
         <x>-0.007494</x>
@@ -292,15 +292,15 @@
         <y>-0.007494</y>
       </point>
       <point>
-        <x>-3.557258</x>
-        <y>0.000937</y>
+        <x>-3.5</x>
+        <y>0.0</y>
       </point>
       <lineMarking>no_marking</lineMarking>
     </leftBound>
     <rightBound>
       <point>
-        <x>3.499063</x>
-        <y>-3.442742</y>
+        <x>3.5</x>
+        <y>-3.5</y>
       </point>
       <point>
         <x>3.485012</x>
@@ -395,8 +395,8 @@
         <y>3.485012</y>
       </point>
       <point>
-        <x>-3.442742</x>
-        <y>3.499063</y>
+        <x>-3.5</x>
+        <y>3.5</y>
       </point>
       <lineMarking>no_marking</lineMarking>
     </rightBound>
