@@ -97,7 +97,7 @@ def test_round_trip_keeps_modified_vehicles_timing_and_priorities(tmp_path):
     base = make_road_scenario("t-junction")
     main, minor = base.vehicles
     vehicles = (
-        dataclasses.replace(main, name="east car", start_progress_m=12.25, start_speed_mps=3.5, goal_progress_m=70.0,
+        dataclasses.replace(main, name="east car", start_progress_m=72.25, start_speed_mps=3.5, goal_progress_m=130.0,
                             has_priority=False),
         dataclasses.replace(minor, name="turner", start_progress_m=40.0, start_speed_mps=0.0, goal_progress_m=66.5,
                             has_priority=True),
@@ -170,7 +170,7 @@ def test_priority_rule(kinds, default, expected):
 
 def test_export_refuses_a_route_that_does_not_start_on_the_start_lane(tmp_path):
     base = make_road_scenario("t-junction")
-    main = dataclasses.replace(base.vehicles[0], start_progress_m=60.0, goal_progress_m=85.0)  # lane 1 is 56.5 m
+    main = dataclasses.replace(base.vehicles[0], start_progress_m=120.0, goal_progress_m=145.0)  # lane 1 is 116.5 m
     scenario = dataclasses.replace(base, vehicles=(main, base.vehicles[1]))
     with pytest.raises(ValueError, match=r"vehicle 'main': route \[1, 2, 3\] would load as \[2, 3\]"):
         export_commonroad(scenario, tmp_path / "x.xml")

@@ -238,7 +238,7 @@ def _lane_around(lane_id: int, centre: np.ndarray, successors=(), predecessors=(
 
 
 def t_junction_network() -> RoadNetwork:
-    """Main road along x in [-60, 60] m (eastbound below y = 0, westbound above), minor road from the
+    """Main road along x in [-120, 120] m (eastbound below y = 0, westbound above), minor road from the
     south (northbound lane x in [0, 3.5]) ending at y = -3.5, and the left-turn lane joining them."""
     w = LANE_WIDTH_M
     half = w / 2
@@ -246,12 +246,12 @@ def t_junction_network() -> RoadNetwork:
     radius = w + half  # centre of the turn at (-w, -w)
     turn = np.stack((-w + radius * np.cos(angles), -w + radius * np.sin(angles)), axis=1)
     lanes = (
-        _straight_lane(1, (-60.0, -half), (-w, -half), successors=(2,)),
+        _straight_lane(1, (-120.0, -half), (-w, -half), successors=(2,)),
         _straight_lane(2, (-w, -half), (w, -half), successors=(3,), predecessors=(1,)),
-        _straight_lane(3, (w, -half), (60.0, -half), predecessors=(2,)),
-        _straight_lane(4, (60.0, half), (w, half), successors=(5,)),
+        _straight_lane(3, (w, -half), (120.0, -half), predecessors=(2,)),
+        _straight_lane(4, (120.0, half), (w, half), successors=(5,)),
         _straight_lane(5, (w, half), (-w, half), successors=(6,), predecessors=(4,)),
-        _straight_lane(6, (-w, half), (-60.0, half), predecessors=(5, 8)),
+        _straight_lane(6, (-w, half), (-120.0, half), predecessors=(5, 8)),
         _straight_lane(7, (half, -60.0), (half, -w), successors=(8,)),
         _lane_around(8, turn, successors=(6,), predecessors=(7,), headings=angles + math.pi / 2),
     )
@@ -259,8 +259,8 @@ def t_junction_network() -> RoadNetwork:
 
 
 def lane_merge_network() -> RoadNetwork:
-    """A main lane along y = 0 for x in [-80, 80] m and a lane on its left (y = 3.5) that tapers onto
-    it over x in [0, 30] m and continues as the main lane."""
+    """A main lane along y = 0 for x in [-80, 150] m and a lane on its left (y = 3.5) that tapers onto
+    it over x in [0, 30] m and continues as the main lane (long enough for 15 s at 8 m/s)."""
     w = LANE_WIDTH_M
     taper_x = np.linspace(0.0, 30.0, 31)
     taper = np.stack((taper_x, w * 0.5 * (1.0 + np.cos(math.pi * taper_x / 30.0))), axis=1)
@@ -268,7 +268,7 @@ def lane_merge_network() -> RoadNetwork:
     lanes = (
         _straight_lane(1, (-80.0, 0.0), (0.0, 0.0), successors=(2,)),
         _straight_lane(2, (0.0, 0.0), (30.0, 0.0), successors=(3,), predecessors=(1,)),
-        _straight_lane(3, (30.0, 0.0), (80.0, 0.0), predecessors=(2, 5)),
+        _straight_lane(3, (30.0, 0.0), (150.0, 0.0), predecessors=(2, 5)),
         _straight_lane(4, (-80.0, w), (0.0, w), successors=(5,)),
         _lane_around(5, taper, successors=(3,), predecessors=(4,), headings=np.arctan(taper_slope)),
     )
@@ -278,7 +278,7 @@ def lane_merge_network() -> RoadNetwork:
 def t_junction(**overrides: Any) -> RoadScenario:
     """``main`` 25 m before the crossing point at 6 m/s; ``minor`` 25 m before it at 5 m/s."""
     vehicles = (
-        VehicleSpec("main", (1, 2, 3), start_progress_m=35.0, start_speed_mps=6.0, goal_progress_m=85.0,
+        VehicleSpec("main", (1, 2, 3), start_progress_m=95.0, start_speed_mps=6.0, goal_progress_m=145.0,
                     has_priority=True),
         VehicleSpec("minor", (7, 8, 6), start_progress_m=31.0, start_speed_mps=5.0, goal_progress_m=80.0,
                     has_priority=False),
@@ -289,7 +289,7 @@ def t_junction(**overrides: Any) -> RoadScenario:
 def t_junction_3(**overrides: Any) -> RoadScenario:
     """``t-junction`` plus ``oncoming``, 30 m east of the junction driving west at 6 m/s."""
     base = t_junction()
-    oncoming = VehicleSpec("oncoming", (4, 5, 6), start_progress_m=27.0, start_speed_mps=6.0, goal_progress_m=85.0,
+    oncoming = VehicleSpec("oncoming", (4, 5, 6), start_progress_m=87.0, start_speed_mps=6.0, goal_progress_m=145.0,
                            has_priority=True)
     return RoadScenario(name="t-junction-3", network=base.network, vehicles=base.vehicles + (oncoming,), **overrides)
 

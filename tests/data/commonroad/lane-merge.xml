@@ -67,7 +67,7 @@
         <y>1.75</y>
       </point>
       <point>
-        <x>80.0</x>
+        <x>150.0</x>
         <y>1.75</y>
       </point>
       <lineMarking>no_marking</lineMarking>
@@ -78,7 +78,7 @@
         <y>-1.75</y>
       </point>
       <point>
-        <x>80.0</x>
+        <x>150.0</x>
         <y>-1.75</y>
       </point>
       <lineMarking>no_marking</lineMarking>
@@ -476,7 +476,7 @@
           <width>3.5</width>
           <orientation>0.0</orientation>
           <center>
-            <x>59.750145</x>
+            <x>59.750152</x>
             <y>0.0</y>
           </center>
         </rectangle>

@@ -9,7 +9,7 @@
   <lanelet id="1">
     <leftBound>
       <point>
-        <x>-60.0</x>
+        <x>-120.0</x>
         <y>0.0</y>
       </point>
       <point>
@@ -20,7 +20,7 @@
     </leftBound>
     <rightBound>
       <point>
-        <x>-60.0</x>
+        <x>-120.0</x>
         <y>-3.5</y>
       </point>
       <point>
@@ -67,7 +67,7 @@
         <y>0.0</y>
       </point>
       <point>
-        <x>60.0</x>
+        <x>120.0</x>
         <y>0.0</y>
       </point>
       <lineMarking>no_marking</lineMarking>
@@ -78,7 +78,7 @@
         <y>-3.5</y>
       </point>
       <point>
-        <x>60.0</x>
+        <x>120.0</x>
         <y>-3.5</y>
       </point>
       <lineMarking>no_marking</lineMarking>
@@ -89,7 +89,7 @@
   <lanelet id="4">
     <leftBound>
       <point>
-        <x>60.0</x>
+        <x>120.0</x>
         <y>0.0</y>
       </point>
       <point>
@@ -100,7 +100,7 @@
     </leftBound>
     <rightBound>
       <point>
-        <x>60.0</x>
+        <x>120.0</x>
         <y>3.5</y>
       </point>
       <point>
@@ -146,7 +146,7 @@
         <y>0.0</y>
       </point>
       <point>
-        <x>-60.0</x>
+        <x>-120.0</x>
         <y>0.0</y>
       </point>
       <lineMarking>no_marking</lineMarking>
@@ -157,7 +157,7 @@
         <y>3.5</y>
       </point>
       <point>
-        <x>-60.0</x>
+        <x>-120.0</x>
         <y>3.5</y>
       </point>
       <lineMarking>no_marking</lineMarking>
@@ -507,7 +507,7 @@
           <width>3.5</width>
           <orientation>3.141593</orientation>
           <center>
-            <x>-18.759051</x>
+            <x>-18.759164</x>
             <y>1.75</y>
           </center>
         </rectangle>
