@@ -1,12 +1,14 @@
-"""One road run as a sweep episode ``run -> (metrics, episode log)``.
+"""One road run as a sweep episode ``run -> (metrics, episode log)``, and its per-run recording.
 
 Everything is built inside the process that runs the episode (planners, the prediction model), so
-``functools.partial(run_road_episode, scenarios=...)`` pickles into spawn and Dask workers.
+``functools.partial(run_road_episode, scenarios=...)`` and ``functools.partial(record_road_run, runs_dir)``
+pickle into spawn and Dask workers.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 from typing import Mapping
 
 from pa_compare.road_planning import RoadPlannerSpec, make_road_planner
@@ -22,7 +24,7 @@ def make_vehicle_planners(scenario: RoadScenario, planner: str, predictability_w
     return [
         make_road_planner(planner, RoadPlannerSpec(cost=cost, vehicle=scenario.vehicle, horizon_steps=scenario.horizon_steps,
                                                    dt_s=scenario.dt_s, seed=scenario.planner_seed(run_seed, index)),
-                          **scenario.planner_options)
+                          **scenario.planner_options.get(planner, {}))
         for index in range(scenario.num_vehicles)
     ]
 
@@ -37,3 +39,42 @@ def run_road_episode(run: Run, scenarios: Mapping[str, RoadScenario] | None = No
     planners = make_vehicle_planners(scenario, run.planner, run.predictability_weight, run.seed)
     log = simulate_road(scenario, planners, scenario.initial_states(run.seed))
     return road_metrics(log), log
+
+
+def recorded_road_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
+    """The metrics shown in a recording, in ``ROAD_METRICS`` order: every road metric ``metrics`` holds
+    but the wall-clock ones, which differ between runs. Other keys (a results row's run columns) are
+    left out, so a metrics dict, a results row or an already filtered dict all give the same table."""
+    from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
+
+    return {name: float(metrics[name]) for name in ROAD_METRICS
+            if name in metrics and name not in ROAD_WALL_CLOCK_METRICS}
+
+
+def road_variant(run: Run) -> str:
+    """The entity prefix of a run's variant in a recording, e.g. ``t-junction/mppi/lambda_2p5``."""
+    from pa_compare.recording import variant_path
+
+    return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
+
+
+def record_road_log(path: Path, run: Run, log: RoadEpisodeLog, metrics: Mapping[str, object]) -> Path:
+    """Write one run's episode to ``path`` (``.rrd``) under its variant; the file's stem is the recording id."""
+    # Imported here: rerun is loaded only by processes that record.
+    from pa_compare.recording import RoadRecorder
+
+    path = Path(path)
+    recorder = RoadRecorder(recording_id=path.stem)
+    recorder.log_road_episode(road_variant(run), log, recorded_road_metrics(metrics))
+    return recorder.save(path)
+
+
+def record_road_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log: RoadEpisodeLog) -> Path:
+    """Write one run to its own ``.rrd`` in ``runs_dir`` (inside the worker that simulated it).
+
+    The recording id is the file's name, fixed by the run, so the same run gives the same recording.
+    """
+    from pa_compare.recording import run_recording_path
+
+    path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
+    return record_road_log(path, run, log, metrics)

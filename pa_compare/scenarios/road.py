@@ -6,6 +6,9 @@ Right-hand traffic, lanes 3.5 m wide, metres in a world frame with y up.
   and a minor road from the south (northbound lane centre x = +1.75). The ``main`` vehicle drives
   east on the main road; the ``minor`` vehicle comes up the minor road and turns left into the
   westbound lane, crossing the eastbound lane in front of ``main``. Right of way: main road.
+- ``t-junction-3``: the T-junction with a third vehicle, ``oncoming``, driving west on the main road;
+  the left-turning ``minor`` vehicle must cross ``main``'s lane and merge into ``oncoming``'s (two
+  conflicts for ``minor``: a crossing and a merge, where the predictor's car following applies).
 - ``lane-merge``: a main lane (centre y = 0) and a lane to its left (centre y = 3.5) that ends: over
   ``x in [0, 30]`` m its centre line moves onto the main lane (a cosine taper) and continues as the
   main lane. The ``main`` vehicle keeps its lane; the ``merging`` vehicle merges. Right of way: main
@@ -34,7 +37,8 @@ from pa_compare.road_costs import Footprint, ReferencePath, RoadCostConfig, chec
 from pa_compare.roads import Lane, RoadError, RoadNetwork
 from pa_compare.validation import check_finite, check_non_negative, check_positive, check_positive_int, episode_steps
 
-ROAD_SCENARIOS: tuple[str, ...] = ("t-junction", "lane-merge")
+ROAD_SCENARIOS: tuple[str, ...] = ("t-junction", "lane-merge")  # paper Table 2
+EXTRA_ROAD_SCENARIOS: tuple[str, ...] = ("t-junction-3",)
 DEFAULT_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
 LANE_WIDTH_M = 3.5
 
@@ -68,9 +72,9 @@ class VehicleSpec:
                              f"({self.start_progress_m}), got {self.goal_progress_m}")
 
 
-def _default_planner_options() -> dict[str, Any]:
-    return {"num_samples": 400, "temperature": 1.7, "noise_covariance": ((4.0, 0.0), (0.0, 0.1)),
-            "warmup_iterations": 10, "iterations_per_step": 1, "num_logged_rollouts": 16}
+def _default_planner_options() -> dict[str, dict[str, Any]]:
+    return {"mppi": {"num_samples": 400, "temperature": 1.7, "noise_covariance": ((4.0, 0.0), (0.0, 0.1)),
+                     "warmup_iterations": 10, "iterations_per_step": 1, "num_logged_rollouts": 16}}
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,8 @@ class RoadScenario:
             slower than ``deadlock_speed_mps`` for ``deadlock_time_s`` on end, with no collision.
         cost: the road cost (lambda is set per run).
         predictor: the rule-based prediction model's settings.
-        planner_options: settings of the road MPPI planner (``planners.road_mppi.RoadMPPIConfig``).
+        planner_options: per road planner name, settings passed to its factory (for ``mppi``:
+            ``planners.mppi.MPPIConfig`` fields).
         source: where the scenario came from (a file name for imported ones), used in error messages.
     """
 
@@ -109,7 +114,7 @@ class RoadScenario:
     deadlock_time_s: float = 3.0
     cost: RoadCostConfig = RoadCostConfig()
     predictor: RoadPredictorConfig = RoadPredictorConfig()
-    planner_options: dict[str, Any] = field(default_factory=_default_planner_options)
+    planner_options: dict[str, dict[str, Any]] = field(default_factory=_default_planner_options)
     source: str = "built-in"
 
     def __post_init__(self) -> None:
@@ -216,17 +221,24 @@ def _straight_lane(lane_id: int, start: tuple[float, float], end: tuple[float, f
     return _lane_around(lane_id, centre, successors, predecessors)
 
 
-def _lane_around(lane_id: int, centre: np.ndarray, successors=(), predecessors=()) -> Lane:
-    """A lane of ``LANE_WIDTH_M`` around a centre polyline (boundaries offset along its normals)."""
-    tangent = np.gradient(centre, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = np.stack((-tangent[:, 1], tangent[:, 0]), axis=1)
+def _lane_around(lane_id: int, centre: np.ndarray, successors=(), predecessors=(),
+                 headings: np.ndarray | None = None) -> Lane:
+    """A lane of ``LANE_WIDTH_M`` around a centre polyline, boundaries offset along its normals.
+
+    ``headings`` (rad, one per vertex) are the curve's exact directions; without them they are
+    estimated from the vertices, which is exact only for straight lanes (at a curve's ends a one-sided
+    estimate would leave the boundaries a few centimetres off their neighbours' ends).
+    """
+    if headings is None:
+        tangent = np.gradient(centre, axis=0)
+        headings = np.arctan2(tangent[:, 1], tangent[:, 0])
+    normal = np.stack((-np.sin(headings), np.cos(headings)), axis=1)
     half = LANE_WIDTH_M / 2
     return Lane(lane_id, centre + half * normal, centre - half * normal, tuple(successors), tuple(predecessors))
 
 
 def t_junction_network() -> RoadNetwork:
-    """Main road along x in [-60, 60] m (eastbound below y = 0, westbound above), minor road from the
+    """Main road along x in [-120, 120] m (eastbound below y = 0, westbound above), minor road from the
     south (northbound lane x in [0, 3.5]) ending at y = -3.5, and the left-turn lane joining them."""
     w = LANE_WIDTH_M
     half = w / 2
@@ -234,30 +246,31 @@ def t_junction_network() -> RoadNetwork:
     radius = w + half  # centre of the turn at (-w, -w)
     turn = np.stack((-w + radius * np.cos(angles), -w + radius * np.sin(angles)), axis=1)
     lanes = (
-        _straight_lane(1, (-60.0, -half), (-w, -half), successors=(2,)),
+        _straight_lane(1, (-120.0, -half), (-w, -half), successors=(2,)),
         _straight_lane(2, (-w, -half), (w, -half), successors=(3,), predecessors=(1,)),
-        _straight_lane(3, (w, -half), (60.0, -half), predecessors=(2,)),
-        _straight_lane(4, (60.0, half), (w, half), successors=(5,)),
+        _straight_lane(3, (w, -half), (120.0, -half), predecessors=(2,)),
+        _straight_lane(4, (120.0, half), (w, half), successors=(5,)),
         _straight_lane(5, (w, half), (-w, half), successors=(6,), predecessors=(4,)),
-        _straight_lane(6, (-w, half), (-60.0, half), predecessors=(5, 8)),
+        _straight_lane(6, (-w, half), (-120.0, half), predecessors=(5, 8)),
         _straight_lane(7, (half, -60.0), (half, -w), successors=(8,)),
-        _lane_around(8, turn, successors=(6,), predecessors=(7,)),
+        _lane_around(8, turn, successors=(6,), predecessors=(7,), headings=angles + math.pi / 2),
     )
     return RoadNetwork(lanes)
 
 
 def lane_merge_network() -> RoadNetwork:
-    """A main lane along y = 0 for x in [-80, 80] m and a lane on its left (y = 3.5) that tapers onto
-    it over x in [0, 30] m and continues as the main lane."""
+    """A main lane along y = 0 for x in [-80, 150] m and a lane on its left (y = 3.5) that tapers onto
+    it over x in [0, 30] m and continues as the main lane (long enough for 15 s at 8 m/s)."""
     w = LANE_WIDTH_M
     taper_x = np.linspace(0.0, 30.0, 31)
     taper = np.stack((taper_x, w * 0.5 * (1.0 + np.cos(math.pi * taper_x / 30.0))), axis=1)
+    taper_slope = -w * 0.5 * math.pi / 30.0 * np.sin(math.pi * taper_x / 30.0)
     lanes = (
         _straight_lane(1, (-80.0, 0.0), (0.0, 0.0), successors=(2,)),
         _straight_lane(2, (0.0, 0.0), (30.0, 0.0), successors=(3,), predecessors=(1,)),
-        _straight_lane(3, (30.0, 0.0), (80.0, 0.0), predecessors=(2, 5)),
+        _straight_lane(3, (30.0, 0.0), (150.0, 0.0), predecessors=(2, 5)),
         _straight_lane(4, (-80.0, w), (0.0, w), successors=(5,)),
-        _lane_around(5, taper, successors=(3,), predecessors=(4,)),
+        _lane_around(5, taper, successors=(3,), predecessors=(4,), headings=np.arctan(taper_slope)),
     )
     return RoadNetwork(lanes)
 
@@ -265,12 +278,20 @@ def lane_merge_network() -> RoadNetwork:
 def t_junction(**overrides: Any) -> RoadScenario:
     """``main`` 25 m before the crossing point at 6 m/s; ``minor`` 25 m before it at 5 m/s."""
     vehicles = (
-        VehicleSpec("main", (1, 2, 3), start_progress_m=35.0, start_speed_mps=6.0, goal_progress_m=85.0,
+        VehicleSpec("main", (1, 2, 3), start_progress_m=95.0, start_speed_mps=6.0, goal_progress_m=145.0,
                     has_priority=True),
         VehicleSpec("minor", (7, 8, 6), start_progress_m=31.0, start_speed_mps=5.0, goal_progress_m=80.0,
                     has_priority=False),
     )
     return RoadScenario(name="t-junction", network=t_junction_network(), vehicles=vehicles, **overrides)
+
+
+def t_junction_3(**overrides: Any) -> RoadScenario:
+    """``t-junction`` plus ``oncoming``, 30 m east of the junction driving west at 6 m/s."""
+    base = t_junction()
+    oncoming = VehicleSpec("oncoming", (4, 5, 6), start_progress_m=87.0, start_speed_mps=6.0, goal_progress_m=145.0,
+                           has_priority=True)
+    return RoadScenario(name="t-junction-3", network=base.network, vehicles=base.vehicles + (oncoming,), **overrides)
 
 
 def lane_merge(**overrides: Any) -> RoadScenario:
@@ -281,18 +302,24 @@ def lane_merge(**overrides: Any) -> RoadScenario:
         VehicleSpec("merging", (4, 5, 3), start_progress_m=60.0, start_speed_mps=6.0, goal_progress_m=140.0,
                     has_priority=False),
     )
+    # The merge's stop line sits further back (SPEC section 8: ~14 m; one nearer blocks every lambda).
+    overrides.setdefault("predictor", RoadPredictorConfig(stop_line_m=14.0))
     return RoadScenario(name="lane-merge", network=lane_merge_network(), vehicles=vehicles, **overrides)
 
 
-_BUILDERS = {"t-junction": t_junction, "lane-merge": lane_merge}
+_BUILDERS = {"t-junction": t_junction, "lane-merge": lane_merge, "t-junction-3": t_junction_3}
+
+
+def road_scenario_names() -> tuple[str, ...]:
+    return ROAD_SCENARIOS + EXTRA_ROAD_SCENARIOS
 
 
 def is_road_scenario(name: str) -> bool:
-    return name in ROAD_SCENARIOS
+    return name in _BUILDERS
 
 
 def make_road_scenario(name: str, **overrides: Any) -> RoadScenario:
     """The built-in road scenario ``name``; unknown names raise listing the valid ones."""
     if name not in _BUILDERS:
-        raise KeyError(f"unknown road scenario {name!r}; valid: {', '.join(ROAD_SCENARIOS)}")
+        raise KeyError(f"unknown road scenario {name!r}; valid: {', '.join(road_scenario_names())}")
     return _BUILDERS[name](**overrides)
