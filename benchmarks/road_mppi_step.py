@@ -15,8 +15,8 @@ What is measured
 
 The replayed problems
     Real closed-loop states: one seeded ``t-junction`` episode (seed 0, lambda 5, the scenario's own
-    settings) with its two vehicles (the ego has 1 other vehicle), and one of a three-vehicle
-    variant with an oncoming westbound car on the main road (the ego has 2 others). The ego is the
+    settings) with its two vehicles (the ego has 1 other vehicle), and one of ``t-junction-3``, which
+    adds an oncoming westbound car on the main road (the ego has 2 others). The ego is the
     ``minor`` vehicle, whose path turns left through the junction, so the projection works along a
     bend. At every recorded step the shared predictor predicts all vehicles from the logged joint
     state and the ego's ``RoadPlanningProblem`` is built exactly as the closed loop builds it
@@ -56,7 +56,7 @@ from machine import describe, load_average  # noqa: E402
 from pa_compare.episodes_road import make_vehicle_planners  # noqa: E402
 from pa_compare.road_costs import RoadPlanningProblem  # noqa: E402
 from pa_compare.road_planning import RoadPlannerSpec, make_road_planner  # noqa: E402
-from pa_compare.scenarios.road import RoadScenario, VehicleSpec, t_junction  # noqa: E402
+from pa_compare.scenarios.road import RoadScenario, make_road_scenario, t_junction  # noqa: E402
 from pa_compare.simulate_road import make_road_predictor, others_for, simulate_road  # noqa: E402
 from planners.mppi import kernel_threads  # noqa: E402
 from planners.road_mppi_kernel import road_rollout_costs  # noqa: E402
@@ -69,13 +69,8 @@ TARGET_MS = 3.0  # issue 6: one vehicle's MPPI step on the 2-core machine
 
 
 def scenario_with(others: int, max_time_s: float) -> RoadScenario:
-    """The t-junction with ``others + 1`` vehicles: the built-in two, plus an oncoming westbound car."""
-    scenario = t_junction(max_time_s=max_time_s)
-    if others == 1:
-        return scenario
-    oncoming = VehicleSpec("oncoming", (4, 5, 6), start_progress_m=30.0, start_speed_mps=6.0, goal_progress_m=90.0,
-                           has_priority=True)
-    return replace(scenario, vehicles=scenario.vehicles + (oncoming,))
+    """``t-junction`` (the ego has 1 other vehicle) or ``t-junction-3`` (2 others: an oncoming car too)."""
+    return make_road_scenario("t-junction" if others == 1 else "t-junction-3", max_time_s=max_time_s)
 
 
 def replayed_problems(scenario: RoadScenario) -> tuple[list[RoadPlanningProblem], list[np.ndarray]]:
@@ -97,7 +92,7 @@ def make_ego_planner(scenario: RoadScenario, predictability_weight: float):
     cost = replace(scenario.cost, predictability_weight=predictability_weight)
     spec = RoadPlannerSpec(cost=cost, vehicle=scenario.vehicle, horizon_steps=scenario.horizon_steps,
                            dt_s=scenario.dt_s, seed=scenario.planner_seed(EPISODE_SEED, 1))
-    return make_road_planner("mppi", spec, **scenario.planner_options)
+    return make_road_planner("mppi", spec, **scenario.planner_options.get("mppi", {}))
 
 
 def timed(call: Callable[[], Any]) -> float:
@@ -204,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     report: dict[str, Any] = {
         "machine": machine,
         "settings": {"samples": 400, "horizon": 20, "dt_s": 0.1, "iterations_per_warm_step": 1,
-                     "episode": {"scenario": "t-junction", "seed": EPISODE_SEED, "lambda": EPISODE_LAMBDA,
+                     "episodes": {"scenarios": ["t-junction", "t-junction-3"], "seed": EPISODE_SEED,
+                                  "lambda": EPISODE_LAMBDA,
                                  "max_time_s": max_time_s, "ego": EGO},
                      "rounds": rounds, "quick": args.quick},
     }

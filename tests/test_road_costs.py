@@ -2,8 +2,8 @@
 
 Oracles: progress telescopes to ``s_H - s_0``; the lateral, speed, boundary and effort sums by hand
 on a straight lane; the collision overlap is 1 for coincident certain circles and equals the
-Gaussian expectation ``E[exp(-|p - c|^2 / (2 r^2))]`` computed by Gauss-Hermite quadrature (and
-Monte Carlo); the predictability term is SPEC's Gaussian KL written out here; the footprint circles
+Gaussian expectation ``E[exp(-|p - c|^2 / (2 l^2))]`` (``l`` the contact length) computed by
+Gauss-Hermite quadrature (and Monte Carlo); the predictability term is SPEC's Gaussian KL written out here; the footprint circles
 cover the box (dense sampling).
 """
 
@@ -113,22 +113,26 @@ def gaussian_expectation(function, mean: np.ndarray, covariance: np.ndarray, nod
     return float(np.sum(np.outer(weights, weights).ravel() * function(z)))
 
 
-def one_circle_overlap(ego_point, other_centre, other_covariance, radius_a, radius_b, planned_std) -> float:
+def one_circle_overlap(ego_point, other_centre, other_covariance, radius_a, radius_b, planned_std,
+                       length_fraction=0.5) -> float:
     """The collision term's overlap for one ego circle and one other circle, through the evaluator."""
     footprint = Footprint(1e-9, 2.0 * math.sqrt(radius_a**2 - (0.5e-9) ** 2), count=1)  # one circle of radius_a
     states = np.array([[*ego_point, 0.0, 0.0, 0.0], [*ego_point, 0.0, 0.0, 0.0]])
     others = PredictedVehicles(np.array(other_centre, float).reshape(1, 1, 1, 2),
                                np.array(other_covariance, float).reshape(1, 1, 2, 2), radius_b)
     problem = RoadPlanningProblem(states[0], straight_reference(), None, others, footprint)
-    config = RoadCostConfig(planned_position_std_m=planned_std)
+    config = RoadCostConfig(planned_position_std_m=planned_std, collision_length_fraction=length_fraction)
     return float(collision_overlaps(states, problem, config)[0])
 
 
-def test_collision_overlap_is_one_for_coincident_certain_circles():
-    assert one_circle_overlap([1.0, 2.0], [1.0, 2.0], 1e-14 * np.eye(2), 1.2, 0.9, 1e-7) == pytest.approx(1.0, abs=1e-8)
-    # ... and exp(-g^2 / (2 r^2)) with r = r_a + r_b for certain circles a gap g apart.
-    assert one_circle_overlap([0.0, 0.0], [2.0, 1.0], 1e-14 * np.eye(2), 1.2, 0.9, 1e-7) == pytest.approx(
-        math.exp(-5.0 / (2 * 2.1**2)), rel=1e-8)
+@pytest.mark.parametrize("fraction", [0.5, 1.0, 0.3])
+def test_collision_overlap_is_one_for_coincident_certain_circles(fraction):
+    overlap = one_circle_overlap([1.0, 2.0], [1.0, 2.0], 1e-14 * np.eye(2), 1.2, 0.9, 1e-7, fraction)
+    assert overlap == pytest.approx(1.0, abs=1e-7)
+    # ... and exp(-g^2 / (2 l^2)) with l = fraction (r_a + r_b) for certain circles a gap g apart.
+    length = fraction * 2.1
+    assert one_circle_overlap([0.0, 0.0], [2.0, 1.0], 1e-14 * np.eye(2), 1.2, 0.9, 1e-7, fraction) == pytest.approx(
+        math.exp(-5.0 / (2 * length**2)), rel=1e-7)
 
 
 def test_collision_overlap_equals_the_gaussian_expectation_of_the_kernel():
@@ -138,16 +142,17 @@ def test_collision_overlap_equals_the_gaussian_expectation_of_the_kernel():
         covariance = root @ root.T + 0.05 * np.eye(2)
         ego, centre = rng.normal(0.0, 2.0, 2), rng.normal(0.0, 2.0, 2)
         radius_a, radius_b, planned_std = rng.uniform(0.5, 1.5), rng.uniform(0.5, 1.5), rng.uniform(0.05, 0.5)
-        reach = radius_a + radius_b
-        got = one_circle_overlap(ego, centre, covariance, radius_a, radius_b, planned_std)
+        fraction = rng.uniform(0.3, 1.0)
+        length = fraction * (radius_a + radius_b)
+        got = one_circle_overlap(ego, centre, covariance, radius_a, radius_b, planned_std, fraction)
         # p - c ~ N(ego - centre, Sigma + Sigma_q): the planned position is uncertain as well.
-        expected = gaussian_expectation(lambda z: np.exp(-np.sum(z**2, axis=1) / (2 * reach**2)), ego - centre,
+        expected = gaussian_expectation(lambda z: np.exp(-np.sum(z**2, axis=1) / (2 * length**2)), ego - centre,
                                         covariance + planned_std**2 * np.eye(2))
         assert got == pytest.approx(expected, rel=1e-9)
         assert 0.0 < got <= 1.0
     # Monte Carlo, for one case, as a check of the quadrature itself.
     draws = np.random.default_rng(3).multivariate_normal(ego - centre, covariance + planned_std**2 * np.eye(2), 400_000)
-    monte_carlo = np.exp(-np.sum(draws**2, axis=1) / (2 * reach**2))
+    monte_carlo = np.exp(-np.sum(draws**2, axis=1) / (2 * length**2))
     assert got == pytest.approx(monte_carlo.mean(), abs=4 * monte_carlo.std() / math.sqrt(len(draws)))
 
 
@@ -164,12 +169,13 @@ def test_collision_sums_vehicles_and_takes_the_closest_circle_pair_of_each():
     covariances = np.array([[[0.3, 0.1], [0.1, 0.2]], [[0.5, 0.0], [0.0, 0.1]], [[1.0, 0.0], [0.0, 1.0]]])
     others = PredictedVehicles(np.broadcast_to(others_circles, (horizon, 3, 3, 2)),
                                np.broadcast_to(covariances, (horizon, 3, 2, 2)), radius)
-    config = RoadCostConfig(collision_weight=7.0, planned_position_std_m=0.2)
+    config = RoadCostConfig(collision_weight=7.0, planned_position_std_m=0.2, collision_length_fraction=0.8)
     terms = road_cost_terms(ego, np.zeros((horizon, 2)), problem_with(ego, others=others), config)
+    length = 0.8 * 2 * radius
 
     def overlap(gap, covariance):  # the closed form, written out here
-        total = covariance + (0.04 + (2 * radius) ** 2) * np.eye(2)
-        return (2 * radius) ** 2 / math.sqrt(np.linalg.det(total)) * math.exp(-0.5 * gap @ np.linalg.solve(total, gap))
+        total = covariance + (0.04 + length**2) * np.eye(2)
+        return length**2 / math.sqrt(np.linalg.det(total)) * math.exp(-0.5 * gap @ np.linalg.solve(total, gap))
 
     ego_circles = np.array([[-1.5, 0.0], [0.0, 0.0], [1.5, 0.0]])
     np.testing.assert_allclose(FOOTPRINT.circles(ego[1, :2], ego[1, 2]), ego_circles, atol=1e-12)

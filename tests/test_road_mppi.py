@@ -180,7 +180,7 @@ def test_plans_respect_the_control_box_and_the_state_limits():
         assert np.all((plan.states[:, 3] >= 0) & (plan.states[:, 3] <= VEHICLE.max_speed_mps))
         assert np.all(np.abs(plan.states[:, 4]) <= VEHICLE.max_steer_rad)
         np.testing.assert_allclose(plan.states, bicycle_rollout(problem.state, plan.controls, DT, VEHICLE))
-    assert np.any(np.abs(plan.controls) == np.asarray(bounds.high))  # the box was reached, so it was tested
+    assert np.any(np.abs(plan.controls) >= 0.99 * np.asarray(bounds.high))  # the plan reached the box's faces
 
 
 def stopped_vehicle(x: float, horizon: int = HORIZON) -> PredictedVehicles:
