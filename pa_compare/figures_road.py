@@ -14,9 +14,11 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from pa_compare.metrics_road import deadlock, priority_first, vehicle_corners  # noqa: E402
+from pa_compare.roads import Polyline  # noqa: E402
 from pa_compare.types import RoadEpisodeLog  # noqa: E402
 
 FOOTPRINT_EVERY_S = 1.0
+FRAME_MARGIN_M = 12.0
 
 
 def road_figure(logs: Mapping[tuple[str, str, float], RoadEpisodeLog], path: Path, title: str = "") -> Path:
@@ -37,7 +39,7 @@ def road_figure(logs: Mapping[tuple[str, str, float], RoadEpisodeLog], path: Pat
                 continue
             _draw_scene(top, log)
             first = priority_first(log)
-            who = "-" if np.isnan(first) else ("right of way first" if first == 1.0 else "yielding vehicle first")
+            who = "nobody crossed" if np.isnan(first) else ("right of way first" if first == 1.0 else "yielding vehicle first")
             top.set_title(f"{scenario}, {planner} lambda={value:g}\n"
                           f"{'deadlock' if deadlock(log) else 'no deadlock'}, {who}", fontsize=9)
             _draw_speeds(bottom, log)
@@ -67,8 +69,12 @@ def _draw_scene(axis, log: RoadEpisodeLog) -> None:
         for step in range(0, log.num_steps + 1, every):
             alpha = 0.15 + 0.6 * step / max(log.num_steps, 1)
             axis.add_patch(Polygon(corners[step, i], closed=True, facecolor=colours[i], alpha=alpha, edgecolor="none"))
-    span = log.states[:, :, :2].reshape(-1, 2)
-    low, high = span.min(axis=0) - 8.0, span.max(axis=0) + 8.0
+    # Frame the interaction: the starts and the conflict points, not the whole drive past the goals.
+    points = [log.states[0, :, :2]]
+    for first, _, first_s, _ in log.conflicts:
+        points.append(Polyline(log.reference_paths[first]).pose_at(np.array([first_s]))[0])
+    span = np.vstack(points)
+    low, high = span.min(axis=0) - FRAME_MARGIN_M, span.max(axis=0) + FRAME_MARGIN_M
     axis.set_xlim(low[0], high[0])
     axis.set_ylim(low[1], high[1])
     axis.set_aspect("equal")
