@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Mapping
 
 from pa_compare.costs import CostConfig
+from pa_compare.experiment_runner import scenario_for_run
 from pa_compare.metrics import MULTI_AGENT_METRICS, MULTI_AGENT_WALL_CLOCK_METRICS, multi_agent_metrics
 from pa_compare.planning import PlannerSpec, make_planner
 from pa_compare.scenarios.swapping import SwapScenario, make_swap_scenario
@@ -55,9 +56,7 @@ def run_multi_agent_episode(
         scenarios: the scenarios to use by name (e.g. with config overrides); a name missing from
             it, or ``None``, uses the default scenario of that name.
     """
-    scenario = (scenarios or {}).get(run.scenario) or make_swap_scenario(run.scenario)
-    if scenario.name != run.scenario:
-        raise ValueError(f"scenarios: {run.scenario!r} maps to a scenario named {scenario.name!r}")
+    scenario = scenario_for_run(run, scenarios, make_swap_scenario)
     planners = make_agent_planners(scenario, run.planner, run.predictability_weight, run.seed)
     log = simulate_multi_agent(scenario, planners, scenario.initial_states(run.seed))
     return multi_agent_metrics(log), log

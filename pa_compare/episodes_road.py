@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Mapping
 
+from pa_compare.experiment_runner import scenario_for_run
 from pa_compare.road_planning import RoadPlannerSpec, make_road_planner
 from pa_compare.scenarios.road import RoadScenario, make_road_scenario
 from pa_compare.simulate_road import simulate_road
@@ -33,9 +34,7 @@ def run_road_episode(run: Run, scenarios: Mapping[str, RoadScenario] | None = No
     """Simulate ``run``; returns its metrics (``ROAD_METRICS``) and its log."""
     from pa_compare.metrics_road import road_metrics
 
-    scenario = (scenarios or {}).get(run.scenario) or make_road_scenario(run.scenario)
-    if scenario.name != run.scenario:
-        raise ValueError(f"scenarios: {run.scenario!r} maps to a scenario named {scenario.name!r}")
+    scenario = scenario_for_run(run, scenarios, make_road_scenario)
     planners = make_vehicle_planners(scenario, run.planner, run.predictability_weight, run.seed)
     log = simulate_road(scenario, planners, scenario.initial_states(run.seed))
     return road_metrics(log), log

@@ -51,6 +51,23 @@ class ExperimentParts:
     record_run: Callable[[Path, Run, Mapping[str, object], Any], Path] | None = None
 
 
+def sweep_title(label: str, seed: int) -> Callable[[Sequence[Row], Sequence[Run], SweepResult], str]:
+    """The usual ``ExperimentParts.title``: what ran and how many finished, e.g. ``Road scenarios: 180 finished ...``."""
+    def title(finished: Sequence[Row], planned: Sequence[Run], sweep: SweepResult) -> str:
+        return (f"{label}: {len(finished)} finished runs in results.csv ({len(planned)} planned now, "
+                f"{sweep.failed} failed), base seed {seed}")
+
+    return title
+
+
+def scenario_for_run(run: Run, scenarios: Mapping[str, Any] | None, make_default: Callable[[str], Any]) -> Any:
+    """The scenario ``run`` names: from ``scenarios`` (e.g. with config overrides), else the default one."""
+    scenario = (scenarios or {}).get(run.scenario) or make_default(run.scenario)
+    if scenario.name != run.scenario:
+        raise ValueError(f"scenarios: {run.scenario!r} maps to a scenario named {scenario.name!r}")
+    return scenario
+
+
 def run_experiment(
     parts: ExperimentParts,
     planned: Sequence[Run],

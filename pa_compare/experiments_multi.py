@@ -21,7 +21,7 @@ from pa_compare.episodes_multi import (
     recorded_metrics,
     run_multi_agent_episode,
 )
-from pa_compare.experiment_runner import ExperimentParts, run_experiment
+from pa_compare.experiment_runner import ExperimentParts, run_experiment, sweep_title
 from pa_compare.experiments import ExperimentOutcome
 from pa_compare.metrics import MULTI_AGENT_METRICS
 from pa_compare.planning import check_planner_names
@@ -125,9 +125,7 @@ def run_multi_agent_experiment(
         episode=partial(run_multi_agent_episode, scenarios=dict(scenarios)),
         metric_columns=METRIC_COLUMNS,
         summary=table_1_markdown,
-        title=lambda finished, planned_runs, sweep: (
-            f"Swapping tasks: {len(finished)} finished runs in results.csv ({len(planned_runs)} planned now, "
-            f"{sweep.failed} failed), base seed {seed}"),
+        title=sweep_title("Swapping tasks", seed),
         headline=headline,
         figure=_figure,
         record_variant=_record,

@@ -15,7 +15,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from pa_compare.episodes_road import make_vehicle_planners, run_road_episode
-from pa_compare.experiment_runner import ExperimentParts, run_experiment
+from pa_compare.experiment_runner import ExperimentParts, run_experiment, sweep_title
 from pa_compare.experiments import ExperimentOutcome
 from pa_compare.metrics_road import ROAD_METRICS
 from pa_compare.progress import ProgressReporter
@@ -118,9 +118,7 @@ def run_road_experiment(
         episode=partial(run_road_episode, scenarios=dict(scenarios)),
         metric_columns=METRIC_COLUMNS,
         summary=table_2_markdown,
-        title=lambda finished, planned_runs, sweep: (
-            f"Road scenarios: {len(finished)} finished runs in results.csv ({len(planned_runs)} planned now, "
-            f"{sweep.failed} failed), base seed {seed}"),
+        title=sweep_title("Road scenarios", seed),
         headline=headline,
         figure=_figure,
         record_variant=_record,

@@ -85,3 +85,15 @@ def _styles(labels: list[str], groups: Mapping[str, str] | None) -> list[tuple[o
         colour = plt.get_cmap("viridis")(0.92 * position)
         styles.append((colour, LINE_STYLES[order.index(group) % len(LINE_STYLES)]))
     return styles
+
+
+def save_figure(figure, path: Path, title: str = "", dpi: int = 100) -> Path:
+    """Title, lay out and write ``figure`` as a PNG at ``path`` (folders created), then close it."""
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=dpi)
+    plt.close(figure)
+    return path

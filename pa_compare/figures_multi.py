@@ -15,6 +15,8 @@ matplotlib.use("Agg")  # files only; no display is needed or assumed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from pa_compare.figures import save_figure  # noqa: E402
+
 from pa_compare.metrics import ccw_pass_fraction, min_separation_m, pair_distances  # noqa: E402
 from pa_compare.types import MultiAgentEpisodeLog  # noqa: E402
 
@@ -42,14 +44,7 @@ def paths_figure(logs: Mapping[tuple[str, str, float], MultiAgentEpisodeLog], pa
                 f"{scenario}, {planner} lambda={value:g}\nmin sep {min_separation_m(log):.2f} m, passes {side}",
                 fontsize=9,
             )
-    if title:
-        figure.suptitle(title)
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=100)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path, title)
 
 
 def _draw_paths(axis, log: MultiAgentEpisodeLog) -> None:

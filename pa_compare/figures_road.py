@@ -11,6 +11,8 @@ import matplotlib
 matplotlib.use("Agg")  # files only; no display is needed or assumed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from pa_compare.figures import save_figure  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from pa_compare.metrics_road import deadlock, priority_first, vehicle_corners  # noqa: E402
@@ -43,14 +45,7 @@ def road_figure(logs: Mapping[tuple[str, str, float], RoadEpisodeLog], path: Pat
             top.set_title(f"{scenario}, {planner} lambda={value:g}\n"
                           f"{'deadlock' if deadlock(log) else 'no deadlock'}, {who}", fontsize=9)
             _draw_speeds(bottom, log)
-    if title:
-        figure.suptitle(title)
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=100)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path, title)
 
 
 def _colours(count: int) -> np.ndarray:

@@ -173,8 +173,7 @@ class MPPIPlanner:
 
     def reset(self) -> None:
         """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
-        streams = np.random.SeedSequence(self.config.seed).spawn(NOISE_STREAMS)
-        self._generators = tuple(np.random.Generator(np.random.SFC64(s)) for s in streams)
+        self._generators = noise_generators(self.config.seed)
         self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
         self._first_step = True
 
@@ -290,6 +289,11 @@ class MPPIPlanner:
         order = kept[np.argsort(-last.weights[kept], kind="stable")]
         states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
         return states, last.weights[order].copy()
+
+
+def noise_generators(seed: int) -> tuple[np.random.Generator, ...]:
+    """The ``NOISE_STREAMS`` generators of the sampling kernels, block ``c`` drawing from generator ``c``."""
+    return tuple(np.random.Generator(np.random.SFC64(s)) for s in np.random.SeedSequence(seed).spawn(NOISE_STREAMS))
 
 
 def softmax_temperature(config: MPPIConfig, costs: np.ndarray) -> float:

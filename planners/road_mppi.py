@@ -28,8 +28,8 @@ from pa_compare.road_costs import (
 )
 from pa_compare.road_planning import RoadPlannerSpec
 from pa_compare.types import Plan
-from planners.mppi import MPPI_OPTIONS, MPPIConfig, importance_step, kernel_threads, read_only
-from planners.mppi_kernel import NOISE_STREAMS, sample_controls
+from planners.mppi import MPPI_OPTIONS, MPPIConfig, importance_step, kernel_threads, noise_generators, read_only
+from planners.mppi_kernel import sample_controls
 from planners.road_mppi_kernel import locate_on_path, road_rollout_costs, search_window
 
 ROAD_MPPI_DEFAULTS: dict[str, Any] = {
@@ -59,8 +59,7 @@ class RoadMPPIPlanner:
 
     def reset(self) -> None:
         """Zero the nominal controls and restart the noise generators."""
-        streams = np.random.SeedSequence(self.config.seed).spawn(NOISE_STREAMS)
-        self._generators = tuple(np.random.Generator(np.random.SFC64(s)) for s in streams)
+        self._generators = noise_generators(self.config.seed)
         self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
         self._first_step = True
 
