@@ -144,8 +144,26 @@ class _Iteration:
     effective_sample_size: float
 
 
+class MPPIWarmStart:
+    """The warm start every MPPI planner keeps: the nominal controls and the noise generators
+    (``config`` is an ``MPPIConfig``)."""
+
+    config: MPPIConfig
+
+    def reset(self) -> None:
+        """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
+        self._generators = noise_generators(self.config.seed)
+        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
+        self._first_step = True
+
+    @property
+    def nominal_controls(self) -> np.ndarray:
+        """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
+        return self._nominal.copy()
+
+
 @dataclass
-class MPPIPlanner:
+class MPPIPlanner(MPPIWarmStart):
     """The sampling planner; ``plan`` returns a ``Plan`` and advances the warm start."""
 
     config: MPPIConfig
@@ -170,17 +188,6 @@ class MPPIPlanner:
                 f"backend: the numba kernel has no {self.cost.kl_method!r} KL; use backend 'numpy'"
             )
         self.reset()
-
-    def reset(self) -> None:
-        """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
-        self._generators = noise_generators(self.config.seed)
-        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
-        self._first_step = True
-
-    @property
-    def nominal_controls(self) -> np.ndarray:
-        """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
-        return self._nominal.copy()
 
     def plan(self, problem: PlanningProblem) -> Plan:
         started = time.perf_counter()

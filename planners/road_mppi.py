@@ -28,7 +28,7 @@ from pa_compare.road_costs import (
 )
 from pa_compare.road_planning import RoadPlannerSpec
 from pa_compare.types import Plan
-from planners.mppi import MPPI_OPTIONS, MPPIConfig, importance_step, kernel_threads, noise_generators, read_only
+from planners.mppi import MPPI_OPTIONS, MPPIConfig, MPPIWarmStart, importance_step, kernel_threads, read_only
 from planners.mppi_kernel import sample_controls
 from planners.road_mppi_kernel import locate_on_path, road_rollout_costs, search_window
 
@@ -37,7 +37,7 @@ ROAD_MPPI_DEFAULTS: dict[str, Any] = {
 }
 
 
-class RoadMPPIPlanner:
+class RoadMPPIPlanner(MPPIWarmStart):
     """The road sampling planner; ``plan`` returns a ``Plan`` of bicycle states and advances the warm start."""
 
     def __init__(self, config: MPPIConfig, cost: RoadCostConfig, vehicle: BicycleParameters) -> None:
@@ -56,16 +56,6 @@ class RoadMPPIPlanner:
             vehicle.width_m / 2, cost.collision_weight, cost.acceleration_weight, cost.steer_rate_weight,
         ])
         self.reset()
-
-    def reset(self) -> None:
-        """Zero the nominal controls and restart the noise generators."""
-        self._generators = noise_generators(self.config.seed)
-        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
-        self._first_step = True
-
-    @property
-    def nominal_controls(self) -> np.ndarray:
-        return self._nominal.copy()
 
     def plan(self, problem: RoadPlanningProblem) -> Plan:
         started = time.perf_counter()
