@@ -144,8 +144,26 @@ class _Iteration:
     effective_sample_size: float
 
 
+class MPPIWarmStart:
+    """The warm start every MPPI planner keeps: the nominal controls and the noise generators
+    (``config`` is an ``MPPIConfig``)."""
+
+    config: MPPIConfig
+
+    def reset(self) -> None:
+        """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
+        self._generators = noise_generators(self.config.seed)
+        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
+        self._first_step = True
+
+    @property
+    def nominal_controls(self) -> np.ndarray:
+        """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
+        return self._nominal.copy()
+
+
 @dataclass
-class MPPIPlanner:
+class MPPIPlanner(MPPIWarmStart):
     """The sampling planner; ``plan`` returns a ``Plan`` and advances the warm start."""
 
     config: MPPIConfig
@@ -170,18 +188,6 @@ class MPPIPlanner:
                 f"backend: the numba kernel has no {self.cost.kl_method!r} KL; use backend 'numpy'"
             )
         self.reset()
-
-    def reset(self) -> None:
-        """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
-        streams = np.random.SeedSequence(self.config.seed).spawn(NOISE_STREAMS)
-        self._generators = tuple(np.random.Generator(np.random.SFC64(s)) for s in streams)
-        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
-        self._first_step = True
-
-    @property
-    def nominal_controls(self) -> np.ndarray:
-        """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
-        return self._nominal.copy()
 
     def plan(self, problem: PlanningProblem) -> Plan:
         started = time.perf_counter()
@@ -290,6 +296,11 @@ class MPPIPlanner:
         order = kept[np.argsort(-last.weights[kept], kind="stable")]
         states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
         return states, last.weights[order].copy()
+
+
+def noise_generators(seed: int) -> tuple[np.random.Generator, ...]:
+    """The ``NOISE_STREAMS`` generators of the sampling kernels, block ``c`` drawing from generator ``c``."""
+    return tuple(np.random.Generator(np.random.SFC64(s)) for s in np.random.SeedSequence(seed).spawn(NOISE_STREAMS))
 
 
 def softmax_temperature(config: MPPIConfig, costs: np.ndarray) -> float:
