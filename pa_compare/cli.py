@@ -244,7 +244,13 @@ def _run_road(args: argparse.Namespace) -> int:
             else:
                 scenario = make_road_scenario(name)
             if args.config is not None:
-                scenario = apply_overrides(scenario, load_overrides(args.config))
+                overrides = load_overrides(args.config)
+                fixed = sorted({"network", "vehicles", "source"} & set(overrides))
+                if fixed:
+                    raise ValueError(f"{', '.join(fixed)}: the roads and vehicles come from the scenario (or a "
+                                     "CommonRoad file: pa-compare export SCENARIO FILE.xml, edit, run FILE.xml); "
+                                     "a config file cannot set them")
+                scenario = apply_overrides(scenario, overrides)
             scenarios[scenario.name] = scenario
         outcome = run_road_experiment(scenarios, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS))
     except USAGE_ERRORS as error:

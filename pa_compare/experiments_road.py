@@ -12,12 +12,11 @@ from functools import partial
 from pathlib import Path
 from typing import Mapping, Sequence
 
-import numpy as np
 
 from pa_compare.episodes_road import make_vehicle_planners, run_road_episode
 from pa_compare.experiment_runner import ExperimentParts, run_experiment, sweep_title
 from pa_compare.experiments import ExperimentOutcome
-from pa_compare.metrics_road import ROAD_METRICS
+from pa_compare.metrics_road import ROAD_METRICS, describe_priority_first
 from pa_compare.progress import ProgressReporter
 from pa_compare.results import markdown_table, summarise
 from pa_compare.road_planning import available_road_planners
@@ -199,6 +198,5 @@ def _paper_layout(entries: Sequence[Mapping[str, object]]) -> str:
 def headline(row: Mapping[str, object]) -> str:
     """The progress line's summary of one finished road run."""
     state = "DEADLOCK" if row["deadlock"] == 1.0 else ("COLLISION" if row["collision"] == 1.0 else "flowed")
-    first = row["priority_first"]
-    who = "-" if not np.isfinite(float(first)) else ("right of way first" if float(first) == 1.0 else "yielding vehicle first")
+    who = describe_priority_first(float(row["priority_first"]))
     return f"{row['scenario']}: {state}, distance {float(row['distance_m']):.1f} m, {who}"

@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 from pa_compare.figures import save_figure  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from pa_compare.metrics_road import deadlock, priority_first, vehicle_corners  # noqa: E402
+from pa_compare.metrics_road import deadlock, describe_priority_first, priority_first, vehicle_corners  # noqa: E402
 from pa_compare.roads import Polyline  # noqa: E402
 from pa_compare.types import RoadEpisodeLog  # noqa: E402
 
@@ -40,8 +40,7 @@ def road_figure(logs: Mapping[tuple[str, str, float], RoadEpisodeLog], path: Pat
                 bottom.set_visible(False)
                 continue
             _draw_scene(top, log)
-            first = priority_first(log)
-            who = "nobody crossed" if np.isnan(first) else ("right of way first" if first == 1.0 else "yielding vehicle first")
+            who = describe_priority_first(priority_first(log))
             top.set_title(f"{scenario}, {planner} lambda={value:g}\n"
                           f"{'deadlock' if deadlock(log) else 'no deadlock'}, {who}", fontsize=9)
             _draw_speeds(bottom, log)

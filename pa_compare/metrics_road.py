@@ -14,7 +14,8 @@ vehicle drives for the full ``max_time_s``).
 - ``mean_abs_yaw_rate`` (rad/s) and ``mean_abs_lat_acc`` (``v * yaw rate``, m/s^2).
 - ``collision``: two footprint boxes overlapped at some step (separating-axis test).
 - ``priority_first``: 1 if the vehicle with right of way passed the first conflict point first, 0 if
-  the other one did, NaN if neither passed it. In the lane merge, 1 means the merging vehicle yielded.
+  the other one did, 0.5 for the same step, NaN if neither passed it or both have the same priority
+  (only the first conflicting pair is scored). In the lane merge, 1 means the merging vehicle yielded.
 """
 
 from __future__ import annotations
@@ -136,9 +137,16 @@ def deadlock(log: RoadEpisodeLog) -> bool:
 
 
 def priority_first(log: RoadEpisodeLog) -> float:
+    """1 if the vehicle with right of way crossed the first conflict point first, 0 if the other one
+    did, 0.5 if both crossed at the same step, NaN if neither crossed or both have the same priority.
+
+    Only the scenario's first conflicting pair is scored (in ``t-junction-3``: main and minor).
+    """
     if not log.conflicts:
         return float("nan")
     first, second, first_s, second_s = log.conflicts[0]
+    if log.has_priority[first] == log.has_priority[second]:
+        return float("nan")
     crossed = []
     for vehicle, conflict_s in ((first, first_s), (second, second_s)):
         beyond = log.progress_m[:, vehicle] >= conflict_s
@@ -148,9 +156,14 @@ def priority_first(log: RoadEpisodeLog) -> float:
     if crossed[0] == crossed[1]:
         return 0.5
     leader = first if crossed[0] < crossed[1] else second
-    if log.has_priority[first] == log.has_priority[second]:
-        return float("nan")
     return float(bool(log.has_priority[leader]))
+
+
+def describe_priority_first(value: float) -> str:
+    """Words for a ``priority_first`` value (progress lines and figure titles)."""
+    if not np.isfinite(value):
+        return "nobody crossed"
+    return {1.0: "right of way first", 0.0: "yielding vehicle first", 0.5: "crossed together"}.get(float(value), f"{value:g}")
 
 
 def reached_fraction(log: RoadEpisodeLog) -> float:

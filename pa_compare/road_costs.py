@@ -254,13 +254,56 @@ def predictability_step_weights(config: RoadCostConfig, horizon_steps: int) -> n
     return config.predictability_weight * config.discount ** np.arange(1, horizon_steps + 1)
 
 
+@dataclass(frozen=True)
+class RoadCostTables:
+    """Everything about one planning problem that does not depend on the plan, built once per call and
+    shared by the numpy evaluator and the compiled kernel.
+
+    Attributes:
+        collision: the contact term's per (step, other vehicle) constants.
+        kl_step_weights: ``(H,)`` ``lambda gamma^k`` (all zero when the term is off).
+        kl_means: ``(H, 2)``; kl_precisions: ``(H, 2, 2)``; kl_offsets: ``(H,)``: the Gaussian KL as
+            ``offset + 0.5 (p - mean)^T precision (p - mean)``.
+    """
+
+    collision: CollisionTables
+    kl_step_weights: np.ndarray
+    kl_means: np.ndarray
+    kl_precisions: np.ndarray
+    kl_offsets: np.ndarray
+
+    @classmethod
+    def build(cls, problem: "RoadPlanningProblem", config: RoadCostConfig, horizon_steps: int) -> "RoadCostTables":
+        others = problem.others
+        if others.count and others.circles.shape[0] < horizon_steps:
+            raise ValueError(f"others: predicted over {others.circles.shape[0]} steps, the plan needs {horizon_steps}")
+        collision = CollisionTables.build(others, problem.footprint.radius_m, config)
+        prediction = problem.ego_prediction
+        if prediction is None or config.predictability_weight == 0:
+            return cls(collision, np.zeros(horizon_steps), np.zeros((horizon_steps, 2)),
+                       np.broadcast_to(np.eye(2), (horizon_steps, 2, 2)).copy(), np.zeros(horizon_steps))
+        if prediction.num_modes != 1 or prediction.horizon_steps < horizon_steps:
+            raise ValueError(f"ego_prediction: expected one Gaussian over >= {horizon_steps} steps, got "
+                             f"{prediction.num_modes} modes over {prediction.horizon_steps}")
+        precisions, offsets = gaussian_kl_quadratic_form(config.planned_covariance,
+                                                          prediction.covariances[:horizon_steps, 0])
+        return cls(collision, predictability_step_weights(config, horizon_steps),
+                   prediction.means[:horizon_steps, 0], precisions, offsets)
+
+
 def road_cost_terms(states: np.ndarray, controls: np.ndarray, problem: RoadPlanningProblem,
-                    config: RoadCostConfig) -> dict[str, np.ndarray]:
+                    config: RoadCostConfig, tables: RoadCostTables | None = None) -> dict[str, np.ndarray]:
     """Every term of the road cost, summed over the horizon.
+
+    The Frenet coordinates come from the exact global projection; the compiled kernel's local search
+    equals it for every state on the road (``tests/test_roads.py``). For samples several metres off the
+    road inside a bend the two can pick different branches of the path; such samples carry a boundary
+    cost of about 1e4 and never carry weight.
 
     Args:
         states: ``(..., H + 1, 5)`` bicycle states; ``states[..., 0, :]`` is the current state.
         controls: ``(..., H, 2)`` ``[acceleration, steering rate]``.
+        tables: the problem's constants if already built (``RoadCostTables.build``).
 
     Returns:
         ``ROAD_COST_TERMS`` -> ``(...)`` arrays.
@@ -270,6 +313,8 @@ def road_cost_terms(states: np.ndarray, controls: np.ndarray, problem: RoadPlann
     horizon = controls.shape[-2]
     if states.shape[-2] != horizon + 1 or states.shape[-1] != 5:
         raise ValueError(f"states: expected shape (..., {horizon + 1}, 5), got {states.shape}")
+    if tables is None:
+        tables = RoadCostTables.build(problem, config, horizon)
     positions = states[..., :, :2]
     s, d = problem.reference.path.project(positions)  # (..., H + 1)
     room_left, room_right = problem.reference.room_at(s[..., 1:])
@@ -282,45 +327,30 @@ def road_cost_terms(states: np.ndarray, controls: np.ndarray, problem: RoadPlann
         "boundary": config.boundary_weight * np.sum(
             np.maximum(lateral + half_width - room_left, 0.0) ** 2
             + np.maximum(-lateral + half_width - room_right, 0.0) ** 2, axis=-1),
-        "collision": config.collision_weight * np.sum(collision_overlaps(states, problem, config), axis=-1),
+        "collision": config.collision_weight * np.sum(collision_overlaps(states, problem, tables.collision), axis=-1),
         "predictability": np.zeros(states.shape[:-2]),
         "effort": np.sum(config.acceleration_weight * controls[..., 0] ** 2
                          + config.steer_rate_weight * controls[..., 1] ** 2, axis=-1),
     }
-    if problem.ego_prediction is not None and config.predictability_weight > 0:
-        terms["predictability"] = np.sum(
-            predictability_step_weights(config, horizon) * gaussian_step_kls(positions[..., 1:, :], problem.ego_prediction, config),
-            axis=-1,
-        )
+    if np.any(tables.kl_step_weights > 0):
+        diff = positions[..., 1:, :] - tables.kl_means
+        step_kls = tables.kl_offsets + 0.5 * np.einsum("...i,...ij,...j->...", diff, tables.kl_precisions, diff)
+        terms["predictability"] = np.sum(tables.kl_step_weights * step_kls, axis=-1)
     return terms
 
 
-def collision_overlaps(states: np.ndarray, problem: RoadPlanningProblem, config: RoadCostConfig) -> np.ndarray:
+def collision_overlaps(states: np.ndarray, problem: RoadPlanningProblem, tables: CollisionTables) -> np.ndarray:
     """``(..., H)`` per step, the sum over other vehicles of the largest circle-pair overlap."""
     others = problem.others
     horizon = states.shape[-2] - 1
     if others.count == 0:
         return np.zeros(states.shape[:-2] + (horizon,))
-    tables = CollisionTables.build(others, problem.footprint.radius_m, config)
     ego = problem.footprint.circles(states[..., 1:, :2], states[..., 1:, 2])  # (..., H, C, 2)
     gap = ego[..., :, None, :, None, :] - others.circles[:horizon, :, None, :, :]  # (..., H, O, Ca, Cb, 2)
     inverse = tables.inverses[:horizon, :, None, None]
     quadratic = np.einsum("...i,...ij,...j->...", gap, inverse, gap)
     overlap = tables.scales[:horizon, :, None, None] * np.exp(-0.5 * quadratic)
     return np.sum(np.max(overlap, axis=(-1, -2)), axis=-1)
-
-
-def gaussian_step_kls(positions: np.ndarray, prediction: Prediction, config: RoadCostConfig) -> np.ndarray:
-    """``(..., H)`` KL(N(p_k, Sigma_q) || p(x_k)) for a one-mode Gaussian prediction."""
-    if prediction.num_modes != 1:
-        raise ValueError(f"ego_prediction: the road cost takes one Gaussian per step, got {prediction.num_modes} modes")
-    horizon = positions.shape[-2]
-    if prediction.horizon_steps < horizon:
-        raise ValueError(f"ego_prediction: covers {prediction.horizon_steps} steps, the plan {horizon}")
-    means = prediction.means[:horizon, 0]
-    precisions, offsets = gaussian_kl_quadratic_form(config.planned_covariance, prediction.covariances[:horizon, 0])
-    diff = positions - means
-    return offsets + 0.5 * np.einsum("...i,...ij,...j->...", diff, precisions, diff)
 
 
 def check_on_road(network: RoadNetwork, corners: np.ndarray, element: str, margin_m: float = 0.05) -> None:

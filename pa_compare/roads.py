@@ -23,7 +23,7 @@ import numba
 import numpy as np
 from matplotlib.path import Path as _PolygonPath
 
-from pa_compare.validation import check_finite, check_positive
+from pa_compare.validation import check_positive
 
 MIN_SEGMENT_M = 1e-6  # consecutive vertices closer than this are merged
 
@@ -44,7 +44,9 @@ class Polyline:
     arc_lengths: np.ndarray = field(init=False, repr=False)  # (P,) s of every vertex (m)
 
     def __post_init__(self) -> None:
-        vertices = check_finite("vertices", np.asarray(self.vertices, dtype=float))
+        vertices = np.asarray(self.vertices, dtype=float)
+        if not np.all(np.isfinite(vertices)):
+            raise RoadError("vertices: contains NaN or infinite values")
         if vertices.ndim != 2 or vertices.shape[1] != 2:
             raise RoadError(f"vertices: expected shape (P, 2), got {vertices.shape}")
         keep = np.ones(len(vertices), dtype=bool)
@@ -136,6 +138,10 @@ class Lane:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "successors", tuple(int(i) for i in self.successors))
         object.__setattr__(self, "predecessors", tuple(int(i) for i in self.predecessors))
+        try:  # a lane must have a centre line to drive along (and to draw)
+            self.centre
+        except RoadError as error:
+            raise RoadError(f"{element}: its centre line is degenerate ({error})") from error
 
     @property
     def centre(self) -> Polyline:

@@ -17,20 +17,13 @@ from typing import Any
 import numpy as np
 
 from pa_compare.dynamics import BicycleParameters, bicycle_rollout
-from pa_compare.kl import gaussian_kl_quadratic_form
 from pa_compare.planning import shift_one_step
-from pa_compare.road_costs import (
-    CollisionTables,
-    RoadCostConfig,
-    RoadPlanningProblem,
-    predictability_step_weights,
-    road_cost_terms,
-)
+from pa_compare.road_costs import RoadCostConfig, RoadCostTables, RoadPlanningProblem, road_cost_terms
 from pa_compare.road_planning import RoadPlannerSpec
 from pa_compare.types import Plan
 from planners.mppi import MPPI_OPTIONS, MPPIConfig, MPPIWarmStart, importance_step, kernel_threads, read_only
 from planners.mppi_kernel import sample_controls
-from planners.road_mppi_kernel import locate_on_path, road_rollout_costs, search_window
+from planners.road_mppi_kernel import HALF_WIDTH, locate_on_path, road_rollout_costs, search_window
 
 ROAD_MPPI_DEFAULTS: dict[str, Any] = {
     "num_samples": 400, "temperature": 1.7, "noise_covariance": ((4.0, 0.0), (0.0, 0.1)), "num_logged_rollouts": 16,
@@ -51,7 +44,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         self._weights = np.empty(samples)
         self._states = np.empty((samples, horizon, 5))
         self._parameters = read_only(vehicle.as_array())
-        self._cost_weights = read_only([
+        self._cost_weights = np.array([
             cost.progress_weight, cost.lateral_weight, cost.speed_weight, cost.target_speed_mps, cost.boundary_weight,
             vehicle.width_m / 2, cost.collision_weight, cost.acceleration_weight, cost.steer_rate_weight,
         ])
@@ -60,7 +53,8 @@ class RoadMPPIPlanner(MPPIWarmStart):
     def plan(self, problem: RoadPlanningProblem) -> Plan:
         started = time.perf_counter()
         config = self.config
-        arguments = self._kernel_arguments(problem)
+        tables = RoadCostTables.build(problem, self.cost, config.horizon_steps)
+        arguments = self._kernel_arguments(problem, tables)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
@@ -79,7 +73,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
             f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped")
         controls = self._nominal.copy()
         states = bicycle_rollout(problem.state, controls, config.dt_s, self.vehicle)
-        breakdown = road_cost_terms(states, controls, problem, self.cost)
+        breakdown = road_cost_terms(states, controls, problem, self.cost, tables)
         rollouts, rollout_weights = self._best_rollouts(problem.state) if final_ok else (
             np.zeros((0, config.horizon_steps + 1, 5)), np.zeros(0))
         self._nominal = shift_one_step(self._nominal)
@@ -89,36 +83,26 @@ class RoadMPPIPlanner(MPPIWarmStart):
                     solve_time_s=time.perf_counter() - started, status=status, rollouts=rollouts,
                     rollout_weights=rollout_weights, effective_sample_size=last_ess)
 
-    def _kernel_arguments(self, problem: RoadPlanningProblem) -> tuple:
+    def _kernel_arguments(self, problem: RoadPlanningProblem, tables: RoadCostTables | None = None) -> tuple:
         """The kernel's inputs for one planning call (read-only and contiguous: one compiled specialisation)."""
-        config, cost = self.config, self.cost
+        config = self.config
+        if tables is None:
+            tables = RoadCostTables.build(problem, self.cost, config.horizon_steps)
         horizon = config.horizon_steps
         reference = problem.reference
         vertices, arc = reference.path.vertices, reference.path.arc_lengths
         segment, progress = locate_on_path(vertices, arc, float(problem.state[0]), float(problem.state[1]))
-        others = problem.others
-        if others.circles.shape[0] < horizon and others.count:
-            raise ValueError(f"others: predicted over {others.circles.shape[0]} steps, the plan needs {horizon}")
-        tables = CollisionTables.build(others, problem.footprint.radius_m, cost)
-        prediction = problem.ego_prediction
-        if prediction is None or cost.predictability_weight == 0:
-            step_weights, means = np.zeros(horizon), np.zeros((horizon, 2))
-            precisions, offsets = np.broadcast_to(np.eye(2), (horizon, 2, 2)), np.zeros(horizon)
-        else:
-            if prediction.num_modes != 1 or prediction.horizon_steps < horizon:
-                raise ValueError(f"ego_prediction: expected one Gaussian over >= {horizon} steps, got "
-                                 f"{prediction.num_modes} modes over {prediction.horizon_steps}")
-            step_weights = predictability_step_weights(cost, horizon)
-            means = prediction.means[:horizon, 0]
-            precisions, offsets = gaussian_kl_quadratic_form(cost.planned_covariance, prediction.covariances[:horizon, 0])
+        # The problem's footprint, not the planner's vehicle: a caller may plan for another box.
+        weights = self._cost_weights.copy()
+        weights[HALF_WIDTH] = problem.footprint.width_m / 2
         frozen = read_only
         window = search_window(self.vehicle.max_speed_mps, config.dt_s, reference.spacing_m)
         return (
             frozen(problem.state), self._controls, config.dt_s, self._parameters, frozen(vertices), frozen(arc),
             frozen(reference.room_left_m), frozen(reference.room_right_m), segment, progress, window,
-            self._cost_weights, frozen(problem.footprint.offsets_m), frozen(others.circles[:horizon]),
-            frozen(tables.inverses[:horizon]), frozen(tables.scales[:horizon]), frozen(step_weights), frozen(means),
-            frozen(precisions), frozen(offsets),
+            frozen(weights), frozen(problem.footprint.offsets_m), frozen(problem.others.circles[:horizon]),
+            frozen(tables.collision.inverses[:horizon]), frozen(tables.collision.scales[:horizon]),
+            frozen(tables.kl_step_weights), frozen(tables.kl_means), frozen(tables.kl_precisions), frozen(tables.kl_offsets),
         )
 
     def _best_rollouts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

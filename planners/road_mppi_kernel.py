@@ -22,9 +22,8 @@ import math
 import numba
 import numpy as np
 
-from pa_compare.dynamics import bicycle_advance
 from pa_compare.roads import project_window
-from planners.mppi_kernel import NOISE_STREAMS
+from planners.mppi_kernel import NOISE_STREAMS, SERIES_ROTATION_MAX_ANGLE, _cos_sin_small
 
 # Weight vector layout (``RoadMPPIPlanner._weights``).
 PROGRESS, LATERAL, SPEED, TARGET_SPEED, BOUNDARY, HALF_WIDTH, COLLISION, ACCELERATION, STEER_RATE = range(9)
@@ -59,18 +58,21 @@ def road_rollout_costs(
     horizon = controls.shape[0]
     num_others = other_circles.shape[1]
     num_circles = circle_offsets.shape[0]
+    num_other_circles = other_circles.shape[2]
     for block in numba.prange(NOISE_STREAMS):
         lo = block * num_samples // NOISE_STREAMS
         hi = (block + 1) * num_samples // NOISE_STREAMS
         for m in range(lo, hi):
             x, y, yaw, speed, steer = state[0], state[1], state[2], state[3], state[4]
+            cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
             segment = start_segment
             previous_s = start_progress
             cost = 0.0
             for k in range(horizon):
                 acceleration, steer_rate = controls[k, 0, m], controls[k, 1, m]
                 cost += weights[ACCELERATION] * acceleration * acceleration + weights[STEER_RATE] * steer_rate * steer_rate
-                x, y, yaw, speed, steer = bicycle_advance(x, y, yaw, speed, steer, acceleration, steer_rate, dt_s, parameters)
+                x, y, yaw, cos_yaw, sin_yaw, speed, steer = _bicycle_advance_carried(
+                    x, y, yaw, cos_yaw, sin_yaw, speed, steer, acceleration, steer_rate, dt_s, parameters)
                 states_out[m, k, 0], states_out[m, k, 1], states_out[m, k, 2] = x, y, yaw
                 states_out[m, k, 3], states_out[m, k, 4] = speed, steer
                 s, d, segment = follow_on_path(x, y, vertices, arc_lengths, segment, window)
@@ -86,14 +88,13 @@ def road_rollout_costs(
                 over_right = max(-d + weights[HALF_WIDTH] - right, 0.0)
                 cost += weights[BOUNDARY] * (over_left * over_left + over_right * over_right)
                 if num_others > 0:
-                    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
                     for o in range(num_others):
                         a, b = collision_inverses[k, o, 0, 0], collision_inverses[k, o, 0, 1] + collision_inverses[k, o, 1, 0]
                         c = collision_inverses[k, o, 1, 1]
                         smallest = 1e300
                         for i in range(num_circles):
                             ex, ey = x + circle_offsets[i] * cos_yaw, y + circle_offsets[i] * sin_yaw
-                            for j in range(num_circles):
+                            for j in range(num_other_circles):
                                 dx, dy = ex - other_circles[k, o, j, 0], ey - other_circles[k, o, j, 1]
                                 quadratic = a * dx * dx + b * dx * dy + c * dy * dy
                                 smallest = min(smallest, quadratic)
@@ -104,6 +105,32 @@ def road_rollout_costs(
                                  + kl_precisions[k, 1, 1] * dy * dy)
                     cost += kl_step_weights[k] * (kl_offsets[k] + 0.5 * quadratic)
             costs_out[m] = cost
+
+
+@numba.njit(cache=True, inline="always")
+def _bicycle_advance_carried(x, y, yaw, cos_yaw, sin_yaw, speed, steer, acceleration, steer_rate, dt_s, parameters):
+    """``pa_compare.dynamics.bicycle_advance`` with the heading's cosine and sine carried along.
+
+    The slip angle enters only through its sine and cosine, which follow from ``tan(steer)`` by algebra
+    (``beta = atan(k tan(steer))``: ``cos beta = 1 / sqrt(1 + (k tan)^2)``), and the heading is rotated by
+    the step's small yaw change with the Taylor series of the unicycle kernel: one ``tan`` per step
+    instead of five trigonometric calls. Equal to ``bicycle_advance`` up to rounding.
+    """
+    l_f, l_r, max_speed, max_steer = parameters[0], parameters[1], parameters[2], parameters[3]
+    slope = l_r / (l_f + l_r) * math.tan(steer)
+    cos_slip = 1.0 / math.sqrt(1.0 + slope * slope)
+    sin_slip = slope * cos_slip
+    x_next = x + speed * (cos_yaw * cos_slip - sin_yaw * sin_slip) * dt_s
+    y_next = y + speed * (sin_yaw * cos_slip + cos_yaw * sin_slip) * dt_s
+    turn = speed * sin_slip / l_r * dt_s
+    if abs(turn) <= SERIES_ROTATION_MAX_ANGLE:
+        c, s = _cos_sin_small(turn)
+    else:
+        c, s = math.cos(turn), math.sin(turn)
+    cos_next, sin_next = cos_yaw * c - sin_yaw * s, sin_yaw * c + cos_yaw * s
+    speed_next = min(max(speed + acceleration * dt_s, 0.0), max_speed)
+    steer_next = min(max(steer + steer_rate * dt_s, -max_steer), max_steer)
+    return x_next, y_next, yaw + turn, cos_next, sin_next, speed_next, steer_next
 
 
 @numba.njit(cache=True, inline="always")

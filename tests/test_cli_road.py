@@ -54,6 +54,9 @@ def test_bad_road_input_is_a_usage_error(tmp_path, capsys):
     config.write_text("max_time_s = 1.0\nno_such_setting = 3\n")
     assert cli.main(["run", "t-junction", "--config", str(config), "--out", str(tmp_path)]) == 2
     assert "no_such_setting: unknown setting" in capsys.readouterr().err
+    config.write_text('vehicles = [{name = "x"}, {name = "y"}]\n')
+    assert cli.main(["run", "t-junction", "--config", str(config), "--out", str(tmp_path)]) == 2
+    assert "vehicles: the roads and vehicles come from the scenario" in capsys.readouterr().err
 
 
 def test_a_process_pool_gives_the_same_road_rows(tmp_path, capsys):

@@ -165,6 +165,8 @@ def test_priority_first_names_who_crossed_the_conflict_point_first():
     assert priority_first(crossing_log((12, None))) == 1.0  # only one crossed
     assert math.isnan(priority_first(crossing_log((None, None))))
     assert math.isnan(priority_first(crossing_log((10, 20), has_priority=(True, True))))
+    # Equal priority has no "right of way first", even when both cross at the same step.
+    assert math.isnan(priority_first(crossing_log((15, 15), has_priority=(False, False))))
     log = crossing_log((10, 20))
     assert math.isnan(priority_first(road_log(log.states, progress_m=log.progress_m)))  # no conflict at all
 

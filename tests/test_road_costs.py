@@ -15,6 +15,7 @@ from scipy.special import roots_hermitenorm
 
 from pa_compare.road_costs import (
     ROAD_COST_TERMS,
+    CollisionTables,
     Footprint,
     PredictedVehicles,
     ReferencePath,
@@ -122,7 +123,7 @@ def one_circle_overlap(ego_point, other_centre, other_covariance, radius_a, radi
                                np.array(other_covariance, float).reshape(1, 1, 2, 2), radius_b)
     problem = RoadPlanningProblem(states[0], straight_reference(), None, others, footprint)
     config = RoadCostConfig(planned_position_std_m=planned_std, collision_length_fraction=length_fraction)
-    return float(collision_overlaps(states, problem, config)[0])
+    return float(collision_overlaps(states, problem, CollisionTables.build(problem.others, problem.footprint.radius_m, config))[0])
 
 
 @pytest.mark.parametrize("fraction", [0.5, 1.0, 0.3])
@@ -211,7 +212,7 @@ def test_predictability_is_the_discounted_gaussian_kl():
                           RoadCostConfig())
     assert off["predictability"] == 0.0
     two = Prediction(np.full((horizon, 2), 0.5), np.stack((means, means), axis=1), np.stack((covariances,) * 2, axis=1))
-    with pytest.raises(ValueError, match="ego_prediction: the road cost takes one Gaussian per step, got 2 modes"):
+    with pytest.raises(ValueError, match="ego_prediction: expected one Gaussian over >= 6 steps, got 2 modes"):
         road_cost_terms(states, np.zeros((horizon, 2)), problem_with(states, two), config)
 
 

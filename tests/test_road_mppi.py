@@ -258,3 +258,25 @@ def test_warm_start_shifts_by_one_step_and_repeats_the_last_control():
     assert plan.rollouts.shape == (16, HORIZON + 1, 5)
     np.testing.assert_array_equal(plan.rollouts[:, 0], np.broadcast_to(problem.state, (16, 5)))
     assert np.all(np.diff(plan.rollout_weights) <= 0) and plan.rollout_weights.sum() <= 1.0 + 1e-12
+
+
+@pytest.mark.parametrize("other_circle_count", [1, 5])
+def test_kernel_parity_holds_for_other_footprints_than_the_planners_vehicle(other_circle_count):
+    """The ego's box (a narrower, shorter car) and the others' circle count come from the problem,
+    not from the planner's vehicle: the kernel must read them there, as the evaluator does."""
+    rng = np.random.default_rng(7)
+    problem, state = turning_problem(rng)
+    small = Footprint(3.6, 1.2, count=2)
+    others_footprint = Footprint(5.0, 2.0, count=other_circle_count)
+    times = DT * np.arange(1, HORIZON + 1)
+    centre, yaw = problem.reference.path.pose_at(52.0 + 4.0 * times)
+    circles = others_footprint.circles(centre, yaw)[:, None]  # (H, 1, C, 2)
+    covariances = ((0.2 + 0.3 * times) ** 2)[:, None, None, None] * np.eye(2)
+    others = PredictedVehicles(circles, covariances, others_footprint.radius_m)
+    problem = replace(problem, footprint=small, others=others)
+    controls = sampled_controls(rng, 200)
+    costs, _ = kernel_costs(planner_for(EVERY_TERM), problem, controls)
+    states = bicycle_rollout(state, controls, DT, VEHICLE)
+    terms = road_cost_terms(states, controls, problem, EVERY_TERM)
+    assert np.mean(terms["collision"] > 1e-3) > 0.3 and np.mean(terms["boundary"] > 0) > 0.3
+    np.testing.assert_allclose(costs, sum(terms.values()), rtol=1e-9)

@@ -210,14 +210,17 @@ def test_extended_continues_straight_and_lanes_give_their_centre():
     assert lane.contains(np.array([[5.0, 0.9], [5.0, -0.9], [5.0, 1.1], [-0.1, 0.0]])).tolist() == [True, True, False, False]
 
 
+STRAIGHT = (np.array([[0.0, 1.0], [10.0, 1.0]]), np.array([[0.0, -1.0], [10.0, -1.0]]))  # left, right
+
+
 @pytest.mark.parametrize("build, message", [
     (lambda: Polyline(np.array([[1.0, 1.0], [1.0, 1.0]])), "at least two distinct points"),
     (lambda: Polyline(np.zeros((3, 3))), r"vertices: expected shape \(P, 2\)"),
     (lambda: Lane(0, np.zeros((2, 2)), np.ones((2, 2))), "lane_id"),
     (lambda: Lane(3, np.zeros((2, 2)), np.ones((3, 2))), "lane 3: left and right boundaries"),
-    (lambda: RoadNetwork((Lane(1, np.zeros((2, 2)), np.ones((2, 2)), successors=(9,)),)), r"lane 1: successor id\(s\) \[9\]"),
-    (lambda: RoadNetwork((Lane(1, np.zeros((2, 2)), np.ones((2, 2))), Lane(1, np.zeros((2, 2)), np.ones((2, 2))))),
-     "duplicate lane id"),
+    (lambda: RoadNetwork((Lane(1, *STRAIGHT, successors=(9,)),)), r"lane 1: successor id\(s\) \[9\]"),
+    (lambda: RoadNetwork((Lane(1, *STRAIGHT), Lane(1, *STRAIGHT))), "duplicate lane id"),
+    (lambda: Lane(4, np.zeros((2, 2)), np.ones((2, 2))), "lane 4: its centre line is degenerate"),
 ])
 def test_bad_geometry_raises_naming_the_element(build, message):
     with pytest.raises(RoadError, match=message):

@@ -12,7 +12,9 @@ For each vehicle, along its reference path, two modes:
 - **go**: the speed moves toward ``go_speed_mps`` at ``go_acceleration_mps2``; behind a vehicle
   that shares the road downstream of a merge, the speed is capped at every step so that the gap to
   that vehicle's go mode stays at least ``min_gap_m + vehicle length + time_headway_s * speed``,
-  with the capped speed itself (car following);
+  with the capped speed itself (car following; the cap holds the gap whatever braking that takes, so
+  a follower closing in on a standing leader is predicted to brake harder than ``max_braking_mps2``
+  rather than to overlap it);
 - **yield**: stop at a stop line ``stop_line_m`` before the first unresolved conflict point, braking
   as hard as needed but no harder than ``max_braking_mps2``.
 
