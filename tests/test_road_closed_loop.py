@@ -51,3 +51,50 @@ def test_the_same_run_twice_gives_the_same_bits():
     assert np.array_equal(first.states, second.states)
     assert np.array_equal(first.plan_states, second.plan_states)
     assert np.array_equal(first.prediction_means, second.prediction_means)
+
+
+class ConstantVelocityModel:
+    """A stand-in for a learned road predictor: every vehicle keeps its speed along its heading, one
+    Gaussian per step. Counts its calls so the test can check how the closed loop uses it."""
+
+    def __init__(self, horizon_steps: int, dt_s: float) -> None:
+        self.horizon_steps, self.dt_s = horizon_steps, dt_s
+        self.resets, self.calls = 0, 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def predict(self, joint_state):
+        from pa_compare.prediction.road import RoadPredictions
+        from pa_compare.types import Prediction
+
+        self.calls += 1
+        times = self.dt_s * np.arange(1, self.horizon_steps + 1)
+        predictions, headings, modes = [], [], []
+        for x, y, yaw, speed, _ in joint_state:
+            means = np.stack((x + speed * np.cos(yaw) * times, y + speed * np.sin(yaw) * times), axis=1)
+            predictions.append(Prediction.gaussian(means, (0.5 + 0.5 * times)[:, None, None] ** 2 * np.eye(2)))
+            headings.append(np.full(self.horizon_steps, yaw))
+            modes.append(np.stack((means, means)))
+        return RoadPredictions(tuple(predictions), np.array(headings), np.ones(len(joint_state)), np.array(modes))
+
+
+def test_a_different_prediction_model_plugs_into_the_closed_loop():
+    from dataclasses import replace
+
+    from pa_compare.episodes_road import make_vehicle_planners
+    from pa_compare.scenarios.road import make_road_scenario
+    from pa_compare.simulate_road import make_road_predictor, simulate_road
+
+    scenario = replace(make_road_scenario("t-junction"), max_time_s=1.0)
+    model = ConstantVelocityModel(scenario.horizon_steps, scenario.dt_s)
+    planners = make_vehicle_planners(scenario, "mppi", 2.5, 0)
+    log = simulate_road(scenario, planners, scenario.initial_states(0), prediction_model=model)
+    assert model.resets == 1 and model.calls == log.num_steps
+    # What the planners were given is what the model said, step by step.
+    for step in (0, log.num_steps - 1):
+        expected = model.predict(log.states[step]).means
+        np.testing.assert_allclose(log.prediction_means[step], expected, rtol=0, atol=1e-12)
+    # Conflict points come from the roads, so "who went first" is scored whatever model predicted.
+    rule_based = make_road_predictor(scenario)
+    assert log.conflicts == tuple((c.first, c.second, c.first_s_m, c.second_s_m) for c in rule_based.conflicts)
