@@ -97,7 +97,7 @@ def test_round_trip_keeps_modified_vehicles_timing_and_priorities(tmp_path):
     base = make_road_scenario("t-junction")
     main, minor = base.vehicles
     vehicles = (
-        dataclasses.replace(main, name="east car", start_progress_m=72.25, start_speed_mps=3.5, goal_progress_m=130.0,
+        dataclasses.replace(main, name="east_car", start_progress_m=72.25, start_speed_mps=3.5, goal_progress_m=130.0,
                             has_priority=False),
         dataclasses.replace(minor, name="turner", start_progress_m=40.0, start_speed_mps=0.0, goal_progress_m=66.5,
                             has_priority=True),
@@ -282,6 +282,15 @@ def test_goal_behind_the_start(tmp_path):
     path = broken(tmp_path, "<x>20</x><y>4</y>", "<x>95</x><y>4</y>")
     message = load_error(path)
     assert "planning problem 11" in message and "does not lie ahead of the start" in message
+
+
+def test_a_vehicle_name_that_cannot_name_entities_names_the_planning_problem(tmp_path):
+    text = (DATA / "lane-merge.xml").read_text()
+    assert "pa-compare vehicle: merging" in text
+    path = tmp_path / "bad-name.xml"
+    path.write_text(text.replace("pa-compare vehicle: merging", "pa-compare vehicle: bad name"))
+    message = load_error(path)
+    assert "planning problem" in message and "vehicle name 'bad name'" in message
 
 
 def test_missing_file_is_file_not_found(tmp_path):

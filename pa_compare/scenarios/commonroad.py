@@ -346,8 +346,11 @@ def _vehicle_from(problem, network: RoadNetwork, name: str, element: str, parame
         raise CommonRoadError(f"{element}: the initial velocity must be a finite number >= 0, got {speed}")
     _check_spawn(network, reference, start_progress, parameters, element)
     kind = next((signs[lane_id] for lane_id in route if lane_id in signs), None)
-    vehicle = VehicleSpec(name, route, start_progress_m=start_progress, start_speed_mps=speed,
-                          goal_progress_m=goal_progress, has_priority=False)
+    try:
+        vehicle = VehicleSpec(name, route, start_progress_m=start_progress, start_speed_mps=speed,
+                              goal_progress_m=goal_progress, has_priority=False)
+    except ValueError as error:
+        raise CommonRoadError(f"{element}: {error}") from error
     return vehicle, kind, _last_step(goal_state.time_step)
 
 

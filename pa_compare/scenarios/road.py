@@ -26,6 +26,7 @@ the same data (``pa_compare.scenarios.commonroad``).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,6 +42,7 @@ ROAD_SCENARIOS: tuple[str, ...] = ("t-junction", "lane-merge")  # paper Table 2
 EXTRA_ROAD_SCENARIOS: tuple[str, ...] = ("t-junction-3",)
 DEFAULT_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
 LANE_WIDTH_M = 3.5
+_VEHICLE_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,10 @@ class VehicleSpec:
     has_priority: bool
 
     def __post_init__(self) -> None:
+        # The name becomes part of entity paths in recordings: checked here, before any run.
+        if not isinstance(self.name, str) or not _VEHICLE_NAME.match(self.name):
+            raise ValueError(f"name: vehicle name {self.name!r} must be letters, digits, '_' or '-' "
+                             "(it names the vehicle's entities in recordings)")
         object.__setattr__(self, "route", tuple(int(i) for i in self.route))
         check_non_negative(f"{self.name}.start_progress_m", self.start_progress_m)
         check_non_negative(f"{self.name}.start_speed_mps", self.start_speed_mps)
