@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Mapping
 
 from pa_compare.costs import CostConfig
-from pa_compare.experiment_runner import scenario_for_run
+from pa_compare.experiment_runner import scenario_for_run, variant_entity
 from pa_compare.metrics import MULTI_AGENT_METRICS, MULTI_AGENT_WALL_CLOCK_METRICS, multi_agent_metrics
 from pa_compare.planning import PlannerSpec, make_planner
 from pa_compare.scenarios.swapping import SwapScenario, make_swap_scenario
@@ -67,13 +67,6 @@ def recorded_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
     return {name: float(metrics[name]) for name in METRIC_COLUMNS if name not in MULTI_AGENT_WALL_CLOCK_METRICS}
 
 
-def multi_agent_variant(run: Run) -> str:
-    """The entity prefix of a run's variant in a recording, e.g. ``swap-sym/mppi/lambda_2p5``."""
-    from pa_compare.recording import variant_path
-
-    return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
-
-
 def record_multi_agent_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log: MultiAgentEpisodeLog) -> Path:
     """Write one run to its own ``.rrd`` in ``runs_dir`` (inside the worker that simulated it)."""
     # Imported here: rerun is loaded only by workers that record.
@@ -81,5 +74,5 @@ def record_multi_agent_run(runs_dir: Path, run: Run, metrics: Mapping[str, objec
 
     path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
     recorder = MultiAgentRecorder(recording_id=path.stem)
-    recorder.log_multi_agent_episode(multi_agent_variant(run), log, recorded_metrics(metrics))
+    recorder.log_multi_agent_episode(variant_entity(run), log, recorded_metrics(metrics))
     return recorder.save(path)

@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Mapping
 
-from pa_compare.experiment_runner import scenario_for_run
+from pa_compare.experiment_runner import scenario_for_run, variant_entity
 from pa_compare.road_planning import RoadPlannerSpec, make_road_planner
 from pa_compare.scenarios.road import RoadScenario, make_road_scenario
 from pa_compare.simulate_road import simulate_road
@@ -50,13 +50,6 @@ def recorded_road_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
             if name in metrics and name not in ROAD_WALL_CLOCK_METRICS}
 
 
-def road_variant(run: Run) -> str:
-    """The entity prefix of a run's variant in a recording, e.g. ``t-junction/mppi/lambda_2p5``."""
-    from pa_compare.recording import variant_path
-
-    return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
-
-
 def record_road_log(path: Path, run: Run, log: RoadEpisodeLog, metrics: Mapping[str, object]) -> Path:
     """Write one run's episode to ``path`` (``.rrd``) under its variant; the file's stem is the recording id."""
     # Imported here: rerun is loaded only by processes that record.
@@ -64,7 +57,7 @@ def record_road_log(path: Path, run: Run, log: RoadEpisodeLog, metrics: Mapping[
 
     path = Path(path)
     recorder = RoadRecorder(recording_id=path.stem)
-    recorder.log_road_episode(road_variant(run), log, recorded_road_metrics(metrics))
+    recorder.log_road_episode(variant_entity(run), log, recorded_road_metrics(metrics))
     return recorder.save(path)
 
 

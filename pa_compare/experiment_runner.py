@@ -60,6 +60,21 @@ def sweep_title(label: str, seed: int) -> Callable[[Sequence[Row], Sequence[Run]
     return title
 
 
+def variant_entity(run: Run) -> str:
+    """The entity prefix of a run's variant in a recording, e.g. ``t-junction/mppi/lambda_2p5``."""
+    from pa_compare.recording import variant_path  # rerun is loaded only where something is recorded
+
+    return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
+
+
+def variant_file_stem(run: Run) -> str:
+    """File name stem of a run's variant, e.g. ``swap-sym_lambda_2p5`` (the planner is added unless mppi)."""
+    from pa_compare.recording import number_name
+
+    planner_part = "" if run.planner == "mppi" else f"_{run.planner}"
+    return f"{run.scenario}{planner_part}_lambda_{number_name(run.predictability_weight)}"
+
+
 def scenario_for_run(run: Run, scenarios: Mapping[str, Any] | None, make_default: Callable[[str], Any]) -> Any:
     """The scenario ``run`` names: from ``scenarios`` (e.g. with config overrides), else the default one."""
     scenario = (scenarios or {}).get(run.scenario) or make_default(run.scenario)

@@ -16,12 +16,11 @@ from typing import Mapping, Sequence
 from pa_compare.episodes_multi import (
     METRIC_COLUMNS,
     make_agent_planners,
-    multi_agent_variant,
     record_multi_agent_run,
     recorded_metrics,
     run_multi_agent_episode,
 )
-from pa_compare.experiment_runner import ExperimentParts, run_experiment, sweep_title
+from pa_compare.experiment_runner import ExperimentParts, run_experiment, sweep_title, variant_entity, variant_file_stem
 from pa_compare.experiments import ExperimentOutcome
 from pa_compare.metrics import MULTI_AGENT_METRICS
 from pa_compare.planning import check_planner_names
@@ -129,7 +128,7 @@ def run_multi_agent_experiment(
         headline=headline,
         figure=_figure,
         record_variant=_record,
-        variant_stem=lambda run: variant_file_stem(run.scenario, run.planner, run.predictability_weight),
+        variant_stem=variant_file_stem,
         record_run=record_multi_agent_run,
     )
     settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
@@ -144,20 +143,12 @@ def _figure(logs: Mapping[Run, MultiAgentEpisodeLog], path: Path, title: str) ->
     return paths_figure(keyed, path, title)
 
 
-def variant_file_stem(scenario: str, planner: str, predictability_weight: float) -> str:
-    """File name stem of one variant, e.g. ``swap-sym_lambda_2p5`` (the planner is added unless mppi)."""
-    from pa_compare.recording import number_name
-
-    planner_part = "" if planner == "mppi" else f"_{planner}"
-    return f"{scenario}{planner_part}_lambda_{number_name(predictability_weight)}"
-
-
 def _record(path: Path, run: Run, log: MultiAgentEpisodeLog, row: Mapping[str, object]) -> Path:
     # Imported here: rerun is only loaded when a recording is asked for.
     from pa_compare.recording import MultiAgentRecorder
 
     recorder = MultiAgentRecorder(recording_id=path.stem)
-    recorder.log_multi_agent_episode(multi_agent_variant(run), log, recorded_metrics(row))
+    recorder.log_multi_agent_episode(variant_entity(run), log, recorded_metrics(row))
     return recorder.save(path)
 
 

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 
-from pa_compare.episodes_road import make_vehicle_planners, run_road_episode
-from pa_compare.experiment_runner import ExperimentParts, run_experiment, sweep_title
+from pa_compare.episodes_road import make_vehicle_planners, record_road_log, record_road_run, run_road_episode
+from pa_compare.experiment_runner import ExperimentParts, run_experiment, sweep_title, variant_file_stem
 from pa_compare.experiments import ExperimentOutcome
 from pa_compare.metrics_road import ROAD_METRICS, describe_priority_first
 from pa_compare.progress import ProgressReporter
@@ -120,33 +120,13 @@ def run_road_experiment(
         title=sweep_title("Road scenarios", seed),
         headline=headline,
         figure=_figure,
-        record_variant=_record,
+        record_variant=record_road_log,
         variant_stem=variant_file_stem,
-        record_run=_record_run,
+        record_run=record_road_run,
     )
     settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
     return run_experiment(parts, planned, settings, out_dir, record, record_all=record_all, workers=workers,
                           dask_address=dask_address, fresh=fresh, progress=progress)
-
-
-def variant_file_stem(run: Run) -> str:
-    """File name stem of one variant, e.g. ``t-junction_lambda_2p5`` (the planner is added unless mppi)."""
-    from pa_compare.recording import number_name
-
-    planner_part = "" if run.planner == "mppi" else f"_{run.planner}"
-    return f"{run.scenario}{planner_part}_lambda_{number_name(run.predictability_weight)}"
-
-
-def _record(path: Path, run: Run, log: RoadEpisodeLog, row: Mapping[str, object]) -> Path:
-    from pa_compare.episodes_road import record_road_log
-
-    return record_road_log(path, run, log, row)
-
-
-def _record_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log: RoadEpisodeLog) -> Path:
-    from pa_compare.episodes_road import record_road_run
-
-    return record_road_run(runs_dir, run, metrics, log)
 
 
 def _figure(logs: Mapping[Run, RoadEpisodeLog], path: Path, title: str) -> Path:

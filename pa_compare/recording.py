@@ -849,7 +849,7 @@ def _log_multi_summary(stream, variant: str, log, metrics: dict[str, float]) -> 
 
 # --- road episodes (t-junction, lane merge) ---------------------------------------------------
 #
-# Entity layout of one road variant ``V`` (e.g. ``t-junction/mppi/lambda_2p5``, see ``road_variant``
+# Entity layout of one road variant ``V`` (e.g. ``t-junction/mppi/lambda_2p5``, see ``experiment_runner.variant_entity``
 # in ``pa_compare.episodes_road``); ``<name>`` is a vehicle's name (``main``, ``minor``...)::
 #
 #     V/scene/world                                  static y-up flip

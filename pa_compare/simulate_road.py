@@ -96,8 +96,9 @@ def simulate_road(
         plan_costs.append([plan.total_cost for plan in plans])
         statuses.append(tuple(plan.status for plan in plans))
         solve_times.append([plan.solve_time_s for plan in plans])
-        rollouts.append(_padded_rollouts(plans, scenario))
-        rollout_weights.append(_padded_weights(plans, scenario))
+        padded_rollouts, padded_weights = _padded_rollouts(plans, scenario.horizon_steps)
+        rollouts.append(padded_rollouts)
+        rollout_weights.append(padded_weights)
         means.append(predictions.means)
         covariances.append(predictions.covariances)
         headings.append(predictions.headings)
@@ -135,18 +136,13 @@ def _frenet(states: np.ndarray, scenario: RoadScenario) -> tuple[np.ndarray, np.
     return progress, lateral
 
 
-def _padded_rollouts(plans: Sequence[Plan], scenario: RoadScenario) -> np.ndarray:
-    """``(N, R, H + 1, 5)``: every vehicle's logged rollouts, NaN-padded to the longest count."""
+def _padded_rollouts(plans: Sequence[Plan], horizon_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every vehicle's logged rollouts ``(N, R, H + 1, 5)`` (NaN-padded to the longest count) and their
+    weights ``(N, R)`` (zero-padded)."""
     count = max((len(plan.rollouts) for plan in plans), default=0)
-    out = np.full((len(plans), count, scenario.horizon_steps + 1, 5), np.nan, dtype=np.float32)
+    rollouts = np.full((len(plans), count, horizon_steps + 1, 5), np.nan, dtype=np.float32)
+    weights = np.zeros((len(plans), count))
     for i, plan in enumerate(plans):
-        out[i, : len(plan.rollouts)] = plan.rollouts
-    return out
-
-
-def _padded_weights(plans: Sequence[Plan], scenario: RoadScenario) -> np.ndarray:
-    count = max((len(plan.rollouts) for plan in plans), default=0)
-    out = np.zeros((len(plans), count))
-    for i, plan in enumerate(plans):
-        out[i, : len(plan.rollout_weights)] = plan.rollout_weights
-    return out
+        rollouts[i, : len(plan.rollouts)] = plan.rollouts
+        weights[i, : len(plan.rollout_weights)] = plan.rollout_weights
+    return rollouts, weights

@@ -291,11 +291,18 @@ class MPPIPlanner(MPPIWarmStart):
         count = min(self.config.num_logged_rollouts, self.config.num_samples)
         if last is None or count == 0:
             return np.zeros((0, self.config.horizon_steps + 1, 3)), np.zeros(0)
-        # Partial selection, then an ordered sort of the few kept: O(M) instead of O(M log M).
-        kept = np.argpartition(-last.weights, count - 1)[:count]
-        order = kept[np.argsort(-last.weights[kept], kind="stable")]
+        order = heaviest(last.weights, count)
         states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
         return states, last.weights[order].copy()
+
+
+def heaviest(weights: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the ``count`` largest of ``(M,)`` weights, heaviest first (ties in index order).
+
+    Partial selection, then an ordered sort of the few kept: O(M) instead of O(M log M).
+    """
+    kept = np.argpartition(-weights, count - 1)[:count]
+    return kept[np.argsort(-weights[kept], kind="stable")]
 
 
 def noise_generators(seed: int) -> tuple[np.random.Generator, ...]:
@@ -358,11 +365,16 @@ def kernel_threads(count: int | None):
 MPPI_OPTIONS: frozenset[str] = frozenset(MPPIConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds", "seed"}
 
 
-def mppi_config(spec: PlannerSpec, **options: Any) -> MPPIConfig:
-    """The ``MPPIConfig`` for ``spec`` with ``options`` (``MPPI_OPTIONS``) applied."""
+def check_mppi_options(options: dict[str, Any]) -> None:
+    """Raise naming the unknown ones and listing ``MPPI_OPTIONS``."""
     unknown = sorted(set(options) - MPPI_OPTIONS)
     if unknown:
         raise ValueError(f"unknown MPPI option(s) {', '.join(unknown)}; valid: {', '.join(sorted(MPPI_OPTIONS))}")
+
+
+def mppi_config(spec: PlannerSpec, **options: Any) -> MPPIConfig:
+    """The ``MPPIConfig`` for ``spec`` with ``options`` (``MPPI_OPTIONS``) applied."""
+    check_mppi_options(options)
     config = MPPIConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds, seed=spec.seed)
     return replace(config, **options)
 

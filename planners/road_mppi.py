@@ -21,9 +21,12 @@ from pa_compare.planning import shift_one_step
 from pa_compare.road_costs import RoadCostConfig, RoadCostTables, RoadPlanningProblem, road_cost_terms
 from pa_compare.road_planning import RoadPlannerSpec
 from pa_compare.types import Plan
-from planners.mppi import MPPI_OPTIONS, MPPIConfig, MPPIWarmStart, importance_step, kernel_threads, read_only
+from planners.mppi import MPPIConfig, MPPIWarmStart, check_mppi_options, heaviest, importance_step, kernel_threads, read_only
 from planners.mppi_kernel import sample_controls
-from planners.road_mppi_kernel import HALF_WIDTH, locate_on_path, road_rollout_costs, search_window
+from planners.road_mppi_kernel import (
+    ACCELERATION, BOUNDARY, COLLISION, HALF_WIDTH, LATERAL, PROGRESS, SPEED, STEER_RATE, TARGET_SPEED, WEIGHT_LAYOUT,
+    locate_on_path, road_rollout_costs, search_window,
+)
 
 ROAD_MPPI_DEFAULTS: dict[str, Any] = {
     "num_samples": 400, "temperature": 1.7, "noise_covariance": ((4.0, 0.0), (0.0, 0.1)), "num_logged_rollouts": 16,
@@ -44,10 +47,6 @@ class RoadMPPIPlanner(MPPIWarmStart):
         self._weights = np.empty(samples)
         self._states = np.empty((samples, horizon, 5))
         self._parameters = read_only(vehicle.as_array())
-        self._cost_weights = np.array([
-            cost.progress_weight, cost.lateral_weight, cost.speed_weight, cost.target_speed_mps, cost.boundary_weight,
-            vehicle.width_m / 2, cost.collision_weight, cost.acceleration_weight, cost.steer_rate_weight,
-        ])
         self.reset()
 
     def plan(self, problem: RoadPlanningProblem) -> Plan:
@@ -92,8 +91,12 @@ class RoadMPPIPlanner(MPPIWarmStart):
         reference = problem.reference
         vertices, arc = reference.path.vertices, reference.path.arc_lengths
         segment, progress = locate_on_path(vertices, arc, float(problem.state[0]), float(problem.state[1]))
+        cost = self.cost
+        weights = np.empty(len(WEIGHT_LAYOUT))
+        weights[[PROGRESS, LATERAL, SPEED, TARGET_SPEED, BOUNDARY, COLLISION, ACCELERATION, STEER_RATE]] = (
+            cost.progress_weight, cost.lateral_weight, cost.speed_weight, cost.target_speed_mps, cost.boundary_weight,
+            cost.collision_weight, cost.acceleration_weight, cost.steer_rate_weight)
         # The problem's footprint, not the planner's vehicle: a caller may plan for another box.
-        weights = self._cost_weights.copy()
         weights[HALF_WIDTH] = problem.footprint.width_m / 2
         frozen = read_only
         window = search_window(self.vehicle.max_speed_mps, config.dt_s, reference.spacing_m)
@@ -109,17 +112,14 @@ class RoadMPPIPlanner(MPPIWarmStart):
         count = min(self.config.num_logged_rollouts, self.config.num_samples)
         if count == 0:
             return np.zeros((0, self.config.horizon_steps + 1, 5)), np.zeros(0)
-        kept = np.argpartition(-self._weights, count - 1)[:count]
-        order = kept[np.argsort(-self._weights[kept], kind="stable")]
+        order = heaviest(self._weights, count)
         starts = np.broadcast_to(state, (count, 1, 5))
         return np.concatenate((starts, self._states[order]), axis=1), self._weights[order].copy()
 
 
 def make_road_mppi(spec: RoadPlannerSpec, **options: Any) -> RoadMPPIPlanner:
-    """Entry-point factory: road MPPI for ``spec``; ``options`` are ``MPPIConfig`` fields (``MPPI_OPTIONS``)."""
-    unknown = sorted(set(options) - MPPI_OPTIONS)
-    if unknown:
-        raise ValueError(f"unknown MPPI option(s) {', '.join(unknown)}; valid: {', '.join(sorted(MPPI_OPTIONS))}")
+    """Entry-point factory: road MPPI for ``spec``; ``options`` are ``MPPIConfig`` fields (``planners.mppi.MPPI_OPTIONS``)."""
+    check_mppi_options(options)
     config = MPPIConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.vehicle.control_bounds,
                         seed=spec.seed)
     return RoadMPPIPlanner(replace(config, **{**ROAD_MPPI_DEFAULTS, **options}), spec.cost, spec.vehicle)

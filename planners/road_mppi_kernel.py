@@ -25,8 +25,10 @@ import numpy as np
 from pa_compare.roads import project_window
 from planners.mppi_kernel import NOISE_STREAMS, SERIES_ROTATION_MAX_ANGLE, _cos_sin_small
 
-# Weight vector layout (``RoadMPPIPlanner._weights``).
-PROGRESS, LATERAL, SPEED, TARGET_SPEED, BOUNDARY, HALF_WIDTH, COLLISION, ACCELERATION, STEER_RATE = range(9)
+# Layout of the kernel's weight vector (built per call by ``RoadMPPIPlanner._kernel_arguments``).
+WEIGHT_LAYOUT = ("progress", "lateral", "speed", "target_speed", "boundary", "half_width", "collision", "acceleration",
+                 "steer_rate")
+PROGRESS, LATERAL, SPEED, TARGET_SPEED, BOUNDARY, HALF_WIDTH, COLLISION, ACCELERATION, STEER_RATE = range(len(WEIGHT_LAYOUT))
 
 
 @numba.njit(cache=True, parallel=True)

@@ -24,9 +24,9 @@ from pa_compare.episodes_road import (  # noqa: E402
     record_road_log,
     record_road_run,
     recorded_road_metrics,
-    road_variant,
     run_road_episode,
 )
+from pa_compare.experiment_runner import variant_entity  # noqa: E402
 from pa_compare.metrics_road import ROAD_WALL_CLOCK_METRICS  # noqa: E402
 from pa_compare.recording import (  # noqa: E402
     ROAD_SERIES,
@@ -65,7 +65,7 @@ def episodes() -> dict[str, tuple]:
     out = {}
     for value in LAMBDAS:
         run, metrics, log = _episode(value)
-        out[road_variant(run)] = (run, metrics, log)
+        out[variant_entity(run)] = (run, metrics, log)
     return out
 
 
@@ -397,7 +397,7 @@ def test_a_different_episode_gives_a_different_recording(tmp_path, episodes):
 
 def test_record_road_run_writes_the_run_file_under_its_variant(tmp_path, episodes):
     variant, (run, metrics, log) = next(iter(episodes.items()))
-    assert variant == "t-junction/mppi/lambda_0" and road_variant(replace(run, predictability_weight=2.5)) == (
+    assert variant == "t-junction/mppi/lambda_0" and variant_entity(replace(run, predictability_weight=2.5)) == (
         "t-junction/mppi/lambda_2p5")
     record = pickle.loads(pickle.dumps(partial(record_road_run, tmp_path / "runs")))  # ships to workers
     path = record(run, metrics, log)
