@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from pa_compare.dynamics import bicycle_step
-from pa_compare.prediction.road import RoadPredictionModel, RoadPredictions, RuleBasedRoadPredictor, find_conflicts
+from pa_compare.prediction.road import RoadPredictionModel, RoadPredictions, RuleBasedRoadPredictor
 from pa_compare.road_costs import PredictedVehicles, RoadPlanningProblem
 from pa_compare.road_planning import RoadPlanner
 from pa_compare.scenarios.road import RoadScenario
@@ -33,7 +33,7 @@ def make_road_predictor(scenario: RoadScenario) -> RuleBasedRoadPredictor:
     """The scenario's shared rule-based prediction model."""
     return RuleBasedRoadPredictor(
         scenario.references, [vehicle.has_priority for vehicle in scenario.vehicles], scenario.vehicle.length_m,
-        scenario.horizon_steps, scenario.dt_s, scenario.predictor, scenario.goal_progress_m,
+        scenario.horizon_steps, scenario.dt_s, scenario.predictor, scenario.goal_progress_m, scenario.conflicts,
     )
 
 
@@ -109,7 +109,7 @@ def simulate_road(
     passed = progress >= scenario.goal_progress_m
     arrival = np.where(passed.any(axis=0), passed.argmax(axis=0), -1)
     # From the roads, not from the model: "who went first" means the same whatever model predicted.
-    conflicts = find_conflicts(scenario.references, scenario.predictor.conflict_distance_m, scenario.goal_progress_m)
+    conflicts = scenario.conflicts
     return RoadEpisodeLog(
         scenario=scenario.name, dt_s=scenario.dt_s, vehicle_names=scenario.vehicle_names,
         has_priority=np.array([vehicle.has_priority for vehicle in scenario.vehicles]),

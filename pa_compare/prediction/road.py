@@ -179,7 +179,7 @@ class RuleBasedRoadPredictor:
 
     def __init__(self, references: Sequence[ReferencePath], has_priority: Sequence[bool], vehicle_length_m: float,
                  horizon_steps: int, dt_s: float, config: RoadPredictorConfig = RoadPredictorConfig(),
-                 goal_progress_m: Sequence[float] | None = None) -> None:
+                 goal_progress_m: Sequence[float] | None = None, conflicts: Sequence[Conflict] | None = None) -> None:
         if len(references) != len(has_priority):
             raise ValueError(f"has_priority: expected one flag per vehicle ({len(references)}), got {len(has_priority)}")
         self.references = tuple(references)
@@ -188,7 +188,9 @@ class RuleBasedRoadPredictor:
         self.horizon_steps = int(horizon_steps)
         self.dt_s = check_positive("dt_s", dt_s)
         self.config = config
-        self.conflicts = find_conflicts(self.references, config.conflict_distance_m, goal_progress_m)
+        # Given when the caller has found them already (``RoadScenario.conflicts``), else found here.
+        self.conflicts = tuple(conflicts) if conflicts is not None else find_conflicts(
+            self.references, config.conflict_distance_m, goal_progress_m)
         times = self.dt_s * np.arange(1, self.horizon_steps + 1)
         along = config.along_std_m + config.along_std_growth_mps * times
         across = config.across_std_m + config.across_std_growth_mps * times

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from pa_compare.dynamics import BicycleParameters
-from pa_compare.prediction.road import RoadPredictorConfig
+from pa_compare.prediction.road import Conflict, RoadPredictorConfig, find_conflicts
 from pa_compare.road_costs import Footprint, ReferencePath, RoadCostConfig, check_on_road
 from pa_compare.roads import Lane, RoadError, RoadNetwork
 from pa_compare.validation import check_finite, check_non_negative, check_positive, check_positive_int, episode_steps
@@ -142,12 +142,16 @@ class RoadScenario:
             ReferencePath.from_route(self.network, vehicle.route, self._element(vehicle)) for vehicle in self.vehicles
         )
         object.__setattr__(self, "_references", references)
+        nominal = self.nominal_states()
         for index, vehicle in enumerate(self.vehicles):
             route_length = self.network.route_centre(vehicle.route).length_m
             if vehicle.goal_progress_m > route_length + 1e-6:
                 raise RoadError(f"{self._element(vehicle)}: goal_progress_m {vehicle.goal_progress_m:.1f} lies "
                                 f"beyond the end of its route ({route_length:.1f} m)")
-            self._check_spawn(index, self.nominal_states()[index])
+            self._check_spawn(index, nominal[index])
+        # A property of the roads, found once: the predictor and the "who went first" metric both use it.
+        object.__setattr__(self, "_conflicts", find_conflicts(references, self.predictor.conflict_distance_m,
+                                                              self.goal_progress_m))
 
     def _element(self, vehicle: VehicleSpec) -> str:
         return f"{self.source}: vehicle {vehicle.name!r}"
@@ -164,6 +168,11 @@ class RoadScenario:
     def references(self) -> tuple[ReferencePath, ...]:
         """Each vehicle's reference path (built and checked once)."""
         return self._references  # type: ignore[attr-defined]
+
+    @property
+    def conflicts(self) -> tuple[Conflict, ...]:
+        """Every conflicting pair of reference paths (``pa_compare.prediction.road.find_conflicts``)."""
+        return self._conflicts  # type: ignore[attr-defined]
 
     @property
     def footprint(self) -> Footprint:
