@@ -30,12 +30,12 @@ import numba
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mppi_step import COST, make_ours, make_problem, machine_description, time_in_rounds  # noqa: E402
+from mppi_step import COST, machine_description, make_ours, make_problem, time_in_rounds  # noqa: E402
 
 from legibility.objective import goal_legibility_term  # noqa: E402
-from pa_compare.planning import CandidateGoals  # noqa: E402
-from planners.mppi import MPPIPlanner  # noqa: E402
-from planners.mppi_kernel import rollout_positions  # noqa: E402
+from pa_compare.planning.interface import CandidateGoals  # noqa: E402
+from planners.mppi.kernel import rollout_positions  # noqa: E402
+from planners.mppi.planner import MPPIPlanner  # noqa: E402
 
 SAMPLES, HORIZON = 800, 20
 WARMUP_CALLS = 5

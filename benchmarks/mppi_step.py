@@ -2,7 +2,7 @@
 
 What is measured
     The wall-clock time of one receding-horizon planning step (one MPPI iteration) on the
-    single-agent problem of SPEC section 2 with the ``weighted`` mixture KL switched on, at
+    single-agent problem (docs/design.md, "Experiment settings") with the ``weighted`` mixture KL switched on, at
     (800 samples, 20 steps) and (4000 samples, 30 steps). For ours a step is one call of
     ``MPPIPlanner.plan`` (predictability tables, sampling, rollout and cost of every sample, the
     importance update, the plan's cost breakdown, the logged best rollouts and the warm-start
@@ -31,7 +31,7 @@ The identical problem
     pytorch_mppi (``step_dependent_dynamics=True``) calls ``running_cost(state_after_step_t, u_t, t)``
     with ``t = 0..H-1``, so its ``t`` is row ``t`` of the tables (step ``k = t + 1``). Before timing,
     this is checked: pytorch_mppi's own rollout-cost routine and our numpy evaluator
-    (``pa_compare.costs.evaluate_cost_terms``) are given the same control sequences and must agree to
+    (``pa_compare.costs.unicycle.evaluate_cost_terms``) are given the same control sequences and must agree to
     float32 precision. Then both planners' nominal sequences after the warm-up calls are costed by
     the numpy evaluator and printed, and the first planned speed must be positive.
 
@@ -47,7 +47,7 @@ The identical problem
 
     Threads: ours runs its kernel on ``MPPIConfig.num_threads`` threads, the planner's default (one)
     unless ``--numba-threads`` says otherwise; torch runs on one thread, as two are slower on these
-    machines (SPEC section 7). Both counts, and numba's threading layer, are printed and stored. On
+    machines (docs/design.md, "Recording"). Both counts, and numba's threading layer, are printed and stored. On
     the 2-core machines a two-thread kernel (``omp`` layer) waits about 8 ms whenever another process
     holds the second core; ``docs/benchmarks.md`` records it.
 
@@ -66,17 +66,19 @@ import gc
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numba
 import numpy as np
-
-from pa_compare.costs import CostConfig, PredictabilityTables, evaluate_cost_terms, total_cost
-from pa_compare.dynamics import ControlBounds, unicycle_rollout
-from pa_compare.types import PlanningProblem, Prediction
-from planners.mppi import MPPIConfig, MPPIPlanner
 from machine import describe, package_version  # benchmarks/machine.py (the script's own folder is on sys.path)
+
+from pa_compare.compiled.rollouts import unicycle_rollout
+from pa_compare.core.dynamics import ControlBounds
+from pa_compare.core.types import PlanningProblem, Prediction
+from pa_compare.costs.unicycle import CostConfig, PredictabilityTables, evaluate_cost_terms, total_cost
+from planners.mppi.planner import MPPIConfig, MPPIPlanner
 
 try:
     import torch
@@ -161,9 +163,15 @@ def time_in_rounds(steps: dict[str, tuple[Callable[[], Any], int]]) -> dict[str,
 
 def make_ours(num_samples: int, horizon_steps: int, threads: int) -> MPPIPlanner:
     config = MPPIConfig(
-        num_samples=num_samples, horizon_steps=horizon_steps, dt_s=DT_S, temperature=TEMPERATURE,
-        noise_covariance=((NOISE_VARIANCE, 0.0), (0.0, NOISE_VARIANCE)), bounds=BOUNDS,
-        warmup_iterations=1, seed=SEED, num_threads=threads,
+        num_samples=num_samples,
+        horizon_steps=horizon_steps,
+        dt_s=DT_S,
+        temperature=TEMPERATURE,
+        noise_covariance=((NOISE_VARIANCE, 0.0), (0.0, NOISE_VARIANCE)),
+        bounds=BOUNDS,
+        warmup_iterations=1,
+        seed=SEED,
+        num_threads=threads,
     )
     return MPPIPlanner(config, COST)
 
@@ -180,13 +188,13 @@ class TorchProblem:
     handful of multiply-adds that our kernel does.
     """
 
-    goal: "torch.Tensor"  # (2,)
-    means: "torch.Tensor"  # (H, G, 2)
-    quadratic: "torch.Tensor"  # (H, 3, G): coefficients of dx^2, dx dy, dy^2
-    constant: "torch.Tensor"  # (H,) lambda gamma^k sum_g w_gk offset_gk
+    goal: torch.Tensor  # (2,)
+    means: torch.Tensor  # (H, G, 2)
+    quadratic: torch.Tensor  # (H, 3, G): coefficients of dx^2, dx dy, dy^2
+    constant: torch.Tensor  # (H,) lambda gamma^k sum_g w_gk offset_gk
 
     @classmethod
-    def build(cls, problem: PlanningProblem, tables: PredictabilityTables) -> "TorchProblem":
+    def build(cls, problem: PlanningProblem, tables: PredictabilityTables) -> TorchProblem:
         scale = tables.step_weights[:, None] * tables.weights  # (H, G)
         precisions = tables.precisions
         cross = precisions[..., 0, 1] + precisions[..., 1, 0]
@@ -194,12 +202,12 @@ class TorchProblem:
         quadratic = 0.5 * scale[:, None, :] * coefficients
         constant = np.sum(scale * tables.offsets, axis=1)
 
-        def as_tensor(array: np.ndarray) -> "torch.Tensor":
+        def as_tensor(array: np.ndarray) -> torch.Tensor:
             return torch.tensor(np.array(array, dtype=np.float32))  # a writable copy
 
         return cls(*(as_tensor(array) for array in (problem.goal, tables.means, quadratic, constant)))
 
-    def dynamics(self, state: "torch.Tensor", control: "torch.Tensor", t: int) -> "torch.Tensor":
+    def dynamics(self, state: torch.Tensor, control: torch.Tensor, t: int) -> torch.Tensor:
         """Unicycle step: ``(K, 3)`` states, ``(K, 2)`` clipped controls -> ``(K, 3)``."""
         x, y, heading = state.unbind(1)
         speed, turn_rate = control.unbind(1)
@@ -212,7 +220,7 @@ class TorchProblem:
             dim=1,
         )
 
-    def running_cost(self, state: "torch.Tensor", control: "torch.Tensor", t: int) -> "torch.Tensor":
+    def running_cost(self, state: torch.Tensor, control: torch.Tensor, t: int) -> torch.Tensor:
         """Cost of the ``(K, 3)`` states reached after step ``t`` (0-based, so step ``k = t + 1``)."""
         position = state[:, :2]
         cost = torch.linalg.vector_norm(position - self.goal, dim=1)
@@ -222,7 +230,7 @@ class TorchProblem:
         return cost + self.constant[t] + torch.sum(a * dx * dx + b * dx * dy + c * dy * dy, dim=1)
 
 
-def make_pytorch_mppi(torch_problem: TorchProblem, num_samples: int, horizon_steps: int) -> "MPPI":
+def make_pytorch_mppi(torch_problem: TorchProblem, num_samples: int, horizon_steps: int) -> MPPI:
     torch.manual_seed(SEED)
     return MPPI(
         torch_problem.dynamics,
@@ -241,7 +249,7 @@ def make_pytorch_mppi(torch_problem: TorchProblem, num_samples: int, horizon_ste
     )
 
 
-def check_same_cost(controller: "MPPI", problem: PlanningProblem, controls: np.ndarray) -> float:
+def check_same_cost(controller: MPPI, problem: PlanningProblem, controls: np.ndarray) -> float:
     """Largest relative gap between pytorch_mppi's rollout cost and our evaluator on ``controls``.
 
     Uses pytorch_mppi's own (private, version-pinned) rollout routine, so the step index it hands
@@ -358,11 +366,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
     parser.add_argument(
-        "--repeats", type=int, default=200, metavar="N",
+        "--repeats",
+        type=int,
+        default=200,
+        metavar="N",
         help="timed calls of ours (default 200); pytorch_mppi gets N // 4",
     )
     parser.add_argument(
-        "--numba-threads", type=int, metavar="N", default=MPPIConfig().num_threads,
+        "--numba-threads",
+        type=int,
+        metavar="N",
+        default=MPPIConfig().num_threads,
         help=f"kernel threads for ours (default: the planner's default, {MPPIConfig().num_threads})",
     )
     args = parser.parse_args(argv)

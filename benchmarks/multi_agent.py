@@ -12,7 +12,7 @@ What is measured
        game solve, which is reported next to it), median and p90 over a short closed loop after
        the first step (whose warm-up iterations would dominate).
     3. ``table_1``: the wall time of the whole Table 1 reproduction, 3 tasks x 3 lambdas x R runs
-       (R = 50 by default), through ``pa_compare.experiments_multi.run_multi_agent_experiment``
+       (R = 50 by default), through ``pa_compare.families.swapping.experiment.run_multi_agent_experiment``
        without recordings, and the resulting trend table.
 
 ``--quick`` (CI): fewer steps and R = 1, in well under 2 minutes.
@@ -35,22 +35,28 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe  # noqa: E402
 
-from pa_compare.episodes_multi import make_agent_planners, run_multi_agent_episode  # noqa: E402
-from pa_compare.sweep import Run  # noqa: E402
-from pa_compare.experiments_multi import run_multi_agent_experiment  # noqa: E402
-from pa_compare.scenarios.swapping import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario  # noqa: E402
-from pa_compare.simulate_multi import simulate_multi_agent  # noqa: E402
+from pa_compare.experiment.sweep import Run  # noqa: E402
+from pa_compare.families.swapping.closed_loop import simulate_multi_agent  # noqa: E402
+from pa_compare.families.swapping.episode import make_agent_planners, run_multi_agent_episode  # noqa: E402
+from pa_compare.families.swapping.experiment import run_multi_agent_experiment  # noqa: E402
+from pa_compare.families.swapping.scenario import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario  # noqa: E402
 
 
 def _stats_ms(seconds) -> dict[str, float]:
     values = 1e3 * np.asarray(seconds, dtype=float)
-    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)),
-            "max_ms": float(np.max(values)), "count": int(values.size)}
+    return {
+        "median_ms": float(np.median(values)),
+        "p90_ms": float(np.percentile(values, 90)),
+        "max_ms": float(np.max(values)),
+        "count": int(values.size),
+    }
 
 
 def bench_game(max_time_s: float, predictability_weight: float) -> dict:
     scenario = make_swap_scenario("swap-sym", max_time_s=max_time_s)
-    _, log = run_multi_agent_episode(Run("swap-sym", "mppi", predictability_weight, seed=0, run_index=0), {"swap-sym": scenario})
+    _, log = run_multi_agent_episode(
+        Run("swap-sym", "mppi", predictability_weight, seed=0, run_index=0), {"swap-sym": scenario}
+    )
     return {
         "lambda": predictability_weight,
         "cold_ms": float(1e3 * log.game_solve_times_s[0]),
@@ -65,15 +71,24 @@ def bench_control_cycle(agents: int, max_time_s: float) -> dict:
     planners = make_agent_planners(scenario, "mppi", 2.5, run_seed=0)
     log = simulate_multi_agent(scenario, planners, scenario.initial_states(0))
     cycle = log.solve_times_s[1:].sum(axis=1)  # parked agents contribute 0
-    return {"agents": agents, "steps": int(log.num_steps), "mppi_cycle": _stats_ms(cycle),
-            "game": _stats_ms(log.game_solve_times_s[1:])}
+    return {
+        "agents": agents,
+        "steps": int(log.num_steps),
+        "mppi_cycle": _stats_ms(cycle),
+        "game": _stats_ms(log.game_solve_times_s[1:]),
+    }
 
 
 def bench_table_1(runs: int) -> dict:
     started = time.perf_counter()
     with tempfile.TemporaryDirectory() as folder:
         outcome = run_multi_agent_experiment(
-            list(TABLE_1_SCENARIOS), DEFAULT_LAMBDAS, runs, seed=0, out_dir=Path(folder), record=False,
+            list(TABLE_1_SCENARIOS),
+            DEFAULT_LAMBDAS,
+            runs,
+            seed=0,
+            out_dir=Path(folder),
+            record=False,
         )
     wall = time.perf_counter() - started
     table = {}
@@ -81,13 +96,27 @@ def bench_table_1(runs: int) -> dict:
         key = f"{row['scenario']} lambda={row['lambda']:g}"
         table.setdefault(key, []).append(row)
     means = {
-        key: {name: float(np.nanmean([float(r[name]) for r in rows])) for name in
-              ("planning_effort", "planning_effort_aligned", "mean_abs_acc", "mean_abs_ang_vel", "collision",
-               "success", "ccw_pass_fraction")}
+        key: {
+            name: float(np.nanmean([float(r[name]) for r in rows]))
+            for name in (
+                "planning_effort",
+                "planning_effort_aligned",
+                "mean_abs_acc",
+                "mean_abs_ang_vel",
+                "collision",
+                "success",
+                "ccw_pass_fraction",
+            )
+        }
         for key, rows in table.items()
     }
-    return {"runs_per_variant": runs, "episodes": len(outcome.rows), "wall_s": wall,
-            "seconds_per_episode": wall / max(len(outcome.rows), 1), "means": means}
+    return {
+        "runs_per_variant": runs,
+        "episodes": len(outcome.rows),
+        "wall_s": wall,
+        "seconds_per_episode": wall / max(len(outcome.rows), 1),
+        "means": means,
+    }
 
 
 def main(argv=None) -> int:
@@ -102,22 +131,28 @@ def main(argv=None) -> int:
     # The game sees harder states when the agents ignore its prediction (lambda = 0): both are timed.
     report["game"] = [bench_game(6.0 if args.quick else 30.0, value) for value in (0.0, 2.5)]
     for game in report["game"]:
-        print(f"game solve, 4 agents x 20 steps, swap-sym lambda={game['lambda']:g}: cold {game['cold_ms']:.1f} ms, "
-              f"warm median {game['warm']['median_ms']:.1f} ms, p90 {game['warm']['p90_ms']:.1f} ms, max "
-              f"{game['warm']['max_ms']:.1f} ms ({game['warm']['count']} solves, median "
-              f"{game['iterations_median']:.0f} iterations, {game['fallbacks']} fallbacks)")
+        print(
+            f"game solve, 4 agents x 20 steps, swap-sym lambda={game['lambda']:g}: cold {game['cold_ms']:.1f} ms, "
+            f"warm median {game['warm']['median_ms']:.1f} ms, p90 {game['warm']['p90_ms']:.1f} ms, max "
+            f"{game['warm']['max_ms']:.1f} ms ({game['warm']['count']} solves, median "
+            f"{game['iterations_median']:.0f} iterations, {game['fallbacks']} fallbacks)"
+        )
     report["control_cycle"] = [bench_control_cycle(n, 3.0 if args.quick else 10.0) for n in (2, 4, 8)]
     print("\n| agents | steps | MPPI cycle median (ms) | p90 (ms) | game median (ms) | game p90 (ms) |")
     print("|---:|---:|---:|---:|---:|---:|")
     for case in report["control_cycle"]:
         cycle, solve = case["mppi_cycle"], case["game"]
-        print(f"| {case['agents']} | {case['steps']} | {cycle['median_ms']:.2f} | {cycle['p90_ms']:.2f} | "
-              f"{solve['median_ms']:.1f} | {solve['p90_ms']:.1f} |")
+        print(
+            f"| {case['agents']} | {case['steps']} | {cycle['median_ms']:.2f} | {cycle['p90_ms']:.2f} | "
+            f"{solve['median_ms']:.1f} | {solve['p90_ms']:.1f} |"
+        )
     if not args.skip_table:
         report["table_1"] = bench_table_1(runs)
         table = report["table_1"]
-        print(f"\nTable 1, {table['episodes']} episodes ({runs} per task and lambda): {table['wall_s']:.1f} s "
-              f"({table['seconds_per_episode']:.2f} s per episode)")
+        print(
+            f"\nTable 1, {table['episodes']} episodes ({runs} per task and lambda): {table['wall_s']:.1f} s "
+            f"({table['seconds_per_episode']:.2f} s per episode)"
+        )
         print("| variant | PE | PE aligned | Acc | Ang | collision | success | CCW |")
         print("|---|---:|---:|---:|---:|---:|---:|---:|")
         for key, means in table["means"].items():

@@ -28,13 +28,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from pa_compare.planning import available_planners, make_planner
-from pa_compare.scenarios.single_agent import SingleAgentScenario
-from pa_compare.simulate import simulate_single_agent
-from pa_compare.types import PlanningProblem, Prediction
-
 from machine import describe  # benchmarks/machine.py (the script's own folder is on sys.path)
+
+from pa_compare.core.types import PlanningProblem, Prediction
+from pa_compare.families.single_agent.closed_loop import simulate_single_agent
+from pa_compare.families.single_agent.scenario import SingleAgentScenario
+from pa_compare.planning.registry import available_planners, make_planner
 
 TARGETS_MS = {"casadi_mpc": 8.0, "convex_qp": 5.0}  # issue 3's targets for a warm step
 
@@ -48,14 +47,18 @@ def reference_problems(scenario: SingleAgentScenario, predictability_weight: flo
         PlanningProblem(
             state=log.states[t],
             goal=goal,
-            ego_prediction=Prediction(log.prediction_weights[t], log.prediction_means[t], log.prediction_covariances[t]),
+            ego_prediction=Prediction(
+                log.prediction_weights[t], log.prediction_means[t], log.prediction_covariances[t]
+            ),
         )
         for t in range(log.num_steps)
     ]
 
 
 def time_planner(name: str, scenario: SingleAgentScenario, predictability_weight: float, problems) -> dict[str, Any]:
-    planner = make_planner(name, scenario.planner_spec(predictability_weight, 0), **scenario.planner_options.get(name, {}))
+    planner = make_planner(
+        name, scenario.planner_spec(predictability_weight, 0), **scenario.planner_options.get(name, {})
+    )
     plans = [planner.plan(problem) for problem in problems]
     return {
         "times_ms": [1e3 * plan.solve_time_s for plan in plans],
@@ -85,7 +88,9 @@ def print_table(results: list[dict[str, Any]]) -> None:
     print("| planner | cold (ms) | warm median (ms) | warm p90 (ms) | warm max (ms) | failed steps | target (ms) |")
     print("|---|---|---|---|---|---|---|")
     for r in results:
-        target = "-" if r["target_ms"] is None else f"<= {r['target_ms']:g} ({'met' if r['meets_target'] else 'missed'})"
+        target = (
+            "-" if r["target_ms"] is None else f"<= {r['target_ms']:g} ({'met' if r['meets_target'] else 'missed'})"
+        )
         print(
             f"| {r['planner']} | {r['cold_ms']:.1f} | {r['warm_median_ms']:.2f} | {r['warm_p90_ms']:.2f} | "
             f"{r['warm_max_ms']:.1f} | {r['failed_steps']} | {target} |"
@@ -113,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
             timings[name].append(time_planner(name, scenario, args.predictability_weight, problems))
     results = [summarise(name, timings[name]) for name in names]
     machine = describe(("numpy", "numba", "casadi", "cvxpy", "osqp"))
-    print(f"{machine['cpu']}, {machine['cores']} cores; {len(problems)} problems x {args.rounds} rounds, lambda = {args.predictability_weight:g}")
+    print(
+        f"{machine['cpu']}, {machine['cores']} cores; {len(problems)} problems x {args.rounds} rounds, lambda = {args.predictability_weight:g}"
+    )
     print_table(results)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

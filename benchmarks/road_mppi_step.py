@@ -20,7 +20,7 @@ The replayed problems
     ``minor`` vehicle, whose path turns left through the junction, so the projection works along a
     bend. At every recorded step the shared predictor predicts all vehicles from the logged joint
     state and the ego's ``RoadPlanningProblem`` is built exactly as the closed loop builds it
-    (``pa_compare.simulate_road.others_for``). A fresh planner per (case, round) plans the whole
+    (``pa_compare.families.road.closed_loop.others_for``). A fresh planner per (case, round) plans the whole
     sequence in order and so warm-starts from its own previous plan. The first call runs the
     warm-up iterations and is reported apart (``cold_ms``); median, 90th percentile and maximum
     are over the remaining (warm, one-iteration) calls of all rounds. Rounds alternate the cases so
@@ -43,9 +43,10 @@ import gc
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numba
 import numpy as np
@@ -53,13 +54,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe, load_average  # noqa: E402
 
-from pa_compare.episodes_road import make_vehicle_planners  # noqa: E402
-from pa_compare.road_costs import RoadPlanningProblem  # noqa: E402
-from pa_compare.road_planning import RoadPlannerSpec, make_road_planner  # noqa: E402
-from pa_compare.scenarios.road import RoadScenario, make_road_scenario, t_junction  # noqa: E402
-from pa_compare.simulate_road import make_road_predictor, others_for, simulate_road  # noqa: E402
-from planners.mppi import kernel_threads  # noqa: E402
-from planners.road_mppi_kernel import road_rollout_costs  # noqa: E402
+from pa_compare.costs.road import RoadPlanningProblem  # noqa: E402
+from pa_compare.families.road.closed_loop import make_road_predictor, others_for, simulate_road  # noqa: E402
+from pa_compare.families.road.episode import make_vehicle_planners  # noqa: E402
+from pa_compare.families.road.scenario import RoadScenario, make_road_scenario, t_junction  # noqa: E402
+from pa_compare.planning.interface import RoadPlannerSpec
+from pa_compare.planning.registry import make_planner  # noqa: E402
+from planners.mppi.planner import kernel_threads  # noqa: E402
+from planners.mppi.road_kernel import road_rollout_costs  # noqa: E402
 
 EPISODE_LAMBDA = 5.0
 EPISODE_SEED = 0
@@ -82,17 +84,29 @@ def replayed_problems(scenario: RoadScenario) -> tuple[list[RoadPlanningProblem]
     problems, joints = [], []
     for joint in log.states[:-1]:
         predictions = predictor.predict(joint)
-        problems.append(RoadPlanningProblem(joint[ego], scenario.references[ego], predictions.predictions[ego],
-                                            others_for(ego, predictions, scenario), scenario.footprint))
+        problems.append(
+            RoadPlanningProblem(
+                joint[ego],
+                scenario.references[ego],
+                predictions.predictions[ego],
+                others_for(ego, predictions, scenario),
+                scenario.footprint,
+            )
+        )
         joints.append(joint)
     return problems, joints
 
 
 def make_ego_planner(scenario: RoadScenario, predictability_weight: float):
     cost = replace(scenario.cost, predictability_weight=predictability_weight)
-    spec = RoadPlannerSpec(cost=cost, vehicle=scenario.vehicle, horizon_steps=scenario.horizon_steps,
-                           dt_s=scenario.dt_s, seed=scenario.planner_seed(EPISODE_SEED, 1))
-    return make_road_planner("mppi", spec, **scenario.planner_options.get("mppi", {}))
+    spec = RoadPlannerSpec(
+        cost=cost,
+        vehicle=scenario.vehicle,
+        horizon_steps=scenario.horizon_steps,
+        dt_s=scenario.dt_s,
+        seed=scenario.planner_seed(EPISODE_SEED, 1),
+    )
+    return make_planner("mppi", spec, **scenario.planner_options.get("mppi", {}))
 
 
 def timed(call: Callable[[], Any]) -> float:
@@ -121,8 +135,12 @@ def kernel_sequence(scenario: RoadScenario, predictability_weight: float, proble
 
 def stats_ms(seconds) -> dict[str, float]:
     values = 1e3 * np.asarray(seconds, dtype=float)
-    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)),
-            "max_ms": float(np.max(values)), "count": int(values.size)}
+    return {
+        "median_ms": float(np.median(values)),
+        "p90_ms": float(np.percentile(values, 90)),
+        "max_ms": float(np.max(values)),
+        "count": int(values.size),
+    }
 
 
 def run(rounds: int, max_time_s: float) -> dict[str, Any]:
@@ -155,31 +173,45 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
     for others, value in cases:
         cold = [sequence[0] for sequence in plans[(others, value)]]
         warm = stats_ms(np.concatenate([sequence[1:] for sequence in plans[(others, value)]]))
-        results.append({
-            "others": others, "lambda": value, "cold_ms": float(1e3 * np.median(cold)),
-            "warm_median_ms": warm["median_ms"], "warm_p90_ms": warm["p90_ms"], "warm_max_ms": warm["max_ms"],
-            "warm_steps": warm["count"], "kernel_median_ms": stats_ms(kernels[(others, value)])["median_ms"],
-            "target_ms": TARGET_MS, "meets_target": warm["median_ms"] <= TARGET_MS,
-        })
+        results.append(
+            {
+                "others": others,
+                "lambda": value,
+                "cold_ms": float(1e3 * np.median(cold)),
+                "warm_median_ms": warm["median_ms"],
+                "warm_p90_ms": warm["p90_ms"],
+                "warm_max_ms": warm["max_ms"],
+                "warm_steps": warm["count"],
+                "kernel_median_ms": stats_ms(kernels[(others, value)])["median_ms"],
+                "target_ms": TARGET_MS,
+                "meets_target": warm["median_ms"] <= TARGET_MS,
+            }
+        )
     predictor_results = [{"vehicles": others + 1, **stats_ms(predictions[others])} for others in (1, 2)]
     steps = {others + 1: len(replays[others][1]) for others in (1, 2)}
     return {"cases": results, "predictor": predictor_results, "replayed_steps": steps}
 
 
 def print_tables(report: dict[str, Any]) -> None:
-    print("\n| other vehicles | lambda | cold (ms) | warm median (ms) | warm p90 (ms) | warm max (ms) | kernel median (ms) |"
-          " warm steps | target |")
+    print(
+        "\n| other vehicles | lambda | cold (ms) | warm median (ms) | warm p90 (ms) | warm max (ms) | kernel median (ms) |"
+        " warm steps | target |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for case in report["cases"]:
         verdict = "met" if case["meets_target"] else "missed"
-        print(f"| {case['others']} | {case['lambda']:g} | {case['cold_ms']:.1f} | {case['warm_median_ms']:.2f} | "
-              f"{case['warm_p90_ms']:.2f} | {case['warm_max_ms']:.2f} | {case['kernel_median_ms']:.2f} | "
-              f"{case['warm_steps']} | <= {case['target_ms']:g} ms: {verdict} |")
+        print(
+            f"| {case['others']} | {case['lambda']:g} | {case['cold_ms']:.1f} | {case['warm_median_ms']:.2f} | "
+            f"{case['warm_p90_ms']:.2f} | {case['warm_max_ms']:.2f} | {case['kernel_median_ms']:.2f} | "
+            f"{case['warm_steps']} | <= {case['target_ms']:g} ms: {verdict} |"
+        )
     print("\n| vehicles | predict median (ms) | p90 (ms) | max (ms) | calls |")
     print("|---:|---:|---:|---:|---:|")
     for entry in report["predictor"]:
-        print(f"| {entry['vehicles']} | {entry['median_ms']:.2f} | {entry['p90_ms']:.2f} | {entry['max_ms']:.2f} | "
-              f"{entry['count']} |")
+        print(
+            f"| {entry['vehicles']} | {entry['median_ms']:.2f} | {entry['p90_ms']:.2f} | {entry['max_ms']:.2f} | "
+            f"{entry['count']} |"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,21 +226,35 @@ def main(argv: list[str] | None = None) -> int:
     max_time_s = 3.0 if args.quick else t_junction().max_time_s
     threads = make_ego_planner(t_junction(), 0.0).config.num_threads
     machine = {**describe(("numpy", "numba")), "planner_numba_threads": threads, "load_average_start": load_average()}
-    print(f"{machine['cpu']}, {machine['cores']} cores; python {machine['python']}, numpy {machine['numpy']}, "
-          f"numba {machine['numba']}; load average {machine['load_average_start']}")
+    print(
+        f"{machine['cpu']}, {machine['cores']} cores; python {machine['python']}, numpy {machine['numpy']}, "
+        f"numba {machine['numba']}; load average {machine['load_average_start']}"
+    )
     report: dict[str, Any] = {
         "machine": machine,
-        "settings": {"samples": 400, "horizon": 20, "dt_s": 0.1, "iterations_per_warm_step": 1,
-                     "episodes": {"scenarios": ["t-junction", "t-junction-3"], "seed": EPISODE_SEED,
-                                  "lambda": EPISODE_LAMBDA,
-                                 "max_time_s": max_time_s, "ego": EGO},
-                     "rounds": rounds, "quick": args.quick},
+        "settings": {
+            "samples": 400,
+            "horizon": 20,
+            "dt_s": 0.1,
+            "iterations_per_warm_step": 1,
+            "episodes": {
+                "scenarios": ["t-junction", "t-junction-3"],
+                "seed": EPISODE_SEED,
+                "lambda": EPISODE_LAMBDA,
+                "max_time_s": max_time_s,
+                "ego": EGO,
+            },
+            "rounds": rounds,
+            "quick": args.quick,
+        },
     }
     report.update(run(rounds, max_time_s))
     machine["load_average_end"] = load_average()
     machine["numba_threading_layer"] = numba.threading_layer()
-    print(f"replayed steps per sequence: {report['replayed_steps']}; {rounds} round(s); "
-          f"load average at the end {machine['load_average_end']}")
+    print(
+        f"replayed steps per sequence: {report['replayed_steps']}; {rounds} round(s); "
+        f"load average at the end {machine['load_average_end']}"
+    )
     print_tables(report)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

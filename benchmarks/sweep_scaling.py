@@ -27,16 +27,20 @@ from pathlib import Path
 from typing import Any
 
 from machine import cpu_model  # benchmarks/machine.py: this folder is on sys.path when run as a script
-from pa_compare.scenarios.single_agent import SingleAgentScenario
-from pa_compare.single_agent_episode import METRIC_COLUMNS, SCENARIO_NAME, single_agent_episode
-from pa_compare.sweep import plan_runs, run_sweep
+
+from pa_compare.experiment.sweep import plan_runs, run_sweep
+from pa_compare.families.single_agent.episode import METRIC_COLUMNS, SCENARIO_NAME, single_agent_episode
+from pa_compare.families.single_agent.scenario import SingleAgentScenario
+from pa_compare.planning.interface import ProblemKind
 
 LAMBDAS = (0.0, 5.0, 10.0, 40.0)
 EXECUTORS = ("in-process", "pool-2", "dask-2")
 
 
 def time_sweep(runs, executor: str, dask_address: str | None, folder: Path) -> float:
-    options: dict[str, Any] = {"in-process": {}, "pool-2": {"workers": 2}, "dask-2": {"dask_address": dask_address}}[executor]
+    options: dict[str, Any] = {"in-process": {}, "pool-2": {"workers": 2}, "dask-2": {"dask_address": dask_address}}[
+        executor
+    ]
     episode = partial(single_agent_episode, SingleAgentScenario())
     started = time.perf_counter()
     result = run_sweep(episode, runs, folder / f"{executor}.csv", METRIC_COLUMNS, **options)
@@ -55,11 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import distributed
 
-    runs = plan_runs(SCENARIO_NAME, ["mppi"], list(LAMBDAS), runs=args.runs, seed=0)
+    runs = plan_runs(SCENARIO_NAME, ["mppi"], list(LAMBDAS), runs=args.runs, seed=0, kind=ProblemKind.UNICYCLE_SINGLE)
     single_agent_episode(SingleAgentScenario(max_time_s=1.0), runs[0])  # compile / load the kernel cache
     started = time.perf_counter()
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+    )
     cluster_start_s = time.perf_counter() - started
     times: dict[str, list[float]] = {name: [] for name in EXECUTORS}
     try:
@@ -71,24 +76,40 @@ def main(argv: list[str] | None = None) -> int:
         cluster.close()
     medians = {name: statistics.median(values) for name, values in times.items()}
     report = {
-        "sweep": {"scenario": SCENARIO_NAME, "lambdas": list(LAMBDAS), "runs_per_lambda": args.runs,
-                  "total_runs": len(runs)},
-        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-                    "load_average_at_end": os.getloadavg()},
+        "sweep": {
+            "scenario": SCENARIO_NAME,
+            "lambdas": list(LAMBDAS),
+            "runs_per_lambda": args.runs,
+            "total_runs": len(runs),
+        },
+        "machine": {
+            "cpu": cpu_model(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "load_average_at_end": os.getloadavg(),
+        },
         "dask_cluster_start_s": cluster_start_s,
         "executors": [
-            {"executor": name, "median_s": medians[name], "all_s": times[name],
-             "speedup_vs_in_process": medians["in-process"] / medians[name]}
+            {
+                "executor": name,
+                "median_s": medians[name],
+                "all_s": times[name],
+                "speedup_vs_in_process": medians["in-process"] / medians[name],
+            }
             for name in EXECUTORS
         ],
     }
-    print(f"{report['machine']['cpu']}, {os.cpu_count()} cores; {len(runs)} single-agent runs, "
-          f"{args.repeats} repeats; Dask LocalCluster start {cluster_start_s:.2f} s")
+    print(
+        f"{report['machine']['cpu']}, {os.cpu_count()} cores; {len(runs)} single-agent runs, "
+        f"{args.repeats} repeats; Dask LocalCluster start {cluster_start_s:.2f} s"
+    )
     print(f"| {'executor':<10} | median (s) | speed-up | all (s) |")
     print("|---|---|---|---|")
     for entry in report["executors"]:
-        print(f"| {entry['executor']:<10} | {entry['median_s']:10.2f} | {entry['speedup_vs_in_process']:8.2f} | "
-              f"{', '.join(f'{value:.2f}' for value in entry['all_s'])} |")
+        print(
+            f"| {entry['executor']:<10} | {entry['median_s']:10.2f} | {entry['speedup_vs_in_process']:8.2f} | "
+            f"{', '.join(f'{value:.2f}' for value in entry['all_s'])} |"
+        )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")

@@ -27,9 +27,9 @@ import casadi
 import numpy as np
 
 from legibility.observer import BoltzmannObserver
-from pa_compare.planning import CandidateGoals
-from pa_compare.symbolic_costs import EPS_DISTANCE_M2
-from pa_compare.validation import check_discount, check_index, check_non_negative, check_positive
+from pa_compare.core.validation import check_discount, check_index, check_non_negative, check_positive
+from pa_compare.costs.symbolic import EPS_DISTANCE_M2
+from pa_compare.planning.interface import CandidateGoals
 
 FORMS = ("log_odds", "dragan")
 SCHEDULES = ("constant", "geometric")
@@ -73,7 +73,7 @@ class LegibilityConfig:
 
 @dataclass(frozen=True)
 class LegibilityTerm:
-    """The legibility part of the stage cost, as a ``pa_compare.costs.StageCostTerm``.
+    """The legibility part of the stage cost, as a ``pa_compare.costs.unicycle.StageCostTerm``.
 
     Attributes:
         observer: the Boltzmann observer whose inference the agent shapes.

@@ -14,7 +14,7 @@ neighbour on one side is the detour through a point beside it, remainder the dis
 ``beta`` (1/m) is the observer's rationality. The single-agent experiment's Bayes observer (constant-
 velocity modes at ``v_obs``, likelihood std ``sigma``) has, to first order in the step, the same
 log-odds increments as this model with ``beta = v_obs dt / sigma^2`` (docs/design.md derives it;
-``tests/test_legibility_observer.py`` checks it).
+``tests/legibility/test_legibility_observer.py`` checks it).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pa_compare.validation import check_finite, check_planar_points, check_positive, check_prior
+from pa_compare.core.validation import check_finite, check_planar_points, check_positive, check_prior
 
 
 def observer_equivalent_beta(predicted_speed_mps: float, dt_s: float, likelihood_std_m: float) -> float:
@@ -63,7 +63,7 @@ class BoltzmannObserver:
         check_positive("beta", self.beta)
 
     @classmethod
-    def for_goals(cls, goals, prior, start_position, beta: float) -> "BoltzmannObserver":
+    def for_goals(cls, goals, prior, start_position, beta: float) -> BoltzmannObserver:
         """Goal inference: one choice per goal, ``V_g(x) = ||x - g||``."""
         goals = np.asarray(goals, dtype=float)
         return cls(

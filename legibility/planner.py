@@ -4,7 +4,7 @@
 Everything but the objective is the scenario's MPPI set-up: the same sampler, bounds, horizon, seed
 and goal term (``goal_weight = alpha``); ``predictability_weight`` is forced to 0 and the legibility
 ``StageCostTerm`` is appended to the cost. The planner ignores lambda, so a lambda sweep runs it once
-(``uses_predictability_weight = False``).
+(``uses_predictability_weight=False`` in ``legibility.LEGIBILITY``).
 
 Options (a scenario's ``planner_options["legibility"]`` or ``[planner_options.legibility]`` in a
 config TOML): every ``LegibilityConfig`` field (``alpha``, ``legibility_weight``, ``schedule``,
@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from legibility.objective import LegibilityConfig, LegibilityTerm, goal_legibility_term
-from pa_compare.costs import CostConfig
-from pa_compare.planning import PlannerSpec
-from pa_compare.types import Plan, PlanningProblem
-from planners.casadi_mpc import CASADI_MPC_OPTIONS, CasadiMPCPlanner, casadi_mpc_config
-from planners.mppi import MPPI_OPTIONS, MPPIPlanner, mppi_config
+from pa_compare.core.types import Plan, PlanningProblem
+from pa_compare.costs.unicycle import CostConfig
+from pa_compare.planning.interface import PlannerSpec
+from planners.casadi_mpc.planner import CASADI_MPC_OPTIONS, CasadiMPCPlanner, casadi_mpc_config
+from planners.mppi.planner import MPPI_OPTIONS, MPPIPlanner, mppi_config
 
 LEGIBILITY_OPTIONS: frozenset[str] = frozenset(LegibilityConfig.__dataclass_fields__)
 
@@ -100,8 +100,3 @@ def make_legible_casadi_mpc(spec: PlannerSpec, **options: Any) -> LegibleCasadiM
     legibility_options, mpc_options = _split_options(options, CASADI_MPC_OPTIONS, "legibility_mpc planner")
     cost, term = legible_cost(spec, legibility_options)
     return LegibleCasadiMPCPlanner(casadi_mpc_config(spec, **mpc_options), cost, legibility=term)
-
-
-# Read by pa_compare.planning.uses_predictability_weight: a lambda sweep runs these planners once.
-make_legible_mppi.uses_predictability_weight = False  # type: ignore[attr-defined]
-make_legible_casadi_mpc.uses_predictability_weight = False  # type: ignore[attr-defined]

@@ -1,6 +1,6 @@
 """``pa-compare``: list what is available and run an experiment end to end.
 
-    pa-compare list
+    pa-compare list [--json]
     pa-compare run single-agent [--planners mppi] [--lambdas 0,2,5,10,15,20,40] [--runs N]
                                 [--seed S] [--out DIR] [--kl-method weighted] [--config FILE]
                                 [--no-record] [--record-all] [--workers N] [--dask ADDRESS] [--fresh]
@@ -22,33 +22,16 @@ Unknown scenario or planner names exit with status 2 and list the valid names.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
-from dataclasses import replace
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
-from pa_compare.config import apply_overrides, load_overrides
-from pa_compare.kl import MIXTURE_KL_METHODS
-from pa_compare.planning import available_planners
+from pa_compare.core.kl import MIXTURE_KL_METHODS
+from pa_compare.experiment.request import RunRequest
+from pa_compare.families import FAMILIES, family_of
+from pa_compare.planning.registry import available_planners, check_planners_solve, planner_entry
 
-SCENARIOS: dict[str, str] = {
-    "single-agent": "one unicycle, goals A/B, observer with a wrong prior (paper Sec. 5.3)",
-}
-# Multi-agent swapping tasks (paper Sec. 5.4.1); "table-1" runs the paper's three tasks together.
-MULTI_AGENT_SCENARIOS: dict[str, str] = {
-    "swap-sym": "four unicycles on a 15 m square swap with the opposite corner (paper Table 1)",
-    "swap-unsym": "four unicycles, two crossing swaps of unequal length (paper Table 1)",
-    "double-cross": "four unicycles, two horizontal and two vertical crossings (paper Table 1)",
-    "circle-N": "N = 2..8 unicycles on a circle swap with the antipode (scaling), e.g. circle-6",
-    "table-1": "swap-sym, swap-unsym and double-cross together: the paper's Table 1",
-}
-# Road scenarios (paper Sec. 5.4.2); "table-2" runs both together.
-ROAD_SCENARIOS: dict[str, str] = {
-    "t-junction": "a minor-road vehicle turns left across a main-road vehicle's lane (paper Table 2)",
-    "lane-merge": "a vehicle in an ending lane merges next to a main-lane vehicle (paper Table 2)",
-    "t-junction-3": "the T-junction with oncoming traffic: the turning vehicle crosses one lane, merges into the other",
-    "table-2": "t-junction and lane-merge together: the paper's Table 2",
-}
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
@@ -61,7 +44,7 @@ def _float_list(text: str) -> list[float]:
     try:
         values = [float(part) for part in text.split(",") if part.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
     if not values:
         raise argparse.ArgumentTypeError("expected at least one number")
     return values
@@ -71,7 +54,7 @@ def _positive_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
     return value
@@ -84,103 +67,128 @@ def _name_list(text: str) -> list[str]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pa-compare", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
-    commands.add_parser("list", help="name the scenarios and planners")
+    listing = commands.add_parser(
+        "list", help="name the scenarios, the planners and which families each planner solves"
+    )
+    listing.add_argument(
+        "--json", action="store_true", help="print the scenarios and the planner x family matrix as JSON"
+    )
     export = commands.add_parser("export", help="write a built-in road scenario as CommonRoad XML")
     export.add_argument("scenario", help="t-junction, lane-merge or t-junction-3")
     export.add_argument("path", type=Path, help="the .xml file to write")
     run = commands.add_parser("run", help="run an experiment and write its table, figure and recording")
-    run.add_argument("scenario", help=f"one of: {', '.join([*SCENARIOS, *MULTI_AGENT_SCENARIOS, *ROAD_SCENARIOS])}")
+    run.add_argument("scenario", help=f"one of: {', '.join(name for family in FAMILIES for name in family.scenarios)}")
     run.add_argument("--planners", type=_name_list, default=["mppi"], help="comma-separated planner names")
-    run.add_argument("--lambdas", type=_float_list, default=None,
-                     help="comma-separated predictability weights (default 0,2,5,10,15,20,40)")
+    run.add_argument(
+        "--lambdas",
+        type=_float_list,
+        default=None,
+        help="comma-separated predictability weights (default 0,2,5,10,15,20,40)",
+    )
     run.add_argument("--runs", type=int, default=1, help="runs per (planner, lambda); run i uses seed S+i")
     run.add_argument("--seed", type=int, default=0, help="base seed")
     run.add_argument("--out", type=Path, default=None, help="output folder (default recordings/SCENARIO)")
-    run.add_argument("--kl-method", choices=MIXTURE_KL_METHODS, default=None,
-                     help="mixture KL surrogate (default: the scenario's, 'weighted' for single-agent)")
-    run.add_argument("--config", type=Path, default=None,
-                     help="TOML file of scenario settings to override (see pa_compare/config.py)")
+    run.add_argument(
+        "--kl-method",
+        choices=MIXTURE_KL_METHODS,
+        default=None,
+        help="mixture KL surrogate (default: the scenario's, 'weighted' for single-agent)",
+    )
+    run.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="TOML file of scenario settings to override (see pa_compare/config.py)",
+    )
     run.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
-    run.add_argument("--record-all", action="store_true",
-                     help="also record every run to its own DIR/runs/*.rrd (written by its worker)")
-    run.add_argument("--workers", type=_positive_int, default=1,
-                     help="runs at the same time on a local process pool (default 1: in this process)")
-    run.add_argument("--dask", metavar="ADDRESS", default=None,
-                     help="run on the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://host:8786)")
-    run.add_argument("--fresh", action="store_true",
-                     help="delete DIR/results.csv first instead of resuming it")
+    run.add_argument(
+        "--record-all",
+        action="store_true",
+        help="also record every run to its own DIR/runs/*.rrd (written by its worker)",
+    )
+    run.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=1,
+        help="runs at the same time on a local process pool (default 1: in this process)",
+    )
+    run.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        default=None,
+        help="run on the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://host:8786)",
+    )
+    run.add_argument("--fresh", action="store_true", help="delete DIR/results.csv first instead of resuming it")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "list":
-        return _list()
+        return _list(as_json=args.json)
     if args.command == "export":
         return _export(args)
     return _run(args)
 
 
-def _list() -> int:
-    print("scenarios:")
-    for name, description in {**SCENARIOS, **MULTI_AGENT_SCENARIOS, **ROAD_SCENARIOS}.items():
-        print(f"  {name:<14} {description}")
-    print("planners:")
-    for name in sorted(available_planners()):
-        print(f"  {name}")
-    from pa_compare.road_planning import available_road_planners
+def planner_matrix() -> list[dict[str, object]]:
+    """Every registered planner and the families whose problem it solves."""
+    return [
+        {
+            "name": name,
+            "families": [family.name for family in FAMILIES if family.problem_kind in planner_entry(name).kinds],
+        }
+        for name in sorted(available_planners())
+    ]
 
-    print("road planners (t-junction, lane-merge):")
-    for name in sorted(available_road_planners()):
-        print(f"  {name}")
+
+def _list(as_json: bool = False) -> int:
+    scenarios = [
+        {"name": name, "family": family.name, "description": description}
+        for family in FAMILIES
+        for name, description in family.scenarios.items()
+    ]
+    planners = planner_matrix()
+    if as_json:
+        print(json.dumps({"scenarios": scenarios, "planners": planners}, indent=2))
+        return 0
+    print("scenarios:")
+    for scenario in scenarios:
+        print(f"  {scenario['name']:<14} {scenario['family']:<13} {scenario['description']}")
+    names = [family.name for family in FAMILIES]
+    print("planners (x: solves the family's problem):")
+    print(f"  {'':<16}" + "".join(f"{name:<14}" for name in names))
+    for planner in planners:
+        marks = "".join(f"{'x' if name in planner['families'] else '-':<14}" for name in names)
+        print(f"  {planner['name']:<16}{marks}{planner_entry(planner['name']).description}")
     return 0
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pa_compare.scenarios.swapping import is_swap_scenario
-
-    if args.scenario == "table-1" or is_swap_scenario(args.scenario):
-        return _run_multi_agent(args)
-    if args.scenario in ROAD_SCENARIOS or args.scenario.endswith(".xml"):
-        return _run_road(args)
-    if args.scenario not in SCENARIOS:
-        valid = ", ".join([*SCENARIOS, *MULTI_AGENT_SCENARIOS, *ROAD_SCENARIOS])
-        print(f"error: unknown scenario {args.scenario!r}; valid scenarios: {valid}", file=sys.stderr)
-        return EXIT_USAGE
-    # Imported here so that `pa-compare list` answers without loading the experiment's modules.
-    from pa_compare.experiments import run_single_agent_experiment
-    from pa_compare.scenarios.single_agent import DEFAULT_LAMBDAS, SingleAgentScenario
-
+    """``pa-compare run SCENARIO``: the family that owns the scenario runs it."""
+    request = RunRequest(
+        scenario=args.scenario,
+        planners=tuple(args.planners),
+        lambdas=args.lambdas,
+        runs=args.runs,
+        seed=args.seed,
+        out_dir=args.out,
+        kl_method=args.kl_method,
+        config=args.config,
+        record=not args.no_record,
+        record_all=args.record_all,
+        workers=args.workers,
+        dask_address=args.dask,
+        fresh=args.fresh,
+    )
     try:
-        scenario = SingleAgentScenario()
-        if args.config is not None:
-            overrides = load_overrides(args.config)
-            if "predictability_weight" in overrides.get("cost", {}):
-                raise ValueError("cost.predictability_weight: set by --lambdas, not by the config file")
-            scenario = apply_overrides(scenario, overrides)
-        if args.kl_method is not None:
-            scenario = replace(scenario, cost=replace(scenario.cost, kl_method=args.kl_method))
-        outcome = run_single_agent_experiment(
-            scenario, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS)
-        )
+        family = family_of(args.scenario)
+        # A planner that cannot solve the family's problem is refused before anything is loaded or run.
+        check_planners_solve(request.planners, family.problem_kind, f"the {family.name} scenario {args.scenario!r}")
+        outcome = family.run(request)
     except USAGE_ERRORS as error:
         return _usage_error(error)
     return _report(outcome)
-
-
-def _sweep_options(args: argparse.Namespace, default_lambdas) -> dict:
-    """The sweep settings every ``run`` shares (lambdas, runs, seed, output, recording, executor)."""
-    return {
-        "lambdas": args.lambdas if args.lambdas is not None else list(default_lambdas),
-        "runs": args.runs,
-        "seed": args.seed,
-        "out_dir": args.out if args.out is not None else Path("recordings") / args.scenario,
-        "record": not args.no_record,
-        "record_all": args.record_all,
-        "workers": args.workers,
-        "dask_address": args.dask,
-        "fresh": args.fresh,
-    }
 
 
 def _usage_error(error: Exception) -> int:
@@ -201,67 +209,10 @@ def _report(outcome) -> int:
     return 0
 
 
-def _run_multi_agent(args: argparse.Namespace) -> int:
-    """``pa-compare run swap-sym|swap-unsym|double-cross|circle-N|table-1``."""
-    from pa_compare.experiments_multi import run_multi_agent_experiment
-    from pa_compare.scenarios.swapping import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario
-
-    names = TABLE_1_SCENARIOS if args.scenario == "table-1" else (args.scenario,)
-    try:
-        scenarios = {}
-        for name in names:
-            scenario = make_swap_scenario(name)
-            if args.config is not None:
-                scenario = apply_overrides(scenario, load_overrides(args.config))
-            if args.kl_method is not None:
-                scenario = replace(scenario, kl_method=args.kl_method)
-            scenarios[name] = scenario
-        outcome = run_multi_agent_experiment(
-            scenarios, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS)
-        )
-    except USAGE_ERRORS as error:
-        return _usage_error(error)
-    return _report(outcome)
-
-
-def _run_road(args: argparse.Namespace) -> int:
-    """``pa-compare run t-junction|lane-merge|table-2``: road planners come from their own registry."""
-    from pa_compare.experiments_road import run_road_experiment
-    from pa_compare.scenarios.road import DEFAULT_LAMBDAS, ROAD_SCENARIOS as ROAD_NAMES, make_road_scenario
-
-    names = ROAD_NAMES if args.scenario == "table-2" else (args.scenario,)
-    try:
-        if args.kl_method is not None:
-            raise ValueError("--kl-method: the road predictions are single Gaussians; there is no mixture KL to choose")
-        scenarios = {}
-        for name in names:
-            if name.endswith(".xml"):
-                from pa_compare.scenarios.commonroad import load_commonroad
-
-                scenario = load_commonroad(name)
-                if args.out is None:
-                    args.out = Path("recordings") / scenario.name
-            else:
-                scenario = make_road_scenario(name)
-            if args.config is not None:
-                overrides = load_overrides(args.config)
-                fixed = sorted({"network", "vehicles", "source"} & set(overrides))
-                if fixed:
-                    raise ValueError(f"{', '.join(fixed)}: the roads and vehicles come from the scenario (or a "
-                                     "CommonRoad file: pa-compare export SCENARIO FILE.xml, edit, run FILE.xml); "
-                                     "a config file cannot set them")
-                scenario = apply_overrides(scenario, overrides)
-            scenarios[scenario.name] = scenario
-        outcome = run_road_experiment(scenarios, planners=args.planners, **_sweep_options(args, DEFAULT_LAMBDAS))
-    except USAGE_ERRORS as error:
-        return _usage_error(error)
-    return _report(outcome)
-
-
 def _export(args: argparse.Namespace) -> int:
     """``pa-compare export SCENARIO FILE.xml``: a built-in road scenario as CommonRoad XML."""
-    from pa_compare.scenarios.commonroad import export_commonroad
-    from pa_compare.scenarios.road import make_road_scenario
+    from pa_compare.families.road.commonroad import export_commonroad
+    from pa_compare.families.road.scenario import make_road_scenario
 
     try:
         print(f"wrote {export_commonroad(make_road_scenario(args.scenario), args.path)}")

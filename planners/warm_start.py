@@ -7,8 +7,9 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from pa_compare.dynamics import ControlBounds
-from pa_compare.planning import PlannerSpec, shift_one_step
+from pa_compare.core.dynamics import ControlBounds
+from pa_compare.core.horizon import shift_one_step
+from pa_compare.planning.interface import PlannerSpec
 
 ConfigT = TypeVar("ConfigT")
 SPEC_FIELDS = frozenset({"horizon_steps", "dt_s", "bounds"})

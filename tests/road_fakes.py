@@ -7,11 +7,11 @@ zeros of the documented shapes.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from pa_compare.types import RoadEpisodeLog
+from pa_compare.core.types import RoadEpisodeLog
 
 HORIZON = 5
 
@@ -44,18 +44,35 @@ def road_log(
     arrival = np.where(passed.any(axis=0), passed.argmax(axis=0), -1)
     plans = np.repeat(states[:-1, :, None, :], HORIZON + 1, axis=2)
     return RoadEpisodeLog(
-        scenario="synthetic", dt_s=dt_s, vehicle_names=tuple(f"v{i}" for i in range(count)),
-        has_priority=np.asarray(has_priority[:count], dtype=bool), vehicle_length_m=length_m, vehicle_width_m=width_m,
-        network=None, reference_paths=tuple(np.zeros((2, 2)) for _ in range(count)), goal_progress_m=goal,
-        conflicts=conflicts, states=states, controls=np.zeros((steps, count, 2)), progress_m=progress_m,
-        lateral_m=np.zeros_like(progress_m), plan_states=plans, plan_costs=np.zeros((steps, count)),
-        plan_statuses=tuple(("ok",) * count for _ in range(steps)), solve_times_s=np.full((steps, count), 1e-3),
-        prediction_times_s=np.full(steps, 1e-3), rollouts=np.zeros((steps, count, 0, HORIZON + 1, 5), np.float32),
-        rollout_weights=np.zeros((steps, count, 0)), prediction_means=np.zeros((steps, count, HORIZON, 2)),
+        scenario="synthetic",
+        dt_s=dt_s,
+        vehicle_names=tuple(f"v{i}" for i in range(count)),
+        has_priority=np.asarray(has_priority[:count], dtype=bool),
+        vehicle_length_m=length_m,
+        vehicle_width_m=width_m,
+        network=None,
+        reference_paths=tuple(np.zeros((2, 2)) for _ in range(count)),
+        goal_progress_m=goal,
+        conflicts=conflicts,
+        states=states,
+        controls=np.zeros((steps, count, 2)),
+        progress_m=progress_m,
+        lateral_m=np.zeros_like(progress_m),
+        plan_states=plans,
+        plan_costs=np.zeros((steps, count)),
+        plan_statuses=tuple(("ok",) * count for _ in range(steps)),
+        solve_times_s=np.full((steps, count), 1e-3),
+        prediction_times_s=np.full(steps, 1e-3),
+        rollouts=np.zeros((steps, count, 0, HORIZON + 1, 5), np.float32),
+        rollout_weights=np.zeros((steps, count, 0)),
+        prediction_means=np.zeros((steps, count, HORIZON, 2)),
         prediction_covariances=np.tile(np.eye(2), (steps, count, HORIZON, 1, 1)),
-        prediction_headings=np.zeros((steps, count, HORIZON)), go_weights=np.ones((steps, count)),
-        mode_means=np.zeros((steps, count, 2, HORIZON, 2)), arrival_steps=arrival,
-        deadlock_speed_mps=deadlock_speed_mps, deadlock_time_s=deadlock_time_s,
+        prediction_headings=np.zeros((steps, count, HORIZON)),
+        go_weights=np.ones((steps, count)),
+        mode_means=np.zeros((steps, count, 2, HORIZON, 2)),
+        arrival_steps=arrival,
+        deadlock_speed_mps=deadlock_speed_mps,
+        deadlock_time_s=deadlock_time_s,
     )
 
 

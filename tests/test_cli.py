@@ -5,9 +5,10 @@ import csv
 import pytest
 from rerun.chunk import RrdReader
 
-from pa_compare import cli, experiments
-from pa_compare.metrics import SINGLE_AGENT_METRICS
-from pa_compare.results import read_results, result_columns
+from pa_compare import cli
+from pa_compare.experiment.results import read_results, result_columns
+from pa_compare.families.single_agent import experiment as experiments
+from pa_compare.families.single_agent.metrics import SINGLE_AGENT_METRICS
 
 
 def test_list_names_scenarios_and_planners(capsys):
@@ -18,8 +19,13 @@ def test_list_names_scenarios_and_planners(capsys):
 
 @pytest.mark.parametrize(
     "argv, message",
-    [(["run", "no-such-scenario"], "valid scenarios: single-agent"),
-     (["run", "single-agent", "--planners", "mppi,nope"], "valid planners: casadi_mpc, convex_qp, legibility, legibility_mpc, mppi")],
+    [
+        (["run", "no-such-scenario"], "valid scenarios: single-agent"),
+        (
+            ["run", "single-agent", "--planners", "mppi,nope"],
+            "valid planners: casadi_mpc, convex_qp, legibility, legibility_mpc, mppi",
+        ),
+    ],
 )
 def test_unknown_names_exit_2_and_list_the_valid_ones(argv, message, capsys):
     assert cli.main(argv) == 2
@@ -32,8 +38,21 @@ def test_bad_lambda_is_a_usage_error(tmp_path, capsys):
 
 
 def test_run_writes_table_summary_and_figure(tmp_path, capsys):
-    code = cli.main(["run", "single-agent", "--lambdas", "0,40", "--runs", "2", "--seed", "5",
-                     "--out", str(tmp_path), "--no-record"])
+    code = cli.main(
+        [
+            "run",
+            "single-agent",
+            "--lambdas",
+            "0,40",
+            "--runs",
+            "2",
+            "--seed",
+            "5",
+            "--out",
+            str(tmp_path),
+            "--no-record",
+        ]
+    )
     assert code == 0
     rows = read_results(tmp_path / "results.csv")
     with (tmp_path / "results.csv").open() as handle:
@@ -60,8 +79,21 @@ def test_an_interrupted_sweep_keeps_every_finished_run(tmp_path, monkeypatch, ca
         return real_episode(scenario, run)
 
     monkeypatch.setattr(experiments, "single_agent_episode", interrupted_on_the_third_run)
-    code = cli.main(["run", "single-agent", "--lambdas", "0,5", "--runs", "2", "--out", str(tmp_path),
-                     "--no-record", "--config", str(_short_config(tmp_path))])
+    code = cli.main(
+        [
+            "run",
+            "single-agent",
+            "--lambdas",
+            "0,5",
+            "--runs",
+            "2",
+            "--out",
+            str(tmp_path),
+            "--no-record",
+            "--config",
+            str(_short_config(tmp_path)),
+        ]
+    )
     assert code == cli.EXIT_INTERRUPTED
     rows = read_results(tmp_path / "results.csv")
     assert [(row["lambda"], row["seed"], row["status"]) for row in rows] == [(0.0, 0, "ok"), (0.0, 1, "ok")]
@@ -76,8 +108,19 @@ def _short_config(tmp_path):
 
 
 def test_a_second_run_resumes_and_fresh_starts_over(tmp_path, capsys):
-    argv = ["run", "single-agent", "--lambdas", "0", "--runs", "2", "--out", str(tmp_path), "--no-record",
-            "--config", str(_short_config(tmp_path))]
+    argv = [
+        "run",
+        "single-agent",
+        "--lambdas",
+        "0",
+        "--runs",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--no-record",
+        "--config",
+        str(_short_config(tmp_path)),
+    ]
     assert cli.main(argv) == 0
     first = (tmp_path / "results.csv").read_text()
     capsys.readouterr()
@@ -91,8 +134,17 @@ def test_a_second_run_resumes_and_fresh_starts_over(tmp_path, capsys):
 
 
 def test_resuming_with_other_settings_is_an_error_naming_them(tmp_path, capsys):
-    argv = ["run", "single-agent", "--lambdas", "0", "--out", str(tmp_path), "--no-record",
-            "--config", str(_short_config(tmp_path))]
+    argv = [
+        "run",
+        "single-agent",
+        "--lambdas",
+        "0",
+        "--out",
+        str(tmp_path),
+        "--no-record",
+        "--config",
+        str(_short_config(tmp_path)),
+    ]
     assert cli.main(argv) == 0
     before = (tmp_path / "results.csv").read_text()
     assert cli.main(argv + ["--kl-method", "variational"]) == 2
@@ -102,8 +154,23 @@ def test_resuming_with_other_settings_is_an_error_naming_them(tmp_path, capsys):
 
 
 def test_record_all_writes_one_recording_per_run_from_the_pool_workers(tmp_path):
-    code = cli.main(["run", "single-agent", "--lambdas", "0,2.5", "--runs", "1", "--out", str(tmp_path),
-                     "--config", str(_short_config(tmp_path)), "--record-all", "--workers", "2"])
+    code = cli.main(
+        [
+            "run",
+            "single-agent",
+            "--lambdas",
+            "0,2.5",
+            "--runs",
+            "1",
+            "--out",
+            str(tmp_path),
+            "--config",
+            str(_short_config(tmp_path)),
+            "--record-all",
+            "--workers",
+            "2",
+        ]
+    )
     assert code == 0
     names = sorted(path.name for path in (tmp_path / "runs").iterdir())
     assert names == ["single-agent_mppi_lambda_0_seed_0.rrd", "single-agent_mppi_lambda_2p5_seed_0.rrd"]
@@ -121,8 +188,9 @@ def test_bad_worker_counts_are_usage_errors(flag, value, capsys):
 
 
 def test_kl_method_flag_changes_the_surrogate(tmp_path):
-    code = cli.main(["run", "single-agent", "--lambdas", "10", "--kl-method", "variational",
-                     "--out", str(tmp_path), "--no-record"])
+    code = cli.main(
+        ["run", "single-agent", "--lambdas", "10", "--kl-method", "variational", "--out", str(tmp_path), "--no-record"]
+    )
     assert code == 0
     assert "KL variational" in (tmp_path / "summary.md").read_text()
     weighted = tmp_path / "weighted"

@@ -6,9 +6,9 @@ import math
 import pytest
 
 from pa_compare import cli
-from pa_compare.experiments_road import table_2_markdown
-from pa_compare.metrics_road import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
-from pa_compare.results import read_results, result_columns
+from pa_compare.experiment.results import read_results, result_columns
+from pa_compare.families.road.experiment import table_2_markdown
+from pa_compare.families.road.metrics import ROAD_METRICS, ROAD_WALL_CLOCK_METRICS
 
 # Short episodes and few samples keep the test fast; the planner options table also checks the override path.
 SHORT = "max_time_s = 1.0\n[planner_options.mppi]\nnum_samples = 64\n"
@@ -25,21 +25,44 @@ def test_a_tiny_road_sweep_writes_rows_summary_and_figure(tmp_path, capsys):
     config = tmp_path / "short.toml"
     config.write_text(SHORT)
     out = tmp_path / "out"
-    code = cli.main(["run", "table-2", "--lambdas", "0,5", "--runs", "1", "--seed", "2", "--out", str(out),
-                     "--config", str(config), "--record-all"])
+    code = cli.main(
+        [
+            "run",
+            "table-2",
+            "--lambdas",
+            "0,5",
+            "--runs",
+            "1",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+            "--config",
+            str(config),
+            "--record-all",
+        ]
+    )
     assert code == 0
     with (out / "results.csv").open() as handle:
         assert next(csv.reader(handle)) == list(result_columns(list(ROAD_METRICS)))
     rows = read_results(out / "results.csv")
     assert [(row["scenario"], row["lambda"], row["seed"]) for row in rows] == [
-        ("t-junction", 0.0, 2.0), ("t-junction", 5.0, 2.0), ("lane-merge", 0.0, 2.0), ("lane-merge", 5.0, 2.0)]
+        ("t-junction", 0.0, 2.0),
+        ("t-junction", 5.0, 2.0),
+        ("lane-merge", 0.0, 2.0),
+        ("lane-merge", 5.0, 2.0),
+    ]
     assert all(row["status"] == "ok" for row in rows)
     summary = (out / "summary.md").read_text()
     assert "## t-junction" in summary and "## lane-merge" in summary and "Paper, Table 2" in summary
     assert "| Dlk (%) |" in summary
     assert (out / "paths.png").stat().st_size > 10_000
     assert sorted(p.name for p in out.glob("*.rrd")) == [
-        "lane-merge_lambda_0.rrd", "lane-merge_lambda_5.rrd", "t-junction_lambda_0.rrd", "t-junction_lambda_5.rrd"]
+        "lane-merge_lambda_0.rrd",
+        "lane-merge_lambda_5.rrd",
+        "t-junction_lambda_0.rrd",
+        "t-junction_lambda_5.rrd",
+    ]
     assert len(list((out / "runs").glob("*.rrd"))) == 4
     capsys.readouterr()
 
@@ -68,8 +91,14 @@ def test_a_process_pool_gives_the_same_road_rows(tmp_path, capsys):
 
     def behaviour(folder):
         rows = sorted(read_results(tmp_path / folder / "results.csv"), key=lambda row: row["seed"])
-        return [{k: ("nan" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()
-                 if k not in ROAD_WALL_CLOCK_METRICS} for row in rows]
+        return [
+            {
+                k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
+                for k, v in row.items()
+                if k not in ROAD_WALL_CLOCK_METRICS
+            }
+            for row in rows
+        ]
 
     assert behaviour("here") == behaviour("pool")
     capsys.readouterr()
@@ -77,8 +106,19 @@ def test_a_process_pool_gives_the_same_road_rows(tmp_path, capsys):
 
 def test_table_2_shows_shares_of_runs_in_percent():
     base = {name: 0.0 for name in ROAD_METRICS}
-    rows = [{**base, "scenario": "t-junction", "planner": "mppi", "lambda": 0.0, "seed": seed, "deadlock": value,
-             "priority_first": 1.0, "distance_m": 10.0 * (seed + 1)} for seed, value in enumerate((1.0, 0.0, 0.0, 1.0))]
+    rows = [
+        {
+            **base,
+            "scenario": "t-junction",
+            "planner": "mppi",
+            "lambda": 0.0,
+            "seed": seed,
+            "deadlock": value,
+            "priority_first": 1.0,
+            "distance_m": 10.0 * (seed + 1),
+        }
+        for seed, value in enumerate((1.0, 0.0, 0.0, 1.0))
+    ]
     text = table_2_markdown(rows, "title")
     line = next(line for line in text.splitlines() if line.startswith("| Dlk (%) |"))
     assert line == "| Dlk (%) | 50.0 |"
@@ -93,8 +133,24 @@ def test_export_then_run_a_commonroad_file(tmp_path, capsys):
     config = tmp_path / "short.toml"
     config.write_text(SHORT)
     out = tmp_path / "out"
-    assert cli.main(["run", str(path), "--runs", "1", "--lambdas", "0", "--config", str(config), "--out", str(out),
-                     "--no-record"]) == 0
+    assert (
+        cli.main(
+            [
+                "run",
+                str(path),
+                "--runs",
+                "1",
+                "--lambdas",
+                "0",
+                "--config",
+                str(config),
+                "--out",
+                str(out),
+                "--no-record",
+            ]
+        )
+        == 0
+    )
     rows = read_results(out / "results.csv")
     assert [(row["scenario"], row["status"]) for row in rows] == [("my-merge", "ok")]
     capsys.readouterr()

@@ -4,14 +4,19 @@ import pytest
 
 from pa_compare import cli
 from pa_compare.config import apply_overrides, load_overrides
-from pa_compare.scenarios.single_agent import SingleAgentScenario
+from pa_compare.families.single_agent.scenario import SingleAgentScenario
 
 
 def test_nested_overrides_reach_every_level_and_keep_the_rest():
     scenario = apply_overrides(
         SingleAgentScenario(),
-        {"prediction_std_m": 0.5, "goals": [[10, 5], [10, -5]], "cost": {"kl_method": "variational"},
-         "bounds": {"high": [1.0, 1.0]}, "planner_options": {"mppi": {"temperature": 1.0}}},
+        {
+            "prediction_std_m": 0.5,
+            "goals": [[10, 5], [10, -5]],
+            "cost": {"kl_method": "variational"},
+            "bounds": {"high": [1.0, 1.0]},
+            "planner_options": {"mppi": {"temperature": 1.0}},
+        },
     )
     assert scenario.prediction_std_m == 0.5
     assert scenario.goals == ((10, 5), (10, -5))
@@ -23,10 +28,12 @@ def test_nested_overrides_reach_every_level_and_keep_the_rest():
 
 @pytest.mark.parametrize(
     "overrides, message",
-    [({"prediction_sd": 0.5}, "prediction_sd: unknown setting; valid: bounds"),
-     ({"cost": {"gamma": 0.5}}, "cost.gamma: unknown setting"),
-     ({"cost": {"discount": 1.5}}, "discount"),
-     ({"prior": [0.9, 0.3]}, "prior")],
+    [
+        ({"prediction_sd": 0.5}, "prediction_sd: unknown setting; valid: bounds"),
+        ({"cost": {"gamma": 0.5}}, "cost.gamma: unknown setting"),
+        ({"cost": {"discount": 1.5}}, "discount"),
+        ({"prior": [0.9, 0.3]}, "prior"),
+    ],
 )
 def test_bad_overrides_are_named(overrides, message):
     with pytest.raises(ValueError, match=message):
@@ -35,9 +42,14 @@ def test_bad_overrides_are_named(overrides, message):
 
 @pytest.mark.parametrize(
     "text, message",
-    [("[planner_options.mpi]\ntemperature = 1.0\n", "unknown planner(s) mpi; valid planners: casadi_mpc, convex_qp, legibility, legibility_mpc, mppi"),
-     ("[cost]\npredictability_weight = 3.0\n", "cost.predictability_weight: set by --lambdas"),
-     ("[planner_options]\nmppi = 3\n", "planner_options.mppi: expected a table of settings")],
+    [
+        (
+            "[planner_options.mpi]\ntemperature = 1.0\n",
+            "unknown planner(s) mpi; valid planners: casadi_mpc, convex_qp, legibility, legibility_mpc, mppi",
+        ),
+        ("[cost]\npredictability_weight = 3.0\n", "cost.predictability_weight: set by --lambdas"),
+        ("[planner_options]\nmppi = 3\n", "planner_options.mppi: expected a table of settings"),
+    ],
 )
 def test_cli_rejects_config_entries_that_would_be_ignored(tmp_path, capsys, text, message):
     config = tmp_path / "config.toml"
@@ -58,6 +70,20 @@ def test_cli_reads_a_config_file_and_rejects_bad_planner_options(tmp_path, capsy
         load_overrides(broken)
     good = tmp_path / "good.toml"
     good.write_text("max_time_s = 4.0\n[planner_options.mppi]\nnum_samples = 64\n")
-    assert cli.main(["run", "single-agent", "--config", str(good), "--lambdas", "0",
-                     "--out", str(tmp_path / "out"), "--no-record"]) == 0
+    assert (
+        cli.main(
+            [
+                "run",
+                "single-agent",
+                "--config",
+                str(good),
+                "--lambdas",
+                "0",
+                "--out",
+                str(tmp_path / "out"),
+                "--no-record",
+            ]
+        )
+        == 0
+    )
     assert "| mppi | 0 | 1 |" in (tmp_path / "out" / "summary.md").read_text()

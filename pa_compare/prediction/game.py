@@ -21,7 +21,7 @@ sum_{i<j} C_ij``: the KKT conditions of the single NLP "minimise Phi subject to 
 row by row, the KKT conditions of every player's problem with common multipliers on the shared
 constraints. A local solution of the joint NLP is therefore a *variational* generalised Nash
 equilibrium. We solve that NLP with CasADi + IPOPT (not an ALGAMES augmented-Lagrangian loop);
-``tests/test_game.py`` re-derives every player's KKT conditions independently at the returned point.
+``tests/prediction/test_game.py`` re-derives every player's KKT conditions independently at the returned point.
 
 Symmetry breaking (tie-break, documented and deterministic). In a symmetric swap "all pass left" and
 "all pass right" are equally good equilibria, and which one a solver returns depends on rounding and
@@ -51,10 +51,11 @@ from itertools import combinations
 import casadi as ca
 import numpy as np
 
-from pa_compare.dynamics import ControlBounds, unicycle_rollout
-from pa_compare.planning import shift_one_step
-from pa_compare.types import Prediction
-from pa_compare.validation import (
+from pa_compare.compiled.rollouts import unicycle_rollout
+from pa_compare.core.dynamics import ControlBounds
+from pa_compare.core.horizon import shift_one_step
+from pa_compare.core.types import Prediction
+from pa_compare.core.validation import (
     check_finite,
     check_integer,
     check_non_negative,
@@ -105,8 +106,14 @@ class GameConfig:
 
     def __post_init__(self) -> None:
         check_positive("separation_m", self.separation_m)
-        for name in ("goal_weight", "speed_weight", "turn_rate_weight", "acceleration_weight",
-                     "turn_acceleration_weight", "rotation_reward"):
+        for name in (
+            "goal_weight",
+            "speed_weight",
+            "turn_rate_weight",
+            "acceleration_weight",
+            "turn_acceleration_weight",
+            "rotation_reward",
+        ):
             check_non_negative(name, getattr(self, name))
         check_positive("slack_penalty", self.slack_penalty)
         check_positive("rotation_range_m", self.rotation_range_m)
@@ -227,10 +234,10 @@ class GamePredictionModel:
         bounds: ControlBounds = ControlBounds(),
     ) -> None:
         """Args:
-            config: weights and solver settings.
-            goals: ``(N, 2)`` every agent's goal (m), N >= 2.
-            horizon_steps, dt_s: the game's horizon and step.
-            bounds: every agent's control box.
+        config: weights and solver settings.
+        goals: ``(N, 2)`` every agent's goal (m), N >= 2.
+        horizon_steps, dt_s: the game's horizon and step.
+        bounds: every agent's control box.
         """
         goals = check_finite("goals", np.asarray(goals, dtype=float))
         if goals.ndim != 2 or goals.shape[1] != 2 or goals.shape[0] < 2:
@@ -265,13 +272,17 @@ class GamePredictionModel:
         guess = self._initial_guess(joint_state)
         parameters = np.concatenate((joint_state.ravel(), self.goals.ravel()))
         solvers = self._solvers
-        arguments = dict(p=parameters, lbx=solvers.lower_x, ubx=solvers.upper_x, lbg=solvers.lower_g, ubg=solvers.upper_g)
+        arguments = dict(
+            p=parameters, lbx=solvers.lower_x, ubx=solvers.upper_x, lbg=solvers.lower_g, ubg=solvers.upper_g
+        )
         previous = self._previous
         if previous is not None and previous.primal is not None:
             # Primal-dual warm start: the shifted multipliers let IPOPT start near the central path.
             solver, restarts = solvers.warm, 0
-            arguments.update(lam_x0=shift_variables(previous.bound_multipliers, self.layout),
-                             lam_g0=shift_constraints(previous.constraint_multipliers, self.layout))
+            arguments.update(
+                lam_x0=shift_variables(previous.bound_multipliers, self.layout),
+                lam_g0=shift_constraints(previous.constraint_multipliers, self.layout),
+            )
         else:
             solver = solvers.cold
             restarts = self.config.cold_start_restarts if previous is None else 0
@@ -287,8 +298,13 @@ class GamePredictionModel:
             guess = primal  # continue where the capped solve stopped
         if converged:
             solution = self._unpack(
-                joint_state, primal, "ok", iterations, started,
-                np.asarray(result["lam_g"]).ravel(), np.asarray(result["lam_x"]).ravel(),
+                joint_state,
+                primal,
+                "ok",
+                iterations,
+                started,
+                np.asarray(result["lam_g"]).ravel(),
+                np.asarray(result["lam_x"]).ravel(),
             )
         else:
             solution = self._fallback(joint_state, str(stats.get("return_status", "unknown")), iterations, started)
@@ -337,17 +353,26 @@ class GamePredictionModel:
             controls[agent] = block[3 * horizon :].reshape(horizon, 2)
         slacks = primal[layout.slack_slice].reshape(len(layout.pairs), horizon)
         return GameSolution(
-            states=states, controls=controls, slacks=slacks, pairs=layout.pairs,
-            prediction_std_m=self.config.prediction_std_m, status=status, iterations=iterations,
-            solve_time_s=time.perf_counter() - started, primal=primal,
-            constraint_multipliers=lam_g, bound_multipliers=lam_x,
+            states=states,
+            controls=controls,
+            slacks=slacks,
+            pairs=layout.pairs,
+            prediction_std_m=self.config.prediction_std_m,
+            status=status,
+            iterations=iterations,
+            solve_time_s=time.perf_counter() - started,
+            primal=primal,
+            constraint_multipliers=lam_g,
+            bound_multipliers=lam_x,
         )
 
     def _fallback(self, joint_state, reason, iterations, started) -> GameSolution:
         """The shifted previous solution re-rolled from the new state (or the straight run at first)."""
         guess = self._initial_guess(joint_state)
         source = "shifted previous solution" if self._previous is not None else "straight-line guess"
-        solution = self._unpack(joint_state, guess, f"solver failed ({reason}); returned the {source}", iterations, started)
+        solution = self._unpack(
+            joint_state, guess, f"solver failed ({reason}); returned the {source}", iterations, started
+        )
         return GameSolution(**{**solution.__dict__, "primal": None})
 
 
@@ -447,7 +472,9 @@ def _build_solvers(config: GameConfig, layout: VariableLayout, dt_s: float, boun
     constraints = []
     for agent in range(num_agents):
         for k in range(horizon):
-            constraints.append(states[agent][k + 1] - unicycle_step_symbolic(states[agent][k], controls[agent][k], dt_s))
+            constraints.append(
+                states[agent][k + 1] - unicycle_step_symbolic(states[agent][k], controls[agent][k], dt_s)
+            )
     for index, (i, j) in enumerate(layout.pairs):
         for k in range(horizon):
             gap = states[i][k + 1][:2] - states[j][k + 1][:2]
@@ -467,7 +494,9 @@ def _build_solvers(config: GameConfig, layout: VariableLayout, dt_s: float, boun
         },
     }
     cold = ca.nlpsol("swap_game_cold", "ipopt", problem, options)
-    warm = ca.nlpsol("swap_game_warm", "ipopt", problem, {**options, "ipopt": {**options["ipopt"], **_WARM_START_OPTIONS}})
+    warm = ca.nlpsol(
+        "swap_game_warm", "ipopt", problem, {**options, "ipopt": {**options["ipopt"], **_WARM_START_OPTIONS}}
+    )
     lower_x = np.full(layout.num_variables, -np.inf)
     upper_x = np.full(layout.num_variables, np.inf)
     for agent in range(num_agents):
@@ -487,7 +516,7 @@ def _build_solvers(config: GameConfig, layout: VariableLayout, dt_s: float, boun
 
 
 def unicycle_step_symbolic(state, control, dt_s: float):
-    """The forward-Euler unicycle of ``pa_compare.dynamics`` on CasADi column vectors."""
+    """The forward-Euler unicycle of ``pa_compare.core.dynamics`` on CasADi column vectors."""
     return ca.vertcat(
         state[0] + control[0] * ca.cos(state[2]) * dt_s,
         state[1] + control[0] * ca.sin(state[2]) * dt_s,
@@ -517,7 +546,9 @@ def pair_cost(config: GameConfig, states_i, states_j, slacks):
             before = states_j[k][:2] - states_i[k][:2]
             after = states_j[k + 1][:2] - states_i[k + 1][:2]
             cross = before[0] * after[1] - before[1] * after[0]
-            norms = ca.sqrt((ca.dot(before, before) + _ROTATION_NORM_EPS_M2) * (ca.dot(after, after) + _ROTATION_NORM_EPS_M2))
+            norms = ca.sqrt(
+                (ca.dot(before, before) + _ROTATION_NORM_EPS_M2) * (ca.dot(after, after) + _ROTATION_NORM_EPS_M2)
+            )
             closeness = ca.exp(-ca.dot(before, before) / (2.0 * config.rotation_range_m**2))
             cost -= config.rotation_reward * closeness * cross / norms
     return cost

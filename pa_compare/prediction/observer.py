@@ -13,7 +13,7 @@ always recover (a zero prior stays zero: the goal is ruled out).
 
 Two standard deviations, on purpose: ``prediction_std_m`` is the width of the prediction ``p`` that
 the planner's KL sees, ``likelihood_std_m`` the observer's tolerance when scoring an observation.
-The paper uses one Sigma for both; SPEC section 8 gives the calibrated pair.
+The paper uses one Sigma for both; docs/design.md, "Calibration notes", gives the calibrated pair.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pa_compare.types import Prediction
-from pa_compare.validation import check_finite, check_positive, check_positive_int, check_weights
+from pa_compare.core.types import Prediction
+from pa_compare.core.validation import check_finite, check_positive, check_positive_int, check_weights
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""A road-aware, rule-based prediction model standing in for Wale-Net (SPEC sections 2 and 8).
+"""A road-aware, rule-based prediction model standing in for Wale-Net (docs/design.md, "Experiment settings" and "Calibration notes").
 
 The paper's road experiment used Wale-Net, a learned predictor whose weights and training data
 cannot be obtained here. This model keeps what the experiment depends on: one Gaussian per vehicle
@@ -33,22 +33,23 @@ comes within ``conflict_distance_m`` of the other.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 
-from pa_compare.road_costs import ReferencePath
-from pa_compare.roads import Polyline
-from pa_compare.types import Prediction
-from pa_compare.validation import check_finite, check_non_negative, check_positive
+from pa_compare.core.roads import Polyline
+from pa_compare.core.types import Prediction
+from pa_compare.core.validation import check_finite, check_non_negative, check_positive
+from pa_compare.costs.road import ReferencePath
 
 NO_CONFLICT = math.nan
 
 
 @dataclass(frozen=True)
 class RoadPredictorConfig:
-    """Settings of the rule-based road predictor (SPEC section 8 gives the measured ones).
+    """Settings of the rule-based road predictor (docs/design.md, "Calibration notes", gives the measured ones).
 
     Attributes:
         go_speed_mps, go_acceleration_mps2: the go mode's speed target and how fast it is reached.
@@ -82,15 +83,31 @@ class RoadPredictorConfig:
     min_gap_m: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("go_speed_mps", "go_acceleration_mps2", "max_braking_mps2", "arrival_scale_s", "along_std_m",
-                     "across_std_m", "conflict_distance_m", "lateral_time_constant_s"):
+        for name in (
+            "go_speed_mps",
+            "go_acceleration_mps2",
+            "max_braking_mps2",
+            "arrival_scale_s",
+            "along_std_m",
+            "across_std_m",
+            "conflict_distance_m",
+            "lateral_time_constant_s",
+        ):
             check_positive(name, getattr(self, name))
-        for name in ("stop_line_m", "priority_bias", "along_std_growth_mps", "across_std_growth_mps",
-                     "time_headway_s", "min_gap_m"):
+        for name in (
+            "stop_line_m",
+            "priority_bias",
+            "along_std_growth_mps",
+            "across_std_growth_mps",
+            "time_headway_s",
+            "min_gap_m",
+        ):
             check_non_negative(name, getattr(self, name))
         if not 0.0 <= self.min_go_weight <= self.max_go_weight <= 1.0:
-            raise ValueError(f"min_go_weight, max_go_weight: need 0 <= min <= max <= 1, got "
-                             f"{self.min_go_weight}, {self.max_go_weight}")
+            raise ValueError(
+                f"min_go_weight, max_go_weight: need 0 <= min <= max <= 1, got "
+                f"{self.min_go_weight}, {self.max_go_weight}"
+            )
 
 
 @dataclass(frozen=True)
@@ -143,8 +160,9 @@ class Conflict:
     shared_downstream: bool  # the paths stay together after it (a merge), so one follows the other
 
 
-def find_conflicts(references: Sequence[ReferencePath], conflict_distance_m: float,
-                   horizon_m: Sequence[float] | None = None) -> tuple[Conflict, ...]:
+def find_conflicts(
+    references: Sequence[ReferencePath], conflict_distance_m: float, horizon_m: Sequence[float] | None = None
+) -> tuple[Conflict, ...]:
     """Every pair's first conflict point (pairs whose paths never come close have none).
 
     Args:
@@ -177,11 +195,21 @@ def find_conflicts(references: Sequence[ReferencePath], conflict_distance_m: flo
 class RuleBasedRoadPredictor:
     """The two-mode (go / yield) road predictor with a right-of-way convention; see the module docs."""
 
-    def __init__(self, references: Sequence[ReferencePath], has_priority: Sequence[bool], vehicle_length_m: float,
-                 horizon_steps: int, dt_s: float, config: RoadPredictorConfig = RoadPredictorConfig(),
-                 goal_progress_m: Sequence[float] | None = None, conflicts: Sequence[Conflict] | None = None) -> None:
+    def __init__(
+        self,
+        references: Sequence[ReferencePath],
+        has_priority: Sequence[bool],
+        vehicle_length_m: float,
+        horizon_steps: int,
+        dt_s: float,
+        config: RoadPredictorConfig = RoadPredictorConfig(),
+        goal_progress_m: Sequence[float] | None = None,
+        conflicts: Sequence[Conflict] | None = None,
+    ) -> None:
         if len(references) != len(has_priority):
-            raise ValueError(f"has_priority: expected one flag per vehicle ({len(references)}), got {len(has_priority)}")
+            raise ValueError(
+                f"has_priority: expected one flag per vehicle ({len(references)}), got {len(has_priority)}"
+            )
         self.references = tuple(references)
         self.has_priority = np.asarray(has_priority, dtype=bool)
         self.vehicle_length_m = check_positive("vehicle_length_m", vehicle_length_m)
@@ -189,8 +217,11 @@ class RuleBasedRoadPredictor:
         self.dt_s = check_positive("dt_s", dt_s)
         self.config = config
         # Given when the caller has found them already (``RoadScenario.conflicts``), else found here.
-        self.conflicts = tuple(conflicts) if conflicts is not None else find_conflicts(
-            self.references, config.conflict_distance_m, goal_progress_m)
+        self.conflicts = (
+            tuple(conflicts)
+            if conflicts is not None
+            else find_conflicts(self.references, config.conflict_distance_m, goal_progress_m)
+        )
         times = self.dt_s * np.arange(1, self.horizon_steps + 1)
         along = config.along_std_m + config.along_std_growth_mps * times
         across = config.across_std_m + config.across_std_growth_mps * times
@@ -214,7 +245,11 @@ class RuleBasedRoadPredictor:
         go_s = self._follow_leaders(go_s, progress, speeds)
         go_weights, stop_lines = self._go_weights_and_stop_lines(progress, speeds)
         yield_s = np.stack([self._yield_profile(progress[i], speeds[i], stop_lines[i]) for i in range(count)])
-        predictions, headings, mode_means = [], np.empty((count, self.horizon_steps)), np.empty((count, 2, self.horizon_steps, 2))
+        predictions, headings, mode_means = (
+            [],
+            np.empty((count, self.horizon_steps)),
+            np.empty((count, 2, self.horizon_steps, 2)),
+        )
         decay = np.exp(-self.dt_s * np.arange(1, self.horizon_steps + 1) / self.config.lateral_time_constant_s)
         for i, reference in enumerate(self.references):
             modes = []
@@ -234,8 +269,11 @@ class RuleBasedRoadPredictor:
         config = self.config
         arcs = np.empty(self.horizon_steps)
         for k in range(self.horizon_steps):
-            change = np.clip(config.go_speed_mps - v, -config.go_acceleration_mps2 * self.dt_s,
-                             config.go_acceleration_mps2 * self.dt_s)
+            change = np.clip(
+                config.go_speed_mps - v,
+                -config.go_acceleration_mps2 * self.dt_s,
+                config.go_acceleration_mps2 * self.dt_s,
+            )
             s += (v + 0.5 * change) * self.dt_s
             v += change
             arcs[k] = s
@@ -288,7 +326,10 @@ class RuleBasedRoadPredictor:
             bias = config.priority_bias * (float(self.has_priority[i]) - float(self.has_priority[j]))
             w_i = _sigmoid((t_j - t_i) / config.arrival_scale_s + bias)
             clipped = np.clip([w_i, 1.0 - w_i], config.min_go_weight, config.max_go_weight)
-            for vehicle, weight, conflict_s in ((i, clipped[0], conflict.first_s_m), (j, clipped[1], conflict.second_s_m)):
+            for vehicle, weight, conflict_s in (
+                (i, clipped[0], conflict.first_s_m),
+                (j, clipped[1], conflict.second_s_m),
+            ):
                 weights[vehicle] = min(weights[vehicle], weight)
                 stop = conflict_s - config.stop_line_m
                 stop_lines[vehicle] = stop if math.isnan(stop_lines[vehicle]) else min(stop_lines[vehicle], stop)
@@ -319,8 +360,9 @@ class RuleBasedRoadPredictor:
             leader_arc = capped[leader] - merge[leader] + merge[follower]
             s, v = float(progress[follower]), float(speeds[follower])
             for k in range(self.horizon_steps):
-                change = np.clip(config.go_speed_mps - v, -config.go_acceleration_mps2 * dt,
-                                 config.go_acceleration_mps2 * dt)
+                change = np.clip(
+                    config.go_speed_mps - v, -config.go_acceleration_mps2 * dt, config.go_acceleration_mps2 * dt
+                )
                 room = leader_arc[k] - config.min_gap_m - self.vehicle_length_m - s - 0.5 * v * dt
                 v_next = min(v + change, max(room / (0.5 * dt + headway), 0.0))
                 # Another conflict may already hold this vehicle further back: keep the lower position.
@@ -341,8 +383,9 @@ def _sigmoid(value: float) -> float:
     return 1.0 / (1.0 + math.exp(-value))
 
 
-def _merge_two(first: tuple[np.ndarray, np.ndarray], second: tuple[np.ndarray, np.ndarray],
-               first_weight: float) -> tuple[np.ndarray, np.ndarray]:
+def _merge_two(
+    first: tuple[np.ndarray, np.ndarray], second: tuple[np.ndarray, np.ndarray], first_weight: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The moment-matched Gaussian of a two-mode mixture: ``(H, 2)`` mean and ``(H, 2, 2)`` covariance."""
     (mean_a, cov_a), (mean_b, cov_b) = first, second
     w = float(first_weight)

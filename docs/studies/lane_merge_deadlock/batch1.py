@@ -2,7 +2,7 @@ import sys; sys.path.insert(0, __import__("os").path.dirname(__import__("os").pa
 from functools import partial
 from harness import run_setting
 from variants import zipper, CurrentSpeedArrival, predictor_of
-from pa_compare.scenarios.road import lane_merge
+from pa_compare.families.road.scenario import lane_merge
 out = "merge_study_results.jsonl"
 level = dict(start_progress_std_m=0.2, start_speed_std_mps=0.1)
 exact = dict(start_progress_std_m=0.0, start_speed_std_mps=0.0)

@@ -4,7 +4,7 @@ from functools import partial
 from harness import run_setting
 from variants import zipper
 from pa_compare.prediction.road import RoadPredictorConfig
-from pa_compare.scenarios.road import lane_merge
+from pa_compare.families.road.scenario import lane_merge
 out = "merge_study_results.jsonl"
 base = RoadPredictorConfig(stop_line_m=14.0)
 def lm(**predictor):

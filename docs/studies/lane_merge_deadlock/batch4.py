@@ -4,8 +4,8 @@ from functools import partial
 from harness import run_setting
 from variants import short_merge, MainSlowsToYield, predictor_of
 from pa_compare.prediction.road import RoadPredictorConfig
-from pa_compare.road_costs import RoadCostConfig
-from pa_compare.scenarios.road import lane_merge
+from pa_compare.costs.road import RoadCostConfig
+from pa_compare.families.road.scenario import lane_merge
 out = "merge_study_results.jsonl"
 base = RoadPredictorConfig(stop_line_m=14.0)
 run_setting("lane-merge, priority_bias 0", partial(lane_merge, predictor=replace(base, priority_bias=0.0)), out=out)

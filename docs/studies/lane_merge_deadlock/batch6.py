@@ -3,8 +3,8 @@ from functools import partial
 from harness import run_setting
 from variants import zipper
 from pa_compare.prediction.road import RoadPredictorConfig
-from pa_compare.road_costs import RoadCostConfig
-from pa_compare.scenarios.road import lane_merge
+from pa_compare.costs.road import RoadCostConfig
+from pa_compare.families.road.scenario import lane_merge
 out = "merge_study_results.jsonl"
 level = dict(start_progress_std_m=0.2, start_speed_std_mps=0.1)
 run_setting("all fear: zipper, level, contact 50 x length 0.75, bias 0", partial(zipper, cost=RoadCostConfig(collision_weight=50.0, collision_length_fraction=0.75), predictor=RoadPredictorConfig(stop_line_m=14.0, priority_bias=0.0), **level), out=out)

@@ -1,9 +1,9 @@
 """Run a setting (scenario factory + optional predictor factory) at lambdas on seeds; print a row."""
 import json, sys, time, math
 import numpy as np
-from pa_compare.episodes_road import make_vehicle_planners
-from pa_compare.metrics_road import road_metrics
-from pa_compare.simulate_road import simulate_road, make_road_predictor
+from pa_compare.families.road.episode import make_vehicle_planners
+from pa_compare.families.road.metrics import road_metrics
+from pa_compare.families.road.closed_loop import simulate_road, make_road_predictor
 
 
 def run_setting(label, make_scenario, make_model=None, lambdas=(0.0, 5.0), seeds=range(10), out=None, verbose=False):

@@ -1,8 +1,8 @@
 import sys; sys.path.insert(0, __import__("os").path.dirname(__import__("os").path.abspath(__file__)))
 import numpy as np
-from pa_compare.episodes_road import make_vehicle_planners
-from pa_compare.simulate_road import simulate_road
-from pa_compare.scenarios.road import lane_merge
+from pa_compare.families.road.episode import make_vehicle_planners
+from pa_compare.families.road.closed_loop import simulate_road
+from pa_compare.families.road.scenario import lane_merge
 def show(scenario, lam, seed, model=None, every=10):
     planners = make_vehicle_planners(scenario, "mppi", lam, seed)
     log = simulate_road(scenario, planners, scenario.initial_states(seed), prediction_model=model)

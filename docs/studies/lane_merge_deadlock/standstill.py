@@ -2,10 +2,10 @@
 the conflict point; do they stay (deadlock) at lambda 0?"""
 import sys; sys.path.insert(0, __import__("os").path.dirname(__import__("os").path.abspath(__file__)))
 import numpy as np
-from pa_compare.episodes_road import make_vehicle_planners
-from pa_compare.metrics_road import road_metrics
-from pa_compare.simulate_road import simulate_road
-from pa_compare.scenarios.road import lane_merge, t_junction
+from pa_compare.families.road.episode import make_vehicle_planners
+from pa_compare.families.road.metrics import road_metrics
+from pa_compare.families.road.closed_loop import simulate_road
+from pa_compare.families.road.scenario import lane_merge, t_junction
 from variants import short_merge
 
 def at_rest(scenario, before_m, seed, ahead=(0.0, 0.0)):

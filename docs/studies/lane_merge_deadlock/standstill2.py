@@ -1,10 +1,10 @@
 import sys; sys.path.insert(0, __import__("os").path.dirname(__import__("os").path.abspath(__file__)))
 import numpy as np
-from pa_compare.episodes_road import make_vehicle_planners
-from pa_compare.metrics_road import road_metrics
-from pa_compare.simulate_road import simulate_road
+from pa_compare.families.road.episode import make_vehicle_planners
+from pa_compare.families.road.metrics import road_metrics
+from pa_compare.families.road.closed_loop import simulate_road
 from pa_compare.prediction.road import find_conflicts
-from pa_compare.scenarios.road import lane_merge
+from pa_compare.families.road.scenario import lane_merge
 
 def trial(make, before, lam=0.0, seeds=range(4)):
     out = []

@@ -3,10 +3,9 @@ import math
 from dataclasses import replace
 import numpy as np
 from pa_compare.prediction.road import RoadPredictorConfig, RuleBasedRoadPredictor
-from pa_compare.roads import RoadNetwork
-from pa_compare.scenarios.road import (LANE_WIDTH_M, RoadScenario, VehicleSpec, _lane_around, _straight_lane,
-                                       lane_merge)
-from pa_compare.simulate_road import make_road_predictor
+from pa_compare.core.roads import RoadNetwork
+from pa_compare.families.road.scenario import LANE_WIDTH_M, RoadScenario, VehicleSpec, _lane_around, _straight_lane, lane_merge
+from pa_compare.families.road.closed_loop import make_road_predictor
 
 
 def zipper_network(taper_m=30.0):

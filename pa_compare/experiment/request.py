@@ -1,0 +1,57 @@
+"""What a user asked ``pa-compare run`` for, independent of the command line that carried it."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """One ``pa-compare run``: the scenario name and the sweep settings every family shares.
+
+    Attributes:
+        scenario: the CLI scenario name (``single-agent``, ``table-1``, ``FILE.xml``, ...).
+        planners: planner names.
+        lambdas: predictability weights, or ``None`` for the family's default sweep.
+        runs, seed: runs per (planner, lambda); run ``i`` uses seed ``seed + i``.
+        out_dir: output folder, or ``None`` for ``recordings/<scenario>``.
+        kl_method: mixture KL surrogate, or ``None`` for the scenario's own.
+        config: a TOML file of scenario settings to override, or ``None``.
+        record, record_all: write the per-scenario ``.rrd``; also one ``.rrd`` per run.
+        workers, dask_address: where the runs execute.
+        fresh: delete an existing ``results.csv`` first instead of resuming it.
+    """
+
+    scenario: str
+    planners: Sequence[str] = ("mppi",)
+    lambdas: Sequence[float] | None = None
+    runs: int = 1
+    seed: int = 0
+    out_dir: Path | None = None
+    kl_method: str | None = None
+    config: Path | None = None
+    record: bool = True
+    record_all: bool = False
+    workers: int = 1
+    dask_address: str | None = None
+    fresh: bool = False
+
+    def sweep_options(self, default_lambdas: Sequence[float], default_out: str | None = None) -> dict[str, Any]:
+        """Keyword arguments of the families' ``run_*_experiment`` functions."""
+        return {
+            "planners": list(self.planners),
+            "lambdas": list(self.lambdas) if self.lambdas is not None else list(default_lambdas),
+            "runs": self.runs,
+            "seed": self.seed,
+            "out_dir": self.out_dir
+            if self.out_dir is not None
+            else Path("recordings") / (default_out or self.scenario),
+            "record": self.record,
+            "record_all": self.record_all,
+            "workers": self.workers,
+            "dask_address": self.dask_address,
+            "fresh": self.fresh,
+        }

@@ -1,0 +1,91 @@
+"""The road figure: per (scenario, lambda), the lanes, each vehicle's path with footprints every
+second, and below it every vehicle's speed over time (a deadlock is both speeds at zero)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display is needed or assumed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+
+from pa_compare.core.roads import Polyline  # noqa: E402
+from pa_compare.core.types import RoadEpisodeLog  # noqa: E402
+from pa_compare.families.road.metrics import deadlock, describe_priority_first, priority_first, vehicle_corners  # noqa: E402
+from pa_compare.recording.figures import save_figure  # noqa: E402
+
+FOOTPRINT_EVERY_S = 1.0
+FRAME_MARGIN_M = 12.0
+
+
+def road_figure(logs: Mapping[tuple[str, str, float], RoadEpisodeLog], path: Path, title: str = "") -> Path:
+    """Draw ``logs`` keyed by (scenario, planner, lambda) and save a PNG."""
+    if not logs:
+        raise ValueError("logs: nothing to draw")
+    scenarios = list(dict.fromkeys(key[0] for key in logs))
+    columns = list(dict.fromkeys(key[1:] for key in logs))
+    figure, axes = plt.subplots(
+        2 * len(scenarios),
+        len(columns),
+        figsize=(5.0 * len(columns), 6.4 * len(scenarios)),
+        squeeze=False,
+        gridspec_kw={"height_ratios": [2.2, 1.0] * len(scenarios)},
+    )
+    for row, scenario in enumerate(scenarios):
+        for column, (planner, value) in enumerate(columns):
+            top, bottom = axes[2 * row, column], axes[2 * row + 1, column]
+            log = logs.get((scenario, planner, value))
+            if log is None:
+                top.set_visible(False)
+                bottom.set_visible(False)
+                continue
+            _draw_scene(top, log)
+            who = describe_priority_first(priority_first(log))
+            top.set_title(
+                f"{scenario}, {planner} lambda={value:g}\n{'deadlock' if deadlock(log) else 'no deadlock'}, {who}",
+                fontsize=9,
+            )
+            _draw_speeds(bottom, log)
+    return save_figure(figure, path, title)
+
+
+def _colours(count: int) -> np.ndarray:
+    return plt.get_cmap("tab10")(np.arange(count) % 10)
+
+
+def _draw_scene(axis, log: RoadEpisodeLog) -> None:
+    for lane in log.network.lanes:
+        axis.add_patch(Polygon(lane.polygon, closed=True, facecolor="0.9", edgecolor="0.6", linewidth=0.6))
+    colours = _colours(log.num_vehicles)
+    corners = vehicle_corners(log)
+    every = max(int(round(FOOTPRINT_EVERY_S / log.dt_s)), 1)
+    for i in range(log.num_vehicles):
+        positions = log.states[:, i, :2]
+        axis.plot(positions[:, 0], positions[:, 1], color=colours[i], linewidth=1.4, label=log.vehicle_names[i])
+        for step in range(0, log.num_steps + 1, every):
+            alpha = 0.15 + 0.6 * step / max(log.num_steps, 1)
+            axis.add_patch(Polygon(corners[step, i], closed=True, facecolor=colours[i], alpha=alpha, edgecolor="none"))
+    # Frame the interaction: the starts and the conflict points, not the whole drive past the goals.
+    points = [log.states[0, :, :2]]
+    for first, _, first_s, _ in log.conflicts:
+        points.append(Polyline(log.reference_paths[first]).pose_at(np.array([first_s]))[0])
+    span = np.vstack(points)
+    low, high = span.min(axis=0) - FRAME_MARGIN_M, span.max(axis=0) + FRAME_MARGIN_M
+    axis.set_xlim(low[0], high[0])
+    axis.set_ylim(low[1], high[1])
+    axis.set_aspect("equal")
+    axis.legend(fontsize=8, loc="best")
+    axis.set(xlabel="x (m)", ylabel="y (m)")
+
+
+def _draw_speeds(axis, log: RoadEpisodeLog) -> None:
+    colours = _colours(log.num_vehicles)
+    for i in range(log.num_vehicles):
+        axis.plot(log.times_s, log.states[:, i, 3], color=colours[i], label=log.vehicle_names[i])
+    axis.axhline(log.deadlock_speed_mps, color="0.5", linestyle=":", linewidth=1.0)
+    axis.set(xlabel="time (s)", ylabel="speed (m/s)")
+    axis.grid(alpha=0.3)

@@ -1,0 +1,152 @@
+"""One experiment end to end: sweep -> results table -> summary -> figure -> recording."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from functools import partial
+from pathlib import Path
+
+from pa_compare.core.types import EpisodeLog
+from pa_compare.experiment.progress import ProgressPrinter
+from pa_compare.experiment.results import markdown_table, read_results, summarise
+from pa_compare.experiment.runner import ExperimentOutcome
+from pa_compare.experiment.settings import check_settings, settings_of
+from pa_compare.experiment.sweep import Run, kept_logs, plan_runs, run_sweep
+from pa_compare.families.single_agent.episode import (
+    METRIC_COLUMNS,
+    SCENARIO_NAME,
+    record_single_agent_run,
+    recorded_metrics,
+    single_agent_episode,
+)
+from pa_compare.families.single_agent.figure import single_agent_figure
+from pa_compare.families.single_agent.metrics import SINGLE_AGENT_METRICS
+from pa_compare.families.single_agent.scenario import SingleAgentScenario
+from pa_compare.planning.interface import ProblemKind
+from pa_compare.planning.registry import check_planners_solve, make_planner, uses_predictability_weight
+
+SUMMARY_COLUMNS: dict[str, str] = {
+    "reached_goal": "reached",
+    "time_to_goal_s": "time to goal (s)",
+    "final_belief_true_goal": "final belief",
+    "t_belief_0p5_s": "t belief 0.5 (s)",
+    "t_belief_0p8_s": "t belief 0.8 (s)",
+    "planning_effort": "PE (m^2)",
+    "planning_effort_aligned": "PE aligned (m^2)",
+    "mean_abs_acc": "mean abs acc (m/s^2)",
+    "mean_abs_ang_vel": "mean abs ang vel (rad/s)",
+    "path_length_m": "path (m)",
+    "max_lateral_swing_m": "swing from distractor (m)",
+    "dragan_legibility_score": "Dragan legibility",
+    "planner_failures": "failed steps",
+    "median_solve_time_ms": "solve median (ms)",
+    "p90_solve_time_ms": "solve p90 (ms)",
+}
+
+
+def variant_label(planner: str, predictability_weight: float) -> str:
+    """A human label for a (planner, lambda) variant, e.g. ``mppi lambda=2.5``, or the planner's
+    name alone for a planner that ignores lambda (``legibility``)."""
+    if not uses_predictability_weight(planner):
+        return planner
+    return f"{planner} lambda={predictability_weight:g}"
+
+
+def run_single_agent_experiment(
+    scenario: SingleAgentScenario,
+    planners: Sequence[str],
+    lambdas: Sequence[float],
+    runs: int,
+    seed: int,
+    out_dir: Path,
+    record: bool = True,
+    *,
+    workers: int = 1,
+    dask_address: str | None = None,
+    record_all: bool = False,
+    fresh: bool = False,
+) -> ExperimentOutcome:
+    """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``.
+
+    Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
+    ``fresh``), ``settings.json`` (the scenario settings; resuming with others is an error), ``summary.md`` (every ``ok`` row of ``results.csv``, earlier invocations included),
+    ``single-agent.png`` (first run of every variant), unless ``record`` is false ``single-agent.rrd``
+    (first run of every variant, side by side), and with ``record_all`` one ``runs/*.rrd`` per run,
+    written by the worker that ran it.
+
+    Args:
+        workers, dask_address: where the runs execute (``pa_compare.experiment.sweep.run_sweep``).
+        fresh: delete an existing ``results.csv`` first instead of resuming it.
+    """
+    out_dir = Path(out_dir)
+    runs_to_do = plan_runs(SCENARIO_NAME, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_SINGLE)
+    # Options for a planner that is not installed are a typo, not something to ignore.
+    check_planners_solve(
+        scenario.planner_options, ProblemKind.UNICYCLE_SINGLE, "planner_options of the single-agent task"
+    )
+    for name in planners:  # bad planner options fail here, before any run starts
+        make_planner(name, scenario.planner_spec(0.0, seed), **scenario.planner_options.get(name, {}))
+    files = {"results": out_dir / "results.csv"}
+    if fresh:
+        files["results"].unlink(missing_ok=True)
+    # Resuming under other settings would mix two experiments in one table.
+    check_settings(out_dir / "settings.json", settings_of(scenario), files["results"].exists())
+    episode = partial(single_agent_episode, scenario)
+    sweep = run_sweep(
+        episode,
+        runs_to_do,
+        files["results"],
+        METRIC_COLUMNS,
+        workers=workers,
+        dask_address=dask_address,
+        progress=ProgressPrinter(describe=_headline),
+        record_run=partial(record_single_agent_run, out_dir / "runs") if record_all else None,
+    )
+    if record_all:
+        files["runs"] = out_dir / "runs"
+    finished = read_results(files["results"], ok_only=True)
+    title = (
+        f"{SCENARIO_NAME}: {len(finished)} finished runs in results.csv ({len(runs_to_do)} planned now, "
+        f"{sweep.failed} failed), base seed {seed}, KL {scenario.cost.kl_method}"
+    )
+    summary = markdown_table(summarise(finished, list(SINGLE_AGENT_METRICS)), SUMMARY_COLUMNS)
+    summary_text = f"# {title}\n\nmean +- std over runs\n\n{summary}"
+    files["summary"] = out_dir / "summary.md"
+    files["summary"].write_text(summary_text)
+    # After an interrupt, draw what finished rather than simulate more.
+    logs = dict(sweep.logs) if sweep.interrupted else kept_logs(episode, sweep, runs_to_do)
+    if logs:
+        labelled = {variant_label(run.planner, run.predictability_weight): log for run, log in logs.items()}
+        planner_of = {variant_label(run.planner, run.predictability_weight): run.planner for run in logs}
+        files["figure"] = single_agent_figure(
+            labelled, out_dir / f"{SCENARIO_NAME}.png", title=title, groups=planner_of
+        )
+        if record:
+            rows = {(row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
+            files["recording"] = _record(logs, rows, out_dir / f"{SCENARIO_NAME}.rrd")
+    return ExperimentOutcome(summary_text, files, sweep.interrupted, finished)
+
+
+def _headline(row: Mapping[str, object]) -> str:
+    """The progress line's summary of one finished single-agent run."""
+    outcome = f"reached in {row['time_to_goal_s']:.1f} s" if row["reached_goal"] == 1 else "did not reach the goal"
+    return f"{outcome}, final belief {row['final_belief_true_goal']:.2f}"
+
+
+def _record(logs: Mapping[Run, EpisodeLog], rows: Mapping[tuple, Mapping[str, object]], path: Path) -> Path:
+    """One .rrd with the kept run of every variant under its own entity prefix."""
+    # Imported here: rerun is only loaded when a recording is asked for.
+    from pa_compare.families.single_agent.recorder import EpisodeRecorder
+    from pa_compare.recording.stream import check_variant, variant_path
+
+    recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
+    for run, log in logs.items():
+        row = rows[run.planner, run.predictability_weight, run.seed]
+        # A planner that ignores lambda is recorded under its name alone, e.g. ``legibility``.
+        entity = (
+            variant_path(run.planner, run.predictability_weight)
+            if uses_predictability_weight(run.planner)
+            else check_variant(run.planner)
+        )
+        recorder.log_single_agent_episode(entity, log, recorded_metrics(row))
+    return recorder.save(path)

@@ -1,0 +1,203 @@
+"""The multi-agent experiment end to end (paper Table 1): sweep -> results.csv -> summary.md -> figure -> .rrd.
+
+The runs go through the sweep runner (``pa_compare.experiment.sweep.run_sweep``: in this process, on a local
+process pool, or on a Dask cluster; resumable, each finished row appended at once). ``summary.md``
+holds mean +- std per (scenario, lambda) in the paper's Table 1 layout, next to the paper's own
+numbers (docs/design.md, "The paper's numbers"). The first run of every (scenario, lambda) is the chosen run for the figure
+and for that variant's ``.rrd``; ``record_all`` has every worker record each of its runs as well.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from functools import partial
+from pathlib import Path
+
+from pa_compare.core.types import MultiAgentEpisodeLog
+from pa_compare.core.validation import check_integer
+from pa_compare.experiment.progress import ProgressReporter
+from pa_compare.experiment.results import markdown_table, summarise
+from pa_compare.experiment.runner import (
+    ExperimentOutcome,
+    ExperimentParts,
+    run_experiment,
+    sweep_title,
+    variant_entity,
+    variant_file_stem,
+)
+from pa_compare.experiment.settings import settings_of
+from pa_compare.experiment.sweep import Run, plan_runs
+from pa_compare.families.swapping.episode import (
+    METRIC_COLUMNS,
+    make_agent_planners,
+    record_multi_agent_run,
+    recorded_metrics,
+    run_multi_agent_episode,
+)
+from pa_compare.families.swapping.metrics import MULTI_AGENT_METRICS
+from pa_compare.families.swapping.scenario import SwapScenario, make_swap_scenario
+from pa_compare.planning.interface import ProblemKind
+from pa_compare.planning.registry import check_planners_solve
+
+TABLE_1_COLUMNS: dict[str, str] = {
+    "planning_effort": "PE (m^2)",
+    "planning_effort_aligned": "PE aligned (m^2)",
+    "mean_abs_acc": "Acc (m/s^2)",
+    "mean_abs_ang_vel": "Ang (rad/s)",
+    "collision": "collision",
+    "min_separation_m": "min sep (m)",
+    "time_to_goal_s": "time to goal (s)",
+    "success": "success",
+    "ccw_pass_fraction": "CCW passes",
+    "game_failures": "game fallbacks",
+}
+
+#: The paper's Table 1 (mean, std) per task and lambda: PE (m^2), Acc, Ang (docs/design.md, "The paper's numbers").
+PAPER_TABLE_1: dict[str, dict[str, tuple[tuple[float, float], ...]]] = {
+    "swap-sym": {
+        "PE": ((2.116, 1.000), (0.516, 0.161), (0.501, 0.145)),
+        "Acc": ((0.209, 0.101), (0.038, 0.008), (0.043, 0.009)),
+        "Ang": ((0.283, 0.041), (0.225, 0.026), (0.219, 0.026)),
+    },
+    "swap-unsym": {
+        "PE": ((0.877, 0.489), (0.291, 0.178), (0.187, 0.162)),
+        "Acc": ((0.196, 0.114), (0.138, 0.090), (0.112, 0.080)),
+        "Ang": ((0.363, 0.112), (0.221, 0.095), (0.177, 0.071)),
+    },
+    "double-cross": {
+        "PE": ((0.969, 0.416), (0.388, 0.124), (0.311, 0.116)),
+        "Acc": ((0.249, 0.124), (0.123, 0.080), (0.125, 0.070)),
+        "Ang": ((0.434, 0.128), (0.283, 0.096), (0.252, 0.078)),
+    },
+}
+PAPER_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
+
+
+def plan_multi_agent_runs(
+    scenarios: Mapping[str, SwapScenario], planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int
+) -> list[Run]:
+    """Every (scenario, planner, lambda, run); run ``i`` uses seed ``seed + i``.
+
+    Everything that can be checked without running is checked here, so bad input fails before the
+    first episode: planner names and options, lambdas, and every run's perturbed start layout.
+    """
+    check_integer("seed", seed, 0)
+    for key, scenario in scenarios.items():
+        if scenario.name != key:  # e.g. a config file that overrides ``name``
+            raise ValueError(
+                f"name: the scenario run as {key!r} is named {scenario.name!r}; names cannot be overridden"
+            )
+    planned = [
+        run for name in scenarios for run in plan_runs(name, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_GAME)
+    ]
+    for scenario in scenarios.values():
+        check_planners_solve(scenario.planner_options, ProblemKind.UNICYCLE_GAME, "planner_options of a swapping task")
+        for planner in planners:
+            make_agent_planners(scenario, planner, 0.0, seed)  # bad planner options fail here
+        for index in range(runs):
+            scenario.initial_states(seed + index)  # perturbed starts that overlap fail here
+    return planned
+
+
+def run_multi_agent_experiment(
+    scenarios: Mapping[str, SwapScenario] | Sequence[str],
+    lambdas: Sequence[float],
+    runs: int,
+    seed: int,
+    out_dir: Path,
+    planners: Sequence[str] = ("mppi",),
+    record: bool = True,
+    *,
+    record_all: bool = False,
+    workers: int = 1,
+    dask_address: str | None = None,
+    fresh: bool = False,
+    progress: ProgressReporter | None = None,
+) -> ExperimentOutcome:
+    """Run the lambda sweep of the swapping tasks and write every output into ``out_dir``.
+
+    Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
+    ``fresh``), ``settings.json`` (the scenarios' settings; resuming with others is an error),
+    ``summary.md`` (Table 1 layout over every ``ok`` row, with the paper's numbers), ``paths.png``
+    (first run of every (scenario, lambda)), unless ``record`` is false ``SCENARIO_lambda_L.rrd`` per
+    (scenario, lambda) with its first run, and with ``record_all`` one ``runs/*.rrd`` per run.
+
+    Args:
+        scenarios: the scenarios by name, or names of default scenarios (``make_swap_scenario``).
+        workers, dask_address: where the runs execute (``pa_compare.experiment.sweep.run_sweep``).
+        fresh: delete an existing ``results.csv`` first instead of resuming it.
+        progress: the progress display (default: one line per run on stderr).
+    """
+    if not isinstance(scenarios, Mapping):
+        scenarios = {name: make_swap_scenario(name) for name in scenarios}
+    planned = plan_multi_agent_runs(scenarios, planners, lambdas, runs, seed)
+    parts = ExperimentParts(
+        episode=partial(run_multi_agent_episode, scenarios=dict(scenarios)),
+        metric_columns=METRIC_COLUMNS,
+        summary=table_1_markdown,
+        title=sweep_title("Swapping tasks", seed),
+        headline=headline,
+        figure=_figure,
+        record_variant=_record,
+        variant_stem=variant_file_stem,
+        record_run=record_multi_agent_run,
+    )
+    settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
+    return run_experiment(
+        parts,
+        planned,
+        settings,
+        out_dir,
+        record,
+        record_all=record_all,
+        workers=workers,
+        dask_address=dask_address,
+        fresh=fresh,
+        progress=progress,
+    )
+
+
+def _figure(logs: Mapping[Run, MultiAgentEpisodeLog], path: Path, title: str) -> Path:
+    from pa_compare.families.swapping.figure import paths_figure
+
+    keyed = {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()}
+    return paths_figure(keyed, path, title)
+
+
+def _record(path: Path, run: Run, log: MultiAgentEpisodeLog, row: Mapping[str, object]) -> Path:
+    # Imported here: rerun is only loaded when a recording is asked for.
+    from pa_compare.families.swapping.recorder import MultiAgentRecorder
+
+    recorder = MultiAgentRecorder(recording_id=path.stem)
+    recorder.log_multi_agent_episode(variant_entity(run), log, recorded_metrics(row))
+    return recorder.save(path)
+
+
+def table_1_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
+    """``summary.md``: per scenario, mean +- std per lambda, then the paper's Table 1 for reference."""
+    summary = summarise(rows, list(MULTI_AGENT_METRICS))
+    parts = [
+        f"# {title}\n",
+        "mean +- std over runs; PE is the paper's index-aligned formula, PE aligned the",
+        "time-aligned variant (zero for a plan that never changes); see docs/design.md.\n",
+    ]
+    for scenario in dict.fromkeys(row["scenario"] for row in rows):  # in run order, like the paper's table
+        entries = [entry for entry in summary if entry["scenario"] == scenario]
+        parts.append(f"## {scenario}\n\n{markdown_table(entries, TABLE_1_COLUMNS)}")
+    parts.append("## Paper, Table 1 (for reference; trends, not digits, are expected to match)\n")
+    parts.append("| task | metric | " + " | ".join(f"lambda={value:g}" for value in PAPER_LAMBDAS) + " |")
+    parts.append("|---|---|" + "---|" * len(PAPER_LAMBDAS))
+    for task, metrics in PAPER_TABLE_1.items():
+        for metric, values in metrics.items():
+            cells = " | ".join(f"{mean:.3f} +- {std:.3f}" for mean, std in values)
+            parts.append(f"| {task} | {metric} | {cells} |")
+    return "\n".join(parts) + "\n"
+
+
+def headline(row: Mapping[str, object]) -> str:
+    """The progress line's summary of one finished multi-agent run."""
+    arrived = "all arrived" if row["reached_fraction"] == 1.0 else f"{float(row['reached_fraction']):.0%} arrived"
+    return (
+        f"{row['scenario']}: {arrived}, PE {float(row['planning_effort']):.3f}, collisions "
+        f"{int(row['collision_pairs'])}, min sep {float(row['min_separation_m']):.2f} m"
+    )

@@ -1,0 +1,275 @@
+"""Rerun recordings of swapping-task episodes: every agent, its plan, the game's predictions, pair links.
+
+Built on ``pa_compare.recording.stream`` (naming, timelines, determinism); the entity layout is in
+``MultiAgentRecorder``'s docstring.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from pa_compare.families.swapping.metrics import PASSING_WINDING_RAD, pair_distances, pair_windings, total_turn
+from pa_compare.recording.drawing import (
+    PLAN_COLOUR,
+    VARIANT_COLOURS,
+    best_rollouts,
+    covariance_ellipse_points,
+    weight_colours,
+)
+from pa_compare.recording.stream import (
+    RecordingConfig,
+    SavingRecorder,
+    check_variant,
+    duration_ns,
+    new_stream,
+    send_columns,
+    set_step,
+    ui_points,
+    with_alpha,
+    world_entity,
+)
+
+_CCW_COLOUR = np.array([46, 160, 67], dtype=np.uint8)
+
+
+_CW_COLOUR = np.array([255, 127, 14], dtype=np.uint8)
+
+
+PASSING_LINK_RANGE_M = 5.0  # pairs closer than this are linked in the passing view
+
+
+MULTI_AGENT_SERIES: dict[str, str] = {
+    "min_separation_m": "minimum pair distance (m)",
+    "speed": "speed v (m/s)",
+    "game_iterations": "game solver iterations",
+}
+
+
+def predicted_pair_turns(game_states: np.ndarray) -> np.ndarray:
+    """``(P,)`` signed rotation (rad) of each pair's predicted relative vector over the game horizon.
+
+    Args:
+        game_states: ``(N, H + 1, 3)`` one step's equilibrium. Pairs ``i < j`` in lexicographic order.
+    """
+    first, second = np.triu_indices(game_states.shape[0], k=1)
+    return total_turn(game_states[second, :, :2] - game_states[first, :, :2])  # (P, H + 1, 2) -> (P,)
+
+
+class MultiAgentRecorder(SavingRecorder):
+    """One ``.rrd`` holding multi-agent episodes, one entity prefix per variant.
+
+    Example::
+
+        recorder = MultiAgentRecorder("swap-sym_lambda_2p5")
+        recorder.log_multi_agent_episode("swap-sym/mppi/lambda_2p5", log, metrics)
+        recorder.save("recordings/swap/swap-sym_lambda_2p5.rrd")
+    """
+
+    def __init__(self, recording_id: str, config: RecordingConfig | None = None) -> None:
+        if not recording_id:
+            raise ValueError("recording_id: must be a non-empty string")
+        self.config = config if config is not None else RecordingConfig(max_rollouts=8)
+        self._stream = new_stream(recording_id)
+        self._variants: list[tuple[str, int]] = []
+        self._saved_to: Path | None = None
+
+    @property
+    def variants(self) -> tuple[str, ...]:
+        return tuple(variant for variant, _ in self._variants)
+
+    def log_multi_agent_episode(self, variant: str, log, metrics: dict[str, float]) -> None:
+        """Log one ``MultiAgentEpisodeLog`` under ``variant`` (unique in this recording)."""
+        self._check_open()
+        check_variant(variant)
+        if variant in self.variants:
+            raise ValueError(f"variant: {variant!r} is already in this recording")
+        stream = self._stream
+        world = world_entity(variant)
+        colours = VARIANT_COLOURS[np.arange(log.num_agents) % len(VARIANT_COLOURS)]
+        stream.log(world, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+        stream.log(
+            f"{world}/goals",
+            rr.Points2D(
+                np.asarray(log.goals, np.float32),
+                radii=0.3,
+                colors=colours,
+                labels=[f"goal {i}" for i in range(log.num_agents)],
+                show_labels=True,
+                draw_order=5.0,
+            ),
+            static=True,
+        )
+        for agent in range(log.num_agents):
+            stream.log(
+                f"{variant}/metrics/speed/{agent}",
+                rr.SeriesLines(colors=colours[agent], widths=2.0, names=f"agent {agent}"),
+                static=True,
+            )
+        _log_multi_steps(stream, world, log, colours, self.config)
+        _send_multi_series(stream, variant, log)
+        _log_multi_summary(stream, variant, log, metrics)
+        stream.flush()
+        self._variants.append((variant, log.num_agents))
+
+    def blueprint(self) -> rrb.Blueprint:
+        if not self._variants:
+            raise ValueError("blueprint: no variant has been logged")
+        scenes = [rrb.Spatial2DView(origin=f"/{variant}/scene", name=variant) for variant, _ in self._variants]
+        series = [
+            rrb.TimeSeriesView(
+                name=title,
+                contents=[
+                    f"/{variant}/metrics/{name}/**" if name == "speed" else f"/{variant}/metrics/{name}"
+                    for variant, _ in self._variants
+                ],
+            )
+            for name, title in MULTI_AGENT_SERIES.items()
+        ]
+        summaries = rrb.Tabs(
+            *[rrb.TextDocumentView(origin=f"/{variant}/summary", name=variant) for variant, _ in self._variants],
+            name="final metrics",
+        )
+        return rrb.Blueprint(
+            rrb.Vertical(
+                rrb.Horizontal(*scenes, name="scenes"),
+                rrb.Horizontal(rrb.Tabs(*series, name="per-step metrics"), summaries, column_shares=[2, 1]),
+                row_shares=[3, 2],
+            ),
+            rrb.TimePanel(timeline="sim_time"),
+            rrb.BlueprintPanel(state="collapsed"),
+            rrb.SelectionPanel(state="collapsed"),
+        )
+
+
+def _log_multi_steps(stream, world: str, log, colours: np.ndarray, config: RecordingConfig) -> None:
+    """Per step: bodies, paths, plans, rollouts, the shared game prediction and the passing links."""
+    times_ns = duration_ns(log.times_s)
+    positions = np.asarray(log.states[..., :2], dtype=np.float32)  # (T + 1, N, 2)
+    first, second = np.triu_indices(log.num_agents, k=1)
+    horizon = log.game_states.shape[2] - 1
+    rows = np.arange(config.ellipse_every_steps - 1, horizon, config.ellipse_every_steps)
+    covariance = log.game_prediction_std_m**2 * np.eye(2)
+    for step in range(log.num_steps + 1):
+        set_step(stream, step, times_ns[step])
+        for agent in range(log.num_agents):
+            base = f"{world}/agents/{agent}"
+            colour = colours[agent]
+            stream.log(
+                f"{base}/executed",
+                rr.LineStrips2D([positions[: step + 1, agent]], colors=colour, radii=ui_points(1.5), draw_order=4.0),
+            )
+            stream.log(
+                f"{base}/body",
+                rr.Points2D(
+                    positions[step, agent][None],
+                    radii=log.agent_radius_m,
+                    colors=with_alpha(colour, 0.6),
+                    labels=[str(agent)],
+                    draw_order=6.0,
+                ),
+            )
+            heading = log.states[step, agent, 2]
+            stream.log(
+                f"{base}/heading",
+                rr.Arrows2D(
+                    origins=positions[step, agent][None],
+                    vectors=(config.heading_arrow_m * np.array([[np.cos(heading), np.sin(heading)]])).astype(
+                        np.float32
+                    ),
+                    colors=colour,
+                    draw_order=6.0,
+                ),
+            )
+            if step == log.num_steps:
+                continue
+            stream.log(
+                f"{base}/plan",
+                rr.LineStrips2D(
+                    [log.plan_states[step, agent, :, :2].astype(np.float32)],
+                    colors=PLAN_COLOUR,
+                    radii=ui_points(1.5),
+                    draw_order=3.0,
+                ),
+            )
+            if config.max_rollouts and log.rollouts.shape[2]:
+                strips, weights = best_rollouts(
+                    log.rollouts[step, agent], log.rollout_weights[step, agent], config.max_rollouts
+                )
+                stream.log(
+                    f"{base}/rollouts",
+                    rr.LineStrips2D(strips, colors=weight_colours(weights), radii=ui_points(0.5), draw_order=1.0),
+                )
+            means = log.game_states[step, agent, 1:, :2]
+            stream.log(
+                f"{world}/game/{agent}/mean",
+                rr.LineStrips2D(
+                    [means.astype(np.float32)], colors=with_alpha(colour, 0.9), radii=ui_points(3.0), draw_order=2.0
+                ),
+            )
+            outlines = covariance_ellipse_points(
+                means[rows], np.broadcast_to(covariance, (rows.size, 2, 2)), config.ellipse_sigma, config.ellipse_points
+            )
+            stream.log(
+                f"{world}/game/{agent}/ellipses",
+                rr.LineStrips2D(outlines, colors=with_alpha(colour, 0.5), radii=ui_points(1.0), draw_order=2.0),
+            )
+        if step == log.num_steps:
+            continue
+        gaps = np.linalg.norm(positions[step, first] - positions[step, second], axis=-1)
+        close = np.flatnonzero(gaps < PASSING_LINK_RANGE_M)
+        turns = predicted_pair_turns(log.game_states[step])
+        links = np.stack([positions[step, first[close]], positions[step, second[close]]], axis=1)
+        link_colours = np.where((turns[close] >= 0)[:, None], _CCW_COLOUR, _CW_COLOUR)
+        labels = ["CCW" if turns[p] >= 0 else "CW" for p in close]
+        stream.log(
+            f"{world}/passing",
+            rr.LineStrips2D(links, colors=link_colours, radii=ui_points(2.5), labels=labels, draw_order=5.0),
+        )
+    stream.reset_time()
+
+
+def _send_multi_series(stream, variant: str, log) -> None:
+    steps = np.arange(log.num_steps + 1)
+    times_ns = duration_ns(log.times_s)
+    series = [
+        ("metrics/min_separation_m", steps, np.min(pair_distances(log), axis=1)),
+        ("metrics/game_iterations", steps[:-1], log.game_iterations.astype(np.float64)),
+    ]
+    series += [(f"metrics/speed/{agent}", steps[:-1], log.controls[:, agent, 0]) for agent in range(log.num_agents)]
+    send_columns(stream, variant, series, times_ns)
+
+
+def _log_multi_summary(stream, variant: str, log, metrics: dict[str, float]) -> None:
+    first, second = np.triu_indices(log.num_agents, k=1)
+    sides = []
+    for pair, winding in enumerate(pair_windings(log)):
+        side = (
+            ("counter-clockwise" if winding > 0 else "clockwise")
+            if abs(winding) > PASSING_WINDING_RAD
+            else "did not pass"
+        )
+        sides.append(f"| {first[pair]}-{second[pair]} | {winding:+.2f} | {side} |")
+    arrived = ", ".join(
+        f"{agent}: {log.dt_s * step:.1f} s" if step >= 0 else f"{agent}: never"
+        for agent, step in enumerate(log.arrival_steps)
+    )
+    lines = [
+        f"### {variant}",
+        "",
+        f"{log.num_steps} steps of {log.dt_s:g} s; arrivals {arrived}",
+        "",
+        "| metric | value |",
+        "|---|---|",
+        *[f"| {name} | {float(value):.6g} |" for name, value in metrics.items()],
+        "",
+        "Passing side per pair (total rotation of the relative vector, rad):",
+        "",
+        "| pair | rotation | side |",
+        "|---|---|---|",
+        *sides,
+    ]
+    stream.log(f"{variant}/summary", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)

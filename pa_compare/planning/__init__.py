@@ -1,0 +1,1 @@
+"""One planner interface and one planner registry for every experiment family."""

@@ -1,0 +1,313 @@
+"""Gradient MPC: the planning problem as a multiple-shooting NLP, solved by IPOPT through CasADi.
+
+The NLP has the same unicycle dynamics and the same cost terms as MPPI, written symbolically in
+``pa_compare.costs.symbolic`` with the predictability term in closed form (Gaussian KL, and the
+``variational`` or ``weighted`` mixture KL):
+
+    min_{U, X}  J(X, U)   s.t.  x_0 = state,  x_{k+1} = f(x_k, u_k),  low <= u_k <= high.
+
+It is built once per problem structure (number of prediction modes and obstacles) and kept; the
+state, goal, prediction (weights, means, covariance entries) and obstacles are NLP parameters set at
+every step. The first call solves cold from a constant mid-range control; later calls warm start
+from the previous solution shifted by one step (primal and multipliers). A failed solve (IPOPT
+status other than success, or an evaluation error) is reported in ``Plan.status`` and the planner
+executes the shifted previous plan instead; the closed loop goes on and counts the failure.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from pa_compare.compiled.rollouts import unicycle_rollout
+from pa_compare.core.dynamics import ControlBounds
+from pa_compare.core.horizon import shift_one_step
+from pa_compare.core.types import Plan, PlanningProblem
+from pa_compare.core.validation import check_positive, check_positive_int
+from pa_compare.costs.symbolic import check_closed_form_method, symbolic_cost_terms
+from pa_compare.costs.unicycle import CostConfig, check_problem_horizon, evaluate_cost_terms
+from pa_compare.planning.interface import PlannerSpec
+from planners.warm_start import SPEC_FIELDS, config_for_spec, initial_guess
+
+
+@dataclass(frozen=True)
+class CasadiMPCConfig:
+    """Settings of the gradient MPC.
+
+    Attributes:
+        horizon_steps, dt_s, bounds: as the scenario's ``PlannerSpec``.
+        max_iterations: IPOPT iteration cap per solve.
+        tolerance: IPOPT's convergence tolerance (``tol``).
+        acceptable_tolerance, acceptable_iterations: IPOPT also stops, successfully, after this many
+            consecutive iterates within this looser tolerance (``acceptable_tol``, ``acceptable_iter``),
+            which ends slow tails of iterations near a nonsmooth point with a usable plan.
+        warm_start: warm start from the shifted previous solution (primal and multipliers).
+        initial_speed_fraction: the cold-start guess drives at ``low + fraction (high - low)`` m/s.
+        ipopt_options: extra IPOPT options (``{"linear_solver": "mumps"}``...), applied last.
+    """
+
+    horizon_steps: int = 20
+    dt_s: float = 0.2
+    bounds: ControlBounds = ControlBounds()
+    max_iterations: int = 200
+    tolerance: float = 1e-6
+    acceptable_tolerance: float = 1e-4
+    acceptable_iterations: int = 5
+    warm_start: bool = True
+    initial_speed_fraction: float = 0.5
+    ipopt_options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_positive_int("horizon_steps", self.horizon_steps)
+        check_positive("dt_s", self.dt_s)
+        check_positive_int("max_iterations", self.max_iterations)
+        check_positive("tolerance", self.tolerance)
+        check_positive("acceptable_tolerance", self.acceptable_tolerance)
+        check_positive_int("acceptable_iterations", self.acceptable_iterations)
+        if not 0.0 <= self.initial_speed_fraction <= 1.0:
+            raise ValueError(f"initial_speed_fraction: must be in [0, 1], got {self.initial_speed_fraction}")
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """What fixes the NLP's shape: the number of prediction modes (0: no term) and obstacles."""
+
+    modes: int
+    obstacles: int
+
+
+class _NLP:
+    """One built NLP: its solvers (cold and warm) and how to pack its parameters."""
+
+    def __init__(self, structure: _Structure, config: CasadiMPCConfig, cost: CostConfig) -> None:
+        horizon = config.horizon_steps
+        self.structure = structure
+        controls = ca.SX.sym("u", horizon, 2)
+        states_free = ca.SX.sym("x", horizon, 3)
+        state0 = ca.SX.sym("x0", 1, 3)
+        goal = ca.SX.sym("goal", 2, 1)
+        parameters = [state0.T, goal]
+        prediction = None
+        if structure.modes:
+            weights = ca.SX.sym("w", horizon, structure.modes)
+            means = ca.SX.sym("mu", horizon, 2 * structure.modes)
+            covs = ca.SX.sym("cov", horizon, 3 * structure.modes)
+            parameters += [ca.vec(weights), ca.vec(means), ca.vec(covs)]
+            prediction = (
+                [[weights[k, i] for i in range(structure.modes)] for k in range(horizon)],
+                [[means[k, 2 * i : 2 * i + 2].T for i in range(structure.modes)] for k in range(horizon)],
+                [[tuple(covs[k, 3 * i + j] for j in range(3)) for i in range(structure.modes)] for k in range(horizon)],
+            )
+        obstacles = None
+        if structure.obstacles:
+            centres = ca.SX.sym("c", horizon, 2 * structure.obstacles)
+            radii = ca.SX.sym("r", structure.obstacles)
+            parameters += [ca.vec(centres), radii]
+            obstacles = (
+                [[centres[k, 2 * o : 2 * o + 2].T for o in range(structure.obstacles)] for k in range(horizon)],
+                [radii[o] for o in range(structure.obstacles)],
+            )
+        states = ca.vertcat(state0, states_free)
+        terms = symbolic_cost_terms(states, controls, goal, cost, prediction, obstacles)
+        defects = []
+        for k in range(horizon):
+            x, u = states[k, :], controls[k, :]
+            step = ca.horzcat(
+                x[0] + u[0] * ca.cos(x[2]) * config.dt_s,
+                x[1] + u[0] * ca.sin(x[2]) * config.dt_s,
+                x[2] + u[1] * config.dt_s,
+            )
+            defects.append((states[k + 1, :] - step).T)
+        self.num_controls = 2 * horizon
+        self.num_constraints = 3 * horizon
+        # Kept for tests and for users who want the NLP's pieces (e.g. its derivatives).
+        self.decision = ca.vertcat(ca.vec(controls), ca.vec(states_free))
+        self.parameter_vector = ca.vertcat(*parameters)
+        self.objective = sum(terms.values())
+        problem = {"x": self.decision, "p": self.parameter_vector, "f": self.objective, "g": ca.vertcat(*defects)}
+        base = {
+            "print_level": 0,
+            "sb": "yes",
+            "max_iter": config.max_iterations,
+            "tol": config.tolerance,
+            "acceptable_tol": config.acceptable_tolerance,
+            "acceptable_iter": config.acceptable_iterations,
+        }
+        warm = {
+            **base,
+            "warm_start_init_point": "yes",
+            "warm_start_bound_push": 1e-9,
+            "warm_start_mult_bound_push": 1e-9,
+            "mu_init": 1e-6,
+        }
+        options = {"print_time": False, "error_on_fail": False}
+        self.cold = ca.nlpsol(
+            "casadi_mpc_cold", "ipopt", problem, {**options, "ipopt": {**base, **config.ipopt_options}}
+        )
+        self.warm = ca.nlpsol(
+            "casadi_mpc_warm", "ipopt", problem, {**options, "ipopt": {**warm, **config.ipopt_options}}
+        )
+        low = np.tile(np.asarray(config.bounds.low, float), (horizon, 1))
+        high = np.tile(np.asarray(config.bounds.high, float), (horizon, 1))
+        self.lbx = np.concatenate((low.T.ravel(), np.full(3 * horizon, -np.inf)))
+        self.ubx = np.concatenate((high.T.ravel(), np.full(3 * horizon, np.inf)))
+
+    def parameters(self, problem: PlanningProblem, horizon: int) -> np.ndarray:
+        """The parameter vector for ``problem`` (column-major, as ``casadi.vec``)."""
+        pieces = [problem.state, problem.goal]
+        if self.structure.modes:
+            prediction = problem.ego_prediction
+            covs = prediction.covariances[:horizon]
+            entries = np.stack((covs[..., 0, 0], covs[..., 0, 1], covs[..., 1, 1]), axis=-1)  # (H, G, 3)
+            pieces += [
+                prediction.weights[:horizon].ravel(order="F"),
+                prediction.means[:horizon].reshape(horizon, -1).ravel(order="F"),
+                entries.reshape(horizon, -1).ravel(order="F"),
+            ]
+        if self.structure.obstacles:
+            pieces += [
+                problem.obstacles.centres[:horizon].reshape(horizon, -1).ravel(order="F"),
+                problem.obstacles.radii,
+            ]
+        return np.concatenate([np.asarray(piece, float).ravel() for piece in pieces])
+
+    def pack(self, controls: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Decision vector from ``(H, 2)`` controls and ``(H + 1, 3)`` states."""
+        return np.concatenate((controls.ravel(order="F"), states[1:].ravel(order="F")))
+
+    def unpack_controls(self, decision: np.ndarray, horizon: int) -> np.ndarray:
+        return decision[: self.num_controls].reshape((horizon, 2), order="F")
+
+
+@dataclass
+class CasadiMPCPlanner:
+    """Receding-horizon NLP planner; ``plan`` returns a ``Plan`` and advances the warm start."""
+
+    config: CasadiMPCConfig
+    cost: CostConfig
+    _nlps: dict[_Structure, _NLP] = field(default_factory=dict, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._check_cost()
+        self.reset()
+
+    def _check_cost(self) -> None:
+        """Validate the cost and drop NLPs built for another one (their weights and terms are baked in)."""
+        if self.cost.predictability_weight > 0:
+            check_closed_form_method(self.cost.kl_method)
+        self._nlps.clear()
+        self._nlp_cost = self.cost
+
+    def reset(self) -> None:
+        """Forget the warm start: the next call solves cold."""
+        self._previous_controls: np.ndarray | None = None
+        self._previous_multipliers: tuple[np.ndarray, np.ndarray] | None = None
+        self._previous_structure: _Structure | None = None
+
+    def plan(self, problem: PlanningProblem) -> Plan:
+        started = time.perf_counter()
+        horizon = self.config.horizon_steps
+        check_problem_horizon(problem, horizon)
+        if self.cost is not self._nlp_cost:  # e.g. a stage term rebuilt for a moving neighbour
+            self._check_cost()
+        structure = self._structure(problem)
+        nlp = self._nlp(structure)
+        guess_controls = self._guess_controls()
+        guess_states = unicycle_rollout(problem.state, guess_controls, self.config.dt_s)
+        arguments = {
+            "x0": nlp.pack(guess_controls, guess_states),
+            "p": nlp.parameters(problem, horizon),
+            "lbx": nlp.lbx,
+            "ubx": nlp.ubx,
+            "lbg": 0.0,
+            "ubg": 0.0,
+        }
+        warm = (
+            self.config.warm_start and self._previous_multipliers is not None and structure == self._previous_structure
+        )
+        solver = nlp.warm if warm else nlp.cold
+        if warm:
+            lam_x, lam_g = self._previous_multipliers
+            arguments.update(lam_x0=lam_x, lam_g0=lam_g)
+        status, controls = self._solve(solver, arguments, nlp, horizon)
+        if controls is None:
+            controls = guess_controls  # the shifted previous plan (or the cold guess)
+            self._previous_multipliers = None
+        states = unicycle_rollout(problem.state, controls, self.config.dt_s)
+        breakdown = evaluate_cost_terms(states, controls, problem, self.cost)
+        self._previous_controls = controls
+        self._previous_structure = structure
+        return Plan(
+            states=states,
+            controls=controls,
+            cost_breakdown={name: float(value) for name, value in breakdown.items()},
+            solve_time_s=time.perf_counter() - started,
+            status=status,
+        )
+
+    def _solve(self, solver, arguments: dict, nlp: _NLP, horizon: int) -> tuple[str, np.ndarray | None]:
+        """``("ok", controls)``, or ``("failed: ...", None)``."""
+        try:
+            solution = solver(**arguments)
+        except RuntimeError as error:  # an evaluation error inside IPOPT
+            return f"failed: {error}".splitlines()[0], None
+        stats = solver.stats()
+        if not stats.get("success", False):
+            return f"failed: IPOPT {stats.get('return_status', 'unknown status')}", None
+        decision = np.asarray(solution["x"]).ravel()
+        controls = self.config.bounds.clip(nlp.unpack_controls(decision, horizon))
+        self._previous_multipliers = (
+            shift_bound_multipliers(np.asarray(solution["lam_x"]).ravel(), horizon),
+            shift_defect_multipliers(np.asarray(solution["lam_g"]).ravel(), horizon),
+        )
+        return "ok", controls
+
+    def _guess_controls(self) -> np.ndarray:
+        return initial_guess(
+            self._previous_controls, self.config.bounds, self.config.horizon_steps, self.config.initial_speed_fraction
+        )
+
+    def _structure(self, problem: PlanningProblem) -> _Structure:
+        modes = 0
+        if problem.ego_prediction is not None and self.cost.predictability_weight > 0:
+            modes = problem.ego_prediction.num_modes
+        obstacles = 0 if problem.obstacles is None else int(problem.obstacles.radii.size)
+        return _Structure(modes, obstacles)
+
+    def _nlp(self, structure: _Structure) -> _NLP:
+        if structure not in self._nlps:
+            self._nlps[structure] = _NLP(structure, self.config, self.cost)
+        return self._nlps[structure]
+
+
+def shift_bound_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:
+    """Bound multipliers of the next step: each block shifted by one step, the last step repeated.
+
+    The decision vector is ``[vec(U) (H x 2), vec(X_1..H) (H x 3)]``, ``vec`` column-major, so both
+    blocks are column-major ``(H, n)`` matrices.
+    """
+    controls = values[: 2 * horizon].reshape((horizon, 2), order="F")
+    states = values[2 * horizon :].reshape((horizon, 3), order="F")
+    return np.concatenate([shift_one_step(block).ravel(order="F") for block in (controls, states)])
+
+
+def shift_defect_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:
+    """Dynamics multipliers of the next step; the defects are stacked step by step (row-major ``(H, 3)``)."""
+    return shift_one_step(values.reshape((horizon, 3))).ravel()
+
+
+CASADI_MPC_OPTIONS: frozenset[str] = frozenset(CasadiMPCConfig.__dataclass_fields__) - SPEC_FIELDS
+
+
+def casadi_mpc_config(spec: PlannerSpec, **options: Any) -> CasadiMPCConfig:
+    """``CasadiMPCConfig`` for ``spec`` with ``options`` (``CASADI_MPC_OPTIONS``; unknown ones raise)."""
+    return config_for_spec(CasadiMPCConfig, spec, "casadi_mpc", **options)
+
+
+def make_casadi_mpc(spec: PlannerSpec, **options: Any) -> CasadiMPCPlanner:
+    """Entry-point factory: options are ``CasadiMPCConfig`` fields (unknown ones raise)."""
+    return CasadiMPCPlanner(casadi_mpc_config(spec, **options), spec.cost)

@@ -1,0 +1,407 @@
+"""Model Predictive Path Integral control (docs/design.md, "The predictability term"), vectorised over samples.
+
+One iteration:
+
+1. sample ``M`` control sequences ``U_m = clip(U + eps_m)``, ``eps_m ~ N(0, noise_covariance)``;
+   sample 0 is the unperturbed nominal and sample 1 the zero action (``u = 0``, clipped into the
+   bounds), so the update can never be worse than both "keep the plan" and "stop";
+2. roll out the unicycle and cost every sample (``planners/mppi/kernel.py``, or the numpy
+   evaluator for KL methods without a kernel); extra stage terms (``CostConfig.stage_terms``, e.g.
+   legibility) are Python objects the kernel cannot call, so the kernel path also writes every
+   sample's positions ``(M, H, 2)`` and the terms are added in vectorised numpy;
+3. weights ``w_m = exp(-(J_m - min J) / temperature) / eta``, computed from shifted costs so costs
+   of 1e6 neither overflow nor underflow to all-zero weights;
+4. ``U <- sum_m w_m U_m``.
+
+The first call after ``reset`` runs ``warmup_iterations`` iterations, later calls
+``iterations_per_step``. After planning, the sequence is shifted by one step for the next call and
+the last control is repeated (it is never wrapped around to the end).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numba
+import numpy as np
+from scipy.signal import savgol_filter
+
+from pa_compare.compiled.rollouts import unicycle_rollout
+from pa_compare.core.dynamics import ControlBounds
+from pa_compare.core.horizon import shift_one_step
+from pa_compare.core.types import Plan, PlanningProblem
+from pa_compare.core.validation import check_covariance, check_integer, check_positive, check_positive_int
+from pa_compare.costs.unicycle import (
+    CostConfig,
+    PredictabilityTables,
+    check_problem_horizon,
+    evaluate_cost_terms,
+    stage_term_costs,
+    total_cost,
+)
+from pa_compare.planning.interface import PlannerSpec
+from planners.mppi.kernel import (
+    KL_CODES,
+    NOISE_STREAMS,
+    importance_update,
+    rollout_positions,
+    sample_and_cost,
+    sample_controls,
+    uses_series_rotation,
+)
+
+BACKENDS = ("auto", "numba", "numpy")
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """MPPI settings; defaults are the authors' single-agent settings (docs/design.md, "Experiment settings").
+
+    Attributes:
+        num_samples: ``M`` sampled control sequences per iteration (>= 2: nominal and zero action).
+        horizon_steps: ``H``.
+        dt_s: step length (s).
+        temperature: softmax temperature in cost units (not the predictability weight).
+        noise_covariance: ``(2, 2)`` covariance of the control perturbation on ``[v, omega]``.
+        bounds: control box applied to every sample.
+        warmup_iterations: iterations at the first step after ``reset``.
+        iterations_per_step: iterations at every later step.
+        seed: seed of the noise generator; ``reset`` restarts it.
+        num_logged_rollouts: how many of the best samples the plan carries for recording.
+        backend: ``numba`` (fused kernel), ``numpy`` (reference), or ``auto`` (numba when the KL
+            method has a kernel).
+        num_threads: threads for the compiled kernel (``None``: numba's default, all cores). Results
+            do not depend on it (fixed noise blocks). One by default: two threads are ~25% faster on
+            an idle 2-core machine, but when another process holds a core an OpenMP worker makes a
+            step wait a whole scheduler slice, about 8 ms (docs/benchmarks.md).
+        temperature_relative_to_cost_spread: if true, the softmax temperature of every iteration is
+            ``temperature * (median J - min J)`` over that iteration's samples, so ``temperature`` is
+            a dimensionless fraction of the cost spread. A stiff term (a large predictability weight)
+            widens the spread and would otherwise concentrate all weight on a few samples, which
+            makes the controls jitter (docs/design.md, "Calibration notes"). Off by default (absolute temperature).
+        control_smoothing_window: if > 0, the nominal controls are smoothed along the horizon with a
+            Savitzky-Golay filter of this (odd) window after every update, then clipped into the
+            bounds; MPPI's sampling noise otherwise sets a floor on the executed acceleration.
+            0 (default) switches smoothing off.
+        control_smoothing_order: polynomial order of that filter (< the window).
+    """
+
+    num_samples: int = 800
+    horizon_steps: int = 20
+    dt_s: float = 0.2
+    temperature: float = 0.05
+    noise_covariance: tuple[tuple[float, float], tuple[float, float]] = ((0.3, 0.0), (0.0, 0.3))
+    bounds: ControlBounds = ControlBounds()
+    warmup_iterations: int = 10
+    iterations_per_step: int = 1
+    seed: int = 0
+    num_logged_rollouts: int = 32
+    backend: str = "auto"
+    num_threads: int | None = 1
+    temperature_relative_to_cost_spread: bool = False
+    control_smoothing_window: int = 0
+    control_smoothing_order: int = 2
+
+    def __post_init__(self) -> None:
+        if check_positive_int("num_samples", self.num_samples) < 2:
+            raise ValueError("num_samples: must be >= 2 (the nominal and the zero-action sample)")
+        check_positive_int("horizon_steps", self.horizon_steps)
+        check_positive("dt_s", self.dt_s)
+        check_positive("temperature", self.temperature)
+        check_covariance("noise_covariance", self.noise_covariance, shape=(2, 2))
+        check_positive_int("warmup_iterations", self.warmup_iterations)
+        check_positive_int("iterations_per_step", self.iterations_per_step)
+        check_integer("num_logged_rollouts", self.num_logged_rollouts, 0)
+        check_integer("seed", self.seed, 0)
+        if self.num_threads is not None:
+            check_positive_int("num_threads", self.num_threads)
+        check_integer("control_smoothing_window", self.control_smoothing_window, 0)
+        check_integer("control_smoothing_order", self.control_smoothing_order, 0)
+        if self.control_smoothing_window:
+            if self.control_smoothing_window % 2 == 0:
+                raise ValueError(f"control_smoothing_window: must be odd, got {self.control_smoothing_window}")
+            if self.control_smoothing_window > self.horizon_steps:
+                raise ValueError(
+                    f"control_smoothing_window: {self.control_smoothing_window} exceeds horizon_steps "
+                    f"{self.horizon_steps}"
+                )
+            if self.control_smoothing_order >= self.control_smoothing_window:
+                raise ValueError(
+                    f"control_smoothing_order: must be < control_smoothing_window "
+                    f"({self.control_smoothing_window}), got {self.control_smoothing_order}"
+                )
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
+
+
+@dataclass
+class _Iteration:
+    """What one MPPI iteration produced (internal; views of the planner's reused buffers)."""
+
+    controls: np.ndarray  # (H, 2, M) clipped sampled sequences, structure of arrays
+    weights: np.ndarray  # (M,) normalised importance weights
+    effective_sample_size: float
+
+
+class MPPIWarmStart:
+    """The warm start every MPPI planner keeps: the nominal controls and the noise generators
+    (``config`` is an ``MPPIConfig``)."""
+
+    config: MPPIConfig
+
+    def reset(self) -> None:
+        """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
+        self._generators = noise_generators(self.config.seed)
+        self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
+        self._first_step = True
+
+    @property
+    def nominal_controls(self) -> np.ndarray:
+        """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
+        return self._nominal.copy()
+
+
+@dataclass
+class MPPIPlanner(MPPIWarmStart):
+    """The sampling planner; ``plan`` returns a ``Plan`` and advances the warm start."""
+
+    config: MPPIConfig
+    cost: CostConfig
+
+    def __post_init__(self) -> None:
+        self._noise_chol = np.linalg.cholesky(np.asarray(self.config.noise_covariance, dtype=float))
+        self._low = np.asarray(self.config.bounds.low, dtype=float)
+        self._high = np.asarray(self.config.bounds.high, dtype=float)
+        # Structure of arrays, (H, 2, M): the kernels' loops over samples run over contiguous memory.
+        self._controls = np.empty((self.config.horizon_steps, 2, self.config.num_samples))
+        self._rotation_by_series = uses_series_rotation(self._low, self._high, self.config.dt_s)
+        self._costs = np.empty(self.config.num_samples)
+        # Only needed (and only filled) when the cost has stage terms.
+        self._positions = np.empty((self.config.num_samples, self.config.horizon_steps, 2))
+        self._weights = np.empty(self.config.num_samples)
+        self._backend = self.config.backend
+        if self._backend == "auto":
+            self._backend = "numba" if self.cost.kl_method in KL_CODES else "numpy"
+        if self._backend == "numba" and self.cost.kl_method not in KL_CODES:
+            raise ValueError(f"backend: the numba kernel has no {self.cost.kl_method!r} KL; use backend 'numpy'")
+        self.reset()
+
+    def plan(self, problem: PlanningProblem) -> Plan:
+        started = time.perf_counter()
+        config = self.config
+        check_problem_horizon(problem, config.horizon_steps)
+        tables = self._predictability_tables(problem)
+        iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
+        kernel_state = read_only(problem.state)
+        kernel_cost_args = self._kernel_cost_arguments(problem, tables)
+        failures = 0
+        last = None  # the last iteration that produced an update
+        with kernel_threads(config.num_threads):
+            for _ in range(iterations):
+                iteration = self._iterate(problem, tables, kernel_state, kernel_cost_args)
+                if iteration is None:
+                    failures += 1
+                else:
+                    last = iteration
+        # The sample buffers are reused: after a failed final iteration they no longer hold the
+        # samples that ``last``'s weights belong to, so no rollouts are logged for this step.
+        final_samples = iteration
+        status = "ok"
+        if failures:
+            status = f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped"
+        planned_controls = self._nominal.copy()
+        planned_states = unicycle_rollout(problem.state, planned_controls, config.dt_s)
+        rollouts, rollout_weights = self._best_rollouts(problem, final_samples)
+        breakdown = evaluate_cost_terms(planned_states, planned_controls, problem, self.cost, tables=tables)
+        # Warm start for the next step: drop the executed control, repeat the last one.
+        self._nominal = shift_one_step(self._nominal)
+        self._first_step = False
+        return Plan(
+            states=planned_states,
+            controls=planned_controls,
+            cost_breakdown={name: float(value) for name, value in breakdown.items()},
+            solve_time_s=time.perf_counter() - started,
+            status=status,
+            rollouts=rollouts,
+            rollout_weights=rollout_weights,
+            effective_sample_size=float("nan") if last is None else last.effective_sample_size,
+        )
+
+    def _predictability_tables(self, problem: PlanningProblem) -> PredictabilityTables:
+        if problem.ego_prediction is None or self.cost.predictability_weight == 0:
+            return PredictabilityTables.disabled(self.config.horizon_steps)
+        return PredictabilityTables.build(problem.ego_prediction, self.cost, self.config.horizon_steps)
+
+    def _kernel_cost_arguments(self, problem: PlanningProblem, tables: PredictabilityTables) -> tuple:
+        """The cost arguments of ``sample_and_cost``, fixed for one planning call.
+
+        Every array goes in C-contiguous and read-only: numba compiles one specialisation per
+        layout and writeability, so mixed inputs (e.g. the disabled tables at lambda = 0 and the
+        cached read-only ones at lambda > 0) would compile the kernel twice.
+        """
+        horizon = self.config.horizon_steps
+        if problem.obstacles is None:
+            centres, radii = np.zeros((horizon, 0, 2)), np.zeros(0)
+        else:
+            centres, radii = problem.obstacles.centres[:horizon], problem.obstacles.radii
+        frozen = read_only
+        return (
+            self.config.dt_s,
+            self._rotation_by_series,
+            frozen(problem.goal),
+            self.cost.goal_weight,
+            self.cost.goal_smoothing_m,
+            frozen(self.cost.control_effort_weights),
+            frozen(tables.step_weights),
+            frozen(tables.weights),
+            frozen(tables.means),
+            frozen(tables.precisions),
+            frozen(tables.offsets),
+            KL_CODES.get(self.cost.kl_method, 0),
+            frozen(centres),
+            frozen(radii),
+            self.cost.collision_weight,
+        )
+
+    def _iterate(
+        self, problem: PlanningProblem, tables: PredictabilityTables, kernel_state: np.ndarray, kernel_cost_args: tuple
+    ) -> _Iteration | None:
+        if self._backend == "numba":
+            sample_and_cost(
+                kernel_state,
+                self._nominal,
+                self._noise_chol,
+                self._generators,
+                self._low,
+                self._high,
+                *kernel_cost_args,
+                self._controls,
+                self._costs,
+            )
+            if self.cost.stage_terms:
+                rollout_positions(
+                    kernel_state, self._controls, self.config.dt_s, self._rotation_by_series, self._positions
+                )
+                for term_cost in stage_term_costs(self._positions, self.cost).values():
+                    self._costs += term_cost
+        else:
+            # The same samples as the fused kernel, costed by the numpy evaluator, which also has
+            # the KL methods without a kernel.
+            sample_controls(self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls)
+            controls = self._controls.transpose(2, 0, 1)  # (M, H, 2) for the evaluator
+            terms = evaluate_cost_terms(
+                unicycle_rollout(problem.state, controls, self.config.dt_s),
+                controls,
+                problem,
+                self.cost,
+                rng=self._generators[0],
+                tables=tables,
+            )
+            self._costs[...] = total_cost(terms)
+        nominal, ess = importance_step(self.config, self._costs, self._controls, self._weights)
+        if nominal is None:
+            return None
+        self._nominal = nominal
+        return _Iteration(self._controls, self._weights, ess)
+
+    def _best_rollouts(self, problem: PlanningProblem, last: _Iteration | None):
+        count = min(self.config.num_logged_rollouts, self.config.num_samples)
+        if last is None or count == 0:
+            return np.zeros((0, self.config.horizon_steps + 1, 3)), np.zeros(0)
+        order = heaviest(last.weights, count)
+        states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
+        return states, last.weights[order].copy()
+
+
+def heaviest(weights: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the ``count`` largest of ``(M,)`` weights, heaviest first (ties in index order).
+
+    Partial selection, then an ordered sort of the few kept: O(M) instead of O(M log M).
+    """
+    kept = np.argpartition(-weights, count - 1)[:count]
+    return kept[np.argsort(-weights[kept], kind="stable")]
+
+
+def noise_generators(seed: int) -> tuple[np.random.Generator, ...]:
+    """The ``NOISE_STREAMS`` generators of the sampling kernels, block ``c`` drawing from generator ``c``."""
+    return tuple(np.random.Generator(np.random.SFC64(s)) for s in np.random.SeedSequence(seed).spawn(NOISE_STREAMS))
+
+
+def softmax_temperature(config: MPPIConfig, costs: np.ndarray) -> float:
+    """The softmax temperature of one iteration (absolute, or relative to the cost spread)."""
+    if not config.temperature_relative_to_cost_spread:
+        return config.temperature
+    finite = costs[np.isfinite(costs)]
+    spread = float(np.median(finite) - np.min(finite)) if finite.size else 0.0
+    # At least half the samples tie at the minimum (or none is finite): no spread to scale by,
+    # so the configured temperature is used as it is.
+    return config.temperature * spread if spread > 0.0 else config.temperature
+
+
+def importance_step(
+    config: MPPIConfig, costs: np.ndarray, controls: np.ndarray, weights_out: np.ndarray
+) -> tuple[np.ndarray | None, float]:
+    """Steps 3 and 4 of an iteration: the new ``(H, 2)`` nominal (smoothed and clipped if configured)
+    and the effective sample size, or ``(None, 0)`` when no sample cost is finite.
+
+    Args:
+        costs: ``(M,)`` sample costs; controls: ``(H, 2, M)`` the samples; weights_out: ``(M,)`` written.
+    """
+    nominal = np.empty((controls.shape[0], 2))
+    ess = importance_update(costs, controls, softmax_temperature(config, costs), weights_out, nominal)
+    if ess == 0.0:
+        return None, 0.0
+    if config.control_smoothing_window:
+        nominal = config.bounds.clip(
+            savgol_filter(
+                nominal, config.control_smoothing_window, config.control_smoothing_order, axis=0, mode="interp"
+            )
+        )
+    return nominal, ess
+
+
+def read_only(values) -> np.ndarray:
+    """A C-contiguous float64 read-only view (the caller's array keeps its own flags)."""
+    array = np.ascontiguousarray(values, dtype=float).view()
+    array.flags.writeable = False
+    return array
+
+
+@contextlib.contextmanager
+def kernel_threads(count: int | None):
+    """Run the kernels on ``count`` threads (capped at numba's pool), then restore the setting."""
+    if count is None:
+        yield
+        return
+    previous = numba.get_num_threads()
+    numba.set_num_threads(min(count, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
+
+
+#: ``MPPIConfig`` fields a scenario's planner options may set (the rest come from the ``PlannerSpec``).
+MPPI_OPTIONS: frozenset[str] = frozenset(MPPIConfig.__dataclass_fields__) - {"horizon_steps", "dt_s", "bounds", "seed"}
+
+
+def check_mppi_options(options: dict[str, Any]) -> None:
+    """Raise naming the unknown ones and listing ``MPPI_OPTIONS``."""
+    unknown = sorted(set(options) - MPPI_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown MPPI option(s) {', '.join(unknown)}; valid: {', '.join(sorted(MPPI_OPTIONS))}")
+
+
+def mppi_config(spec: PlannerSpec, **options: Any) -> MPPIConfig:
+    """The ``MPPIConfig`` for ``spec`` with ``options`` (``MPPI_OPTIONS``) applied."""
+    check_mppi_options(options)
+    config = MPPIConfig(horizon_steps=spec.horizon_steps, dt_s=spec.dt_s, bounds=spec.bounds, seed=spec.seed)
+    return replace(config, **options)
+
+
+def make_mppi(spec: PlannerSpec, **options: Any) -> MPPIPlanner:
+    """Entry-point factory: an MPPI planner for ``spec``; ``options`` are ``MPPIConfig`` fields."""
+    return MPPIPlanner(mppi_config(spec, **options), spec.cost)

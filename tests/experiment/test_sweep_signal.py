@@ -1,0 +1,52 @@
+"""A real Ctrl-C: SIGINT to the whole process group of a CLI sweep on a process pool."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from pa_compare.experiment.results import read_results
+
+
+def test_ctrl_c_on_a_pool_sweep_keeps_finished_rows_and_stops_every_process(tmp_path):
+    out = tmp_path / "out"
+    command = [
+        sys.executable,
+        "-m",
+        "pa_compare.cli",
+        "run",
+        "single-agent",
+        "--lambdas",
+        "0,2,5,10,15,20,40",
+        "--runs",
+        "4",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--no-record",
+    ]
+    # A session of its own, so that the signal reaches the CLI and its workers as a terminal's Ctrl-C would.
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    results = out / "results.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and process.poll() is None:
+        if results.exists() and len(results.read_text().splitlines()) >= 3:  # header + 2 rows
+            break
+        time.sleep(0.1)
+    assert process.poll() is None, "the sweep ended before it could be interrupted"
+    os.killpg(process.pid, signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert "interrupted" in stderr and "Traceback" not in stderr
+    rows = read_results(results)
+    assert 2 <= len(rows) < 28 and all(row["status"] == "ok" for row in rows)
+    time.sleep(0.5)
+    # No live process of the sweep's group is left (a zombie is dead: it only awaits a reaper, and
+    # orphans reparented to a container's init may never get one).
+    listing = subprocess.run(["ps", "-o", "stat=,args=", "-g", str(process.pid)], capture_output=True, text=True)
+    alive = [line for line in listing.stdout.splitlines() if line.strip() and not line.lstrip().startswith("Z")]
+    assert alive == []

@@ -1,0 +1,306 @@
+"""Road MPPI: the compiled kernel against the numpy evaluator, and seeded behaviour tests.
+
+Oracles: ``road_cost_terms`` (the numpy evaluator, global projection) for the kernel's costs at
+samples where every term is active; the stage cost's own optimum speed on a free road
+(``v* = v_target + w_progress dt / (2 w_speed)``, since ``s_H - s_0 = sum_k v_k dt``); box overlap
+for "does not collide"; the KL of the plan for the pull toward the ego prediction.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pa_compare.compiled.rollouts import bicycle_rollout
+from pa_compare.core.dynamics import BicycleParameters, bicycle_step
+from pa_compare.core.roads import Lane, RoadNetwork
+from pa_compare.core.types import Prediction
+from pa_compare.costs.road import (
+    Footprint,
+    PredictedVehicles,
+    ReferencePath,
+    RoadCostConfig,
+    RoadPlanningProblem,
+    road_cost_terms,
+)
+from pa_compare.families.road.metrics import box_overlap
+from pa_compare.families.road.scenario import make_road_scenario
+from pa_compare.planning.interface import RoadPlannerSpec
+from pa_compare.planning.registry import make_planner
+from planners.mppi.road_kernel import road_rollout_costs
+
+VEHICLE = BicycleParameters()
+FOOTPRINT = Footprint.of(VEHICLE)
+HORIZON = 20
+DT = 0.1
+
+
+def planner_for(cost: RoadCostConfig, seed: int = 0, **options):
+    spec = RoadPlannerSpec(cost=cost, vehicle=VEHICLE, horizon_steps=HORIZON, dt_s=DT, seed=seed)
+    return make_planner("mppi", spec, **options)
+
+
+def kernel_costs(planner, problem: RoadPlanningProblem, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's costs ``(M,)`` and states ``(M, H, 5)`` of ``(M, H, 2)`` control sequences."""
+    arguments = list(planner._kernel_arguments(problem))
+    arguments[1] = np.ascontiguousarray(controls.transpose(1, 2, 0))
+    costs, states = np.empty(len(controls)), np.empty((len(controls), controls.shape[1], 5))
+    road_rollout_costs(*arguments, costs, states)
+    return costs, states
+
+
+def turning_problem(rng: np.random.Generator, others_count: int = 3) -> tuple[RoadPlanningProblem, np.ndarray]:
+    """The t-junction's left turn, entered at 6 m/s; others and the ego prediction sit on the sampled paths."""
+    reference = make_road_scenario("t-junction").references[1]
+    path = reference.path
+    position, heading = path.pose_at(np.array(50.0))
+    state = np.array([*position, float(heading) + 0.02, 6.0, 0.0])
+    times = DT * np.arange(1, HORIZON + 1)
+    circles = np.empty((HORIZON, others_count, 3, 2))
+    covariances = np.empty((HORIZON, others_count, 2, 2))
+    for o in range(others_count):
+        centre, yaw = path.pose_at(50.0 + rng.uniform(2.0, 6.0) * times + rng.uniform(-1.0, 4.0))
+        lateral = rng.normal(0.0, 0.8)
+        centre = centre + lateral * np.stack((-np.sin(yaw), np.cos(yaw)), axis=1)
+        circles[:, o] = FOOTPRINT.circles(centre, yaw)
+        roots = rng.normal(0.0, 0.4, (HORIZON, 2, 2))
+        covariances[:, o] = roots @ roots.transpose(0, 2, 1) + (0.1 + 0.2 * times)[:, None, None] * np.eye(2)
+    means, _ = path.pose_at(50.0 + 5.0 * times)
+    prediction = Prediction.gaussian(means, (0.3 + 0.5 * times)[:, None, None] ** 2 * np.eye(2))
+    problem = RoadPlanningProblem(
+        state, reference, prediction, PredictedVehicles(circles, covariances, FOOTPRINT.radius_m), FOOTPRINT
+    )
+    return problem, state
+
+
+EVERY_TERM = RoadCostConfig(
+    predictability_weight=5.0, acceleration_weight=0.05, steer_rate_weight=0.5, planned_position_std_m=0.12
+)
+
+
+def sampled_controls(rng: np.random.Generator, count: int) -> np.ndarray:
+    """Steering rates biased left for half the samples and right for the others: both edges get passed."""
+    bias = np.where(np.arange(count) % 2 == 0, 0.3, -0.3)[:, None]
+    acceleration = rng.normal(0.0, 2.0, (count, HORIZON))
+    steer_rate = bias + rng.normal(0.0, 0.15, (count, HORIZON))
+    return np.clip(
+        np.stack((acceleration, steer_rate), axis=-1), VEHICLE.control_bounds.low, VEHICLE.control_bounds.high
+    )
+
+
+def test_kernel_costs_equal_the_numpy_evaluator_with_every_term_active():
+    rng = np.random.default_rng(0)
+    problem, state = turning_problem(rng)
+    controls = sampled_controls(rng, 400)
+    planner = planner_for(EVERY_TERM)
+    costs, kernel_states = kernel_costs(planner, problem, controls)
+    states = bicycle_rollout(state, controls, DT, VEHICLE)
+    np.testing.assert_allclose(kernel_states, states[:, 1:], rtol=0, atol=1e-10)
+    terms = road_cost_terms(states, controls, problem, EVERY_TERM)
+    # Every term is active on many samples, the boundary on both sides.
+    _, d = problem.reference.path.project(states[:, 1:, :2])
+    assert np.mean(d.max(axis=1) > 0.85) > 0.2 and np.mean(d.min(axis=1) < -0.85) > 0.2
+    assert np.mean(terms["boundary"] > 0) > 0.5
+    assert np.mean(terms["collision"] > 1e-3 * EVERY_TERM.collision_weight) > 0.5
+    for name in ("lateral", "speed", "predictability", "effort"):
+        assert np.all(terms[name] > 0), name
+    assert np.all(terms["progress"] < 0)
+    np.testing.assert_allclose(costs, sum(terms.values()), rtol=1e-9)
+
+
+def test_kernel_parity_detects_a_changed_weight_and_a_dropped_vehicle():
+    rng = np.random.default_rng(1)
+    problem, state = turning_problem(rng)
+    controls = sampled_controls(rng, 64)
+    states = bicycle_rollout(state, controls, DT, VEHICLE)
+    expected = sum(road_cost_terms(states, controls, problem, EVERY_TERM).values())
+    costs, _ = kernel_costs(planner_for(replace(EVERY_TERM, boundary_weight=51.0)), problem, controls)
+    assert not np.allclose(costs, expected, rtol=1e-6)
+    fewer = replace(
+        problem,
+        others=PredictedVehicles(
+            problem.others.circles[:, :2], problem.others.covariances[:, :2], problem.others.radius_m
+        ),
+    )
+    costs, _ = kernel_costs(planner_for(EVERY_TERM), fewer, controls)
+    assert not np.allclose(costs, expected, rtol=1e-6)
+
+
+def straight_road(length_m: float = 300.0) -> ReferencePath:
+    x = np.array([0.0, length_m])
+    lane = Lane(1, np.stack((x, [1.75, 1.75]), axis=1), np.stack((x, [-1.75, -1.75]), axis=1))
+    return ReferencePath.from_route(RoadNetwork((lane,)), (1,), "ego")
+
+
+def drive(planner, reference: ReferencePath, state: np.ndarray, steps: int, others=None, prediction=None):
+    """A closed loop of one vehicle: ``(steps + 1, 5)`` states and the plans."""
+    states, plans = [state], []
+    for _ in range(steps):
+        problem = RoadPlanningProblem(
+            states[-1],
+            reference,
+            prediction,
+            others if others is not None else PredictedVehicles.none(HORIZON),
+            FOOTPRINT,
+        )
+        plan = planner.plan(problem)
+        plans.append(plan)
+        states.append(bicycle_step(states[-1], plan.controls[0], DT, VEHICLE))
+    return np.array(states), plans
+
+
+def test_free_road_converges_to_the_optimal_speed_of_the_stage_cost():
+    # On the centre line with (almost) no steering noise only progress and speed matter: the plan's
+    # cost is sum_k [-w_p v_k dt + w_v (v_k - v_target)^2], minimised at v* = v_target + w_p dt / (2 w_v).
+    cost = RoadCostConfig()
+    optimum = cost.target_speed_mps + cost.progress_weight * DT / (2 * cost.speed_weight)  # 6.3 m/s
+    for seed in (0, 1):
+        planner = planner_for(cost, seed=seed, noise_covariance=((4.0, 0.0), (0.0, 1e-4)))
+        states, _ = drive(planner, straight_road(), np.array([5.0, 0.0, 0.0, 2.0, 0.0]), 100)
+        assert np.mean(states[40:, 3]) == pytest.approx(optimum, abs=0.15)
+
+
+def test_free_road_with_the_default_noise_keeps_its_lane_near_the_target_speed():
+    # With the authors' steering noise, faster samples drift further sideways, so the planner settles a
+    # little below v* (measured 5.6-5.9 m/s) while it pulls an offset start back onto the centre line.
+    cost = RoadCostConfig()
+    for seed in (0, 1):
+        states, plans = drive(planner_for(cost, seed=seed), straight_road(), np.array([5.0, 0.4, 0.05, 2.0, 0.0]), 80)
+        assert cost.target_speed_mps - 1.0 < np.mean(states[-20:, 3]) < cost.target_speed_mps + 0.5
+        assert np.all(np.abs(states[:, 1]) + VEHICLE.width_m / 2 < 1.75)  # the body stays inside the lane
+        assert np.max(np.abs(states[-20:, 1])) < 0.25  # and settles near the centre line
+        assert all(plan.status == "ok" for plan in plans)
+
+
+def test_same_seed_same_plan_other_seed_other_plan_and_threads_do_not_matter():
+    rng = np.random.default_rng(2)
+    problem, _ = turning_problem(rng)
+    first = planner_for(EVERY_TERM, seed=7).plan(problem)
+    again = planner_for(EVERY_TERM, seed=7).plan(problem)
+    threaded = planner_for(EVERY_TERM, seed=7, num_threads=2).plan(problem)
+    other = planner_for(EVERY_TERM, seed=8).plan(problem)
+    np.testing.assert_array_equal(first.controls, again.controls)
+    np.testing.assert_array_equal(first.controls, threaded.controls)
+    assert not np.allclose(first.controls, other.controls)
+
+
+def test_plans_respect_the_control_box_and_the_state_limits():
+    rng = np.random.default_rng(3)
+    problem, _ = turning_problem(rng)
+    planner = planner_for(EVERY_TERM, noise_covariance=((400.0, 0.0), (0.0, 10.0)))  # noise far beyond the box
+    bounds = VEHICLE.control_bounds
+    for _ in range(5):
+        plan = planner.plan(problem)
+        assert np.all(plan.controls >= np.asarray(bounds.low)) and np.all(plan.controls <= np.asarray(bounds.high))
+        assert np.all((plan.states[:, 3] >= 0) & (plan.states[:, 3] <= VEHICLE.max_speed_mps))
+        assert np.all(np.abs(plan.states[:, 4]) <= VEHICLE.max_steer_rad)
+        np.testing.assert_allclose(plan.states, bicycle_rollout(problem.state, plan.controls, DT, VEHICLE))
+    assert np.any(np.abs(plan.controls) >= 0.99 * np.asarray(bounds.high))  # the plan reached the box's faces
+
+
+def stopped_vehicle(x: float, horizon: int = HORIZON) -> PredictedVehicles:
+    circles = np.broadcast_to(FOOTPRINT.circles(np.array([x, 0.0]), 0.0), (horizon, 1, 3, 2))
+    return PredictedVehicles(circles, np.broadcast_to(0.05 * np.eye(2), (horizon, 1, 2, 2)), FOOTPRINT.radius_m)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_vehicle_stopped_ahead_in_the_lane_is_not_hit(seed):
+    obstacle_x = 40.0
+    states, _ = drive(
+        planner_for(RoadCostConfig(), seed=seed),
+        straight_road(),
+        np.array([5.0, 0.0, 0.0, 6.0, 0.0]),
+        120,
+        others=stopped_vehicle(obstacle_x),
+    )
+    ego = FOOTPRINT.corners(states[:, :2], states[:, 2])
+    obstacle = FOOTPRINT.corners(np.array([obstacle_x, 0.0]), 0.0)
+    assert not np.any(box_overlap(ego, np.broadcast_to(obstacle, ego.shape)))
+    # It stops behind it (it has no room to pass inside the lane) instead of standing far back.
+    assert np.all(states[:, 0] < obstacle_x - VEHICLE.length_m)
+    assert states[-1, 3] < 0.5 and states[-1, 0] > obstacle_x - VEHICLE.length_m - 10.0
+
+
+def plan_kl(plan, prediction: Prediction) -> float:
+    """Undiscounted sum of the per-step KL of the plan against the ego prediction (lambda = 1, gamma = 1)."""
+    config = RoadCostConfig(predictability_weight=1.0, discount=1.0)
+    problem = RoadPlanningProblem(
+        plan.states[0], straight_road(), prediction, PredictedVehicles.none(HORIZON), FOOTPRINT
+    )
+    return float(road_cost_terms(plan.states, plan.controls, problem, config)["predictability"])
+
+
+def test_predictability_weight_pulls_the_plan_toward_the_ego_prediction():
+    # Predicted to slow to 3 m/s in the lane; without the KL the planner would keep its ~6.3 m/s.
+    start = np.array([5.0, 0.0, 0.0, 6.0, 0.0])
+    times = DT * np.arange(1, HORIZON + 1)
+    distance = 6.0 * times - 0.5 * 1.5 * np.minimum(times, 2.0) ** 2
+    prediction = Prediction.gaussian(
+        np.stack((5.0 + distance, np.zeros(HORIZON)), axis=1), np.broadcast_to(0.5**2 * np.eye(2), (HORIZON, 2, 2))
+    )
+    problem = RoadPlanningProblem(start, straight_road(), prediction, PredictedVehicles.none(HORIZON), FOOTPRINT)
+    for seed in (0, 1, 2):
+        free = planner_for(RoadCostConfig(), seed=seed).plan(problem)
+        pulled = planner_for(RoadCostConfig(predictability_weight=5.0), seed=seed).plan(problem)
+        assert plan_kl(pulled, prediction) < 0.5 * plan_kl(free, prediction)
+        assert pulled.states[-1, 0] < free.states[-1, 0]  # it slows, as predicted
+
+
+def test_bad_input_is_rejected_naming_the_field():
+    rng = np.random.default_rng(4)
+    problem, state = turning_problem(rng)
+    planner = planner_for(EVERY_TERM)
+    with pytest.raises(ValueError, match="state: contains NaN"):
+        RoadPlanningProblem(np.array([np.nan, 0, 0, 1, 0]), problem.reference, None, problem.others, FOOTPRINT)
+    with pytest.raises(ValueError, match=r"state: expected a bicycle state of shape \(5,\)"):
+        RoadPlanningProblem(state[:3], problem.reference, None, problem.others, FOOTPRINT)
+    short = PredictedVehicles(problem.others.circles[:5], problem.others.covariances[:5], FOOTPRINT.radius_m)
+    with pytest.raises(ValueError, match="others: predicted over 5 steps, the plan needs 20"):
+        planner.plan(replace(problem, others=short))
+    means = problem.ego_prediction.means[:, 0]
+    covariances = problem.ego_prediction.covariances[:, 0]
+    two_modes = Prediction(
+        np.full((HORIZON, 2), 0.5), np.stack((means, means + 1.0), axis=1), np.stack((covariances, covariances), axis=1)
+    )
+    with pytest.raises(ValueError, match="ego_prediction: expected one Gaussian over >= 20 steps, got 2 modes"):
+        planner.plan(replace(problem, ego_prediction=two_modes))
+    with pytest.raises(ValueError, match="ego_prediction: expected one Gaussian over >= 20 steps, got 1 modes over 5"):
+        planner.plan(replace(problem, ego_prediction=Prediction.gaussian(means[:5], covariances[:5])))
+    with pytest.raises(ValueError, match="unknown MPPI option"):
+        planner_for(EVERY_TERM, samples=10)
+    with pytest.raises(KeyError, match=r"unknown planner\(s\) nope; valid planners: .*mppi"):
+        make_planner("nope", RoadPlannerSpec(cost=EVERY_TERM))
+
+
+def test_warm_start_shifts_by_one_step_and_repeats_the_last_control():
+    rng = np.random.default_rng(5)
+    problem, _ = turning_problem(rng)
+    planner = planner_for(EVERY_TERM)
+    plan = planner.plan(problem)
+    np.testing.assert_array_equal(planner.nominal_controls, np.concatenate((plan.controls[1:], plan.controls[-1:])))
+    # The logged rollouts: the 16 heaviest samples, heaviest first, each starting at the current state.
+    assert plan.rollouts.shape == (16, HORIZON + 1, 5)
+    np.testing.assert_array_equal(plan.rollouts[:, 0], np.broadcast_to(problem.state, (16, 5)))
+    assert np.all(np.diff(plan.rollout_weights) <= 0) and plan.rollout_weights.sum() <= 1.0 + 1e-12
+
+
+@pytest.mark.parametrize("other_circle_count", [1, 5])
+def test_kernel_parity_holds_for_other_footprints_than_the_planners_vehicle(other_circle_count):
+    """The ego's box (a narrower, shorter car) and the others' circle count come from the problem,
+    not from the planner's vehicle: the kernel must read them there, as the evaluator does."""
+    rng = np.random.default_rng(7)
+    problem, state = turning_problem(rng)
+    small = Footprint(3.6, 1.2, count=2)
+    others_footprint = Footprint(5.0, 2.0, count=other_circle_count)
+    times = DT * np.arange(1, HORIZON + 1)
+    centre, yaw = problem.reference.path.pose_at(52.0 + 4.0 * times)
+    circles = others_footprint.circles(centre, yaw)[:, None]  # (H, 1, C, 2)
+    covariances = ((0.2 + 0.3 * times) ** 2)[:, None, None, None] * np.eye(2)
+    others = PredictedVehicles(circles, covariances, others_footprint.radius_m)
+    problem = replace(problem, footprint=small, others=others)
+    controls = sampled_controls(rng, 200)
+    costs, _ = kernel_costs(planner_for(EVERY_TERM), problem, controls)
+    states = bicycle_rollout(state, controls, DT, VEHICLE)
+    terms = road_cost_terms(states, controls, problem, EVERY_TERM)
+    assert np.mean(terms["collision"] > 1e-3) > 0.3 and np.mean(terms["boundary"] > 0) > 0.3
+    np.testing.assert_allclose(costs, sum(terms.values()), rtol=1e-9)
