@@ -23,7 +23,7 @@ from pa_compare.core.dynamics import bicycle_step
 from pa_compare.core.types import Plan, RoadEpisodeLog
 from pa_compare.costs.road import PredictedVehicles, RoadPlanningProblem
 from pa_compare.families.road.scenario import RoadScenario
-from pa_compare.planning.interface import RoadPlanner
+from pa_compare.planning.interface import Planner
 from pa_compare.prediction.road import RoadPredictionModel, RoadPredictions, RuleBasedRoadPredictor
 
 RoadStepCallback = Callable[[int, np.ndarray, RoadPredictions, Sequence[Plan]], None]
@@ -57,7 +57,7 @@ def others_for(vehicle: int, predictions: RoadPredictions, scenario: RoadScenari
 
 def simulate_road(
     scenario: RoadScenario,
-    planners: Sequence[RoadPlanner],
+    planners: Sequence[Planner],
     initial_states: np.ndarray,
     prediction_model: RoadPredictionModel | None = None,
     on_step: RoadStepCallback | None = None,
