@@ -1,4 +1,4 @@
-"""Milliseconds per MPPI planning step: our fused-numba planner against pytorch_mppi.
+"""Milliseconds per MPPI planning step: our fused-numba planner against pytorch_mppi and a jitted JAX MPPI.
 
 What is measured
     The wall-clock time of one receding-horizon planning step (one MPPI iteration) on the
@@ -6,10 +6,12 @@ What is measured
     (800 samples, 20 steps) and (4000 samples, 30 steps). For ours a step is one call of
     ``MPPIPlanner.plan`` (predictability tables, sampling, rollout and cost of every sample, the
     importance update, the plan's cost breakdown, the logged best rollouts and the warm-start
-    shift); for pytorch_mppi it is one call of ``MPPI.command``. Each planner is called repeatedly
+    shift); for pytorch_mppi it is one call of ``MPPI.command``; for the JAX peer one call of the
+    jitted step (below) and the transfer of the new plan to a numpy array. Ours is timed twice: with
+    the default noise (``MPPIConfig.noise = "numpy"``) and with the counter-based ``"philox"`` option. Each planner is called repeatedly
     on the same state; a few warm-up calls (numba's cache load or compile, torch's first-call
     allocations) are excluded, and the median and 90th percentile of the timed calls are reported.
-    The timed calls run in five rounds that alternate between the two planners (back to back within
+    The timed calls run in five rounds that alternate between the planners (back to back within
     a round), because these shared 2-core machines have slow spells of a few hundred milliseconds.
 
 The identical problem
@@ -47,16 +49,29 @@ The identical problem
 
     Threads: ours runs its kernel on ``MPPIConfig.num_threads`` threads, the planner's default (one)
     unless ``--numba-threads`` says otherwise; torch runs on one thread, as two are slower on these
-    machines (docs/design.md, "Recording"). Both counts, and numba's threading layer, are printed and stored. On
+    machines (docs/design.md, "Machines"). Both counts, and numba's threading layer, are printed and stored. On
     the 2-core machines a two-thread kernel (``omp`` layer) waits about 8 ms whenever another process
     holds the second core; ``docs/benchmarks.md`` records it.
+
+The JAX peer
+    The same step as ours, written as a JAX user would (``JaxMPPI``): one ``jax.jit``-compiled
+    function draws ``jax.random.normal`` float32 noise (threefry, a fresh key split per call),
+    clips, costs every sample with ``jax.vmap`` of a per-sample ``lax.scan`` rollout over the
+    horizon (the same unicycle and the same running cost as ours: pseudo-Huber goal distance,
+    control effort and the weighted KL as per-step quadratic coefficients), keeps ours' sample 0
+    (the nominal) and sample 1 (the zero action), weights by ``softmax(-J / temperature)`` (non-finite
+    costs get weight 0), takes the weighted mean and shifts it by one step, repeating the last
+    control. No perturbation cost, as ours. It runs in float32 on one thread: ``XLA_FLAGS`` gets
+    ``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1`` before jax is imported.
+    Its cost parity is checked like pytorch_mppi's: the jitted batch cost of the same probe
+    sequences must match the numpy evaluator to float32 precision.
 
 How to run
     ``python benchmarks/mppi_step.py [--json PATH] [--repeats N] [--numba-threads N]``
 
     ``--repeats`` is the number of timed calls of ours (default 200); pytorch_mppi, several times
-    slower, gets a quarter of them (default 50). The comparison needs ``pip install -e '.[bench]'``;
-    without torch or pytorch_mppi only ours is measured and their fields are null.
+    slower, gets a quarter of them (default 50); the JAX peer gets half. The comparison needs
+    ``pip install -e '.[bench]'``; without torch or pytorch_mppi (jax) their fields are null.
 """
 
 from __future__ import annotations
@@ -64,6 +79,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -72,7 +88,9 @@ from typing import Any
 
 import numba
 import numpy as np
-from machine import describe, package_version  # benchmarks/machine.py (the script's own folder is on sys.path)
+
+# benchmarks/machine.py (the script's own folder is on sys.path)
+from machine import describe, load_average, package_version
 
 from pa_compare.compiled.rollouts import unicycle_rollout
 from pa_compare.core.dynamics import ControlBounds
@@ -90,6 +108,20 @@ except ImportError as error:  # the optional [bench] extra is not installed
     MPPI = None
     TORCH_IMPORT_ERROR = str(error)
 
+# One XLA thread, set before jax is imported (XLA reads the flags once).
+JAX_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {JAX_XLA_FLAGS}".strip()
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+try:
+    import jax
+    import jax.numpy as jnp
+
+    JAX_IMPORT_ERROR: str | None = None
+except ImportError as error:
+    jax = None
+    jnp = None
+    JAX_IMPORT_ERROR = str(error)
+
 CASES: tuple[tuple[int, int], ...] = ((800, 20), (4000, 30))
 DT_S = 0.2
 TEMPERATURE = 3.0
@@ -104,7 +136,7 @@ WARMUP_CALLS = 5
 TIMING_ROUNDS = 5
 TORCH_THREADS = 1
 SEED = 0
-COLUMN_WIDTHS = (8, 8, 9, 12, 16, 7)
+COLUMN_WIDTHS = (8, 8, 9, 12, 8, 16, 7, 10, 10, 10)
 
 COST = CostConfig(predictability_weight=10.0, discount=0.6, planned_position_std_m=0.1, kl_method="weighted")
 BOUNDS = ControlBounds()
@@ -161,7 +193,7 @@ def time_in_rounds(steps: dict[str, tuple[Callable[[], Any], int]]) -> dict[str,
 # --- ours ---------------------------------------------------------------------------------------
 
 
-def make_ours(num_samples: int, horizon_steps: int, threads: int) -> MPPIPlanner:
+def make_ours(num_samples: int, horizon_steps: int, threads: int, noise: str = "numpy") -> MPPIPlanner:
     config = MPPIConfig(
         num_samples=num_samples,
         horizon_steps=horizon_steps,
@@ -172,6 +204,7 @@ def make_ours(num_samples: int, horizon_steps: int, threads: int) -> MPPIPlanner
         warmup_iterations=1,
         seed=SEED,
         num_threads=threads,
+        noise=noise,
     )
     return MPPIPlanner(config, COST)
 
@@ -276,6 +309,90 @@ def plan_cost_without_perturbation_cost(
     return plan_cost(problem, controller.U.numpy().astype(float))
 
 
+# --- JAX ----------------------------------------------------------------------------------------
+
+
+def quadratic_kl_tables(tables: PredictabilityTables) -> tuple[np.ndarray, np.ndarray]:
+    """The weighted KL of step ``k`` as ``constant[k] + sum_g a dx^2 + b dx dy + c dy^2``: returns the
+    ``(H, 3, G)`` coefficients (scaled by ``lambda gamma^k w_gk``) and the ``(H,)`` constants."""
+    scale = tables.step_weights[:, None] * tables.weights  # (H, G)
+    precisions = tables.precisions
+    cross = precisions[..., 0, 1] + precisions[..., 1, 0]
+    coefficients = np.stack((precisions[..., 0, 0], cross, precisions[..., 1, 1]), axis=1)  # (H, 3, G)
+    return 0.5 * scale[:, None, :] * coefficients, np.sum(scale * tables.offsets, axis=1)
+
+
+class JaxMPPI:
+    """Our MPPI step in JAX, float32: ``command()`` runs one jitted iteration and returns the plan."""
+
+    def __init__(self, problem: PlanningProblem, tables: PredictabilityTables, num_samples: int, horizon_steps: int):
+        quadratic, constant = quadratic_kl_tables(tables)
+
+        def f32(array) -> jax.Array:
+            return jnp.asarray(np.asarray(array, dtype=np.float32))
+
+        goal, means, quadratic, constant = f32(problem.goal), f32(tables.means), f32(quadratic), f32(constant)
+        effort = f32(COST.control_effort_weights)
+        chol = f32(np.linalg.cholesky(NOISE_VARIANCE * np.eye(2)))
+        low, high = f32(BOUNDS.low), f32(BOUNDS.high)
+        goal_weight, delta = np.float32(COST.goal_weight), np.float32(COST.goal_smoothing_m)
+
+        def sequence_cost(state: jax.Array, controls: jax.Array) -> jax.Array:
+            """Cost of one ``(H, 2)`` sequence: a ``lax.scan`` rollout over the horizon."""
+
+            def advance(carry, step_inputs):
+                x, y, heading, cost = carry
+                control, mode_means, coefficients, offset = step_inputs
+                speed, turn_rate = control[0], control[1]
+                cost = cost + effort[0] * speed * speed + effort[1] * turn_rate * turn_rate
+                x = x + speed * jnp.cos(heading) * DT_S
+                y = y + speed * jnp.sin(heading) * DT_S
+                heading = heading + turn_rate * DT_S
+                distance = jnp.sqrt((x - goal[0]) ** 2 + (y - goal[1]) ** 2 + delta * delta) - delta
+                dx, dy = x - mode_means[:, 0], y - mode_means[:, 1]
+                a, b, c = coefficients
+                kl = offset + jnp.sum(a * dx * dx + b * dx * dy + c * dy * dy)
+                return (x, y, heading, cost + goal_weight * distance + kl), None
+
+            start = (state[0], state[1], state[2], jnp.zeros((), jnp.float32))
+            (_, _, _, cost), _ = jax.lax.scan(advance, start, (controls, means, quadratic, constant))
+            return cost
+
+        batch_cost = jax.vmap(sequence_cost, in_axes=(None, 0))  # (M, H, 2) -> (M,)
+
+        def step(nominal: jax.Array, key: jax.Array, state: jax.Array):
+            key, subkey = jax.random.split(key)
+            noise = jax.random.normal(subkey, (num_samples - 2, horizon_steps, 2), jnp.float32) @ chol.T
+            # Sample 0 is the nominal, sample 1 the zero action, as in ours.
+            samples = jnp.concatenate((nominal[None], jnp.zeros((1, horizon_steps, 2), jnp.float32), nominal + noise))
+            samples = jnp.clip(samples, low, high)
+            costs = batch_cost(state, samples)
+            costs = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+            weights = jax.nn.softmax(-(costs - jnp.min(costs)) / TEMPERATURE)
+            plan = jnp.tensordot(weights, samples, axes=1)
+            warm_start = jnp.concatenate((plan[1:], plan[-1:]))
+            return plan, warm_start, key
+
+        self._step = jax.jit(step)
+        self.batch_cost = jax.jit(batch_cost)
+        self.state = f32(problem.state)
+        self._key = jax.random.key(SEED)
+        self._warm_start = jnp.clip(jnp.zeros((horizon_steps, 2), jnp.float32), low, high)
+        self.plan = np.asarray(self._warm_start)
+
+    def command(self) -> np.ndarray:
+        plan, self._warm_start, self._key = self._step(self._warm_start, self._key, self.state)
+        self.plan = np.asarray(plan)  # waits for the result
+        return self.plan
+
+
+def check_jax_same_cost(controller: JaxMPPI, problem: PlanningProblem, controls: np.ndarray) -> float:
+    """Largest relative gap between the JAX peer's batch cost and our evaluator on ``controls``."""
+    theirs = np.asarray(controller.batch_cost(controller.state, jnp.asarray(controls, dtype=jnp.float32)))
+    ours = np.array([plan_cost(problem, sequence) for sequence in controls])
+    return float(np.max(np.abs(theirs - ours) / np.abs(ours)))
+
+
 # --- the run ------------------------------------------------------------------------------------
 
 
@@ -287,6 +404,11 @@ def machine_description() -> dict[str, Any]:
         "torch": torch.__version__ if torch is not None else None,
         "torch_threads": torch.get_num_threads() if torch is not None else None,
         "pytorch_mppi": package_version("pytorch_mppi") if TORCH_IMPORT_ERROR is None else None,
+        "jax": jax.__version__ if jax is not None else None,
+        "jaxlib": package_version("jaxlib") if jax is not None else None,
+        "jax_backend": jax.default_backend() if jax is not None else None,
+        "xla_flags": os.environ.get("XLA_FLAGS") if jax is not None else None,
+        "load_average_before": load_average(),
     }
 
 
@@ -295,45 +417,66 @@ def report_plan(name: str, problem: PlanningProblem, controls: np.ndarray) -> No
     print(f"  {name + ':':<13} first control {np.round(controls[0], 3)}, plan cost {cost:.2f}")
 
 
+def ratio(numerator: float | None, denominator: float | None) -> float | None:
+    return None if numerator is None or denominator is None else numerator / denominator
+
+
 def run_case(num_samples: int, horizon_steps: int, repeats: int, threads: int) -> dict[str, Any]:
     problem = make_problem(horizon_steps)
     tables = PredictabilityTables.build(problem.ego_prediction, COST, horizon_steps)
     zero_cost = plan_cost(problem, BOUNDS.clip(np.zeros((horizon_steps, 2))))
     print(f"\n{num_samples} samples x {horizon_steps} steps (cost of the zero-action plan: {zero_cost:.2f})")
-
-    ours = make_ours(num_samples, horizon_steps, threads)
-    for _ in range(WARMUP_CALLS):
-        plan = ours.plan(problem)
-    report_plan("ours", problem, plan.controls)
-    if not plan.controls[0, 0] > 0.0:
-        raise RuntimeError("ours: the first planned speed is not positive; the plan is not sane")
-    steps = {"ours": (lambda: ours.plan(problem), repeats)}
-    result: dict[str, Any] = {"samples": num_samples, "horizon": horizon_steps}
-    if TORCH_IMPORT_ERROR is not None:
-        result["ours_ms"], result["ours_p90_ms"] = time_in_rounds(steps)["ours"]
-        return result | {"pytorch_mppi_ms": None, "pytorch_mppi_p90_ms": None, "ratio": None}
-
-    torch_problem = TorchProblem.build(problem, tables)
-    controller = make_pytorch_mppi(torch_problem, num_samples, horizon_steps)
     probe = BOUNDS.clip(np.random.default_rng(SEED).normal(0.8, 0.6, (256, horizon_steps, 2)))
-    gap = check_same_cost(controller, problem, probe)
-    print(f"  cost parity:  pytorch_mppi rollout cost vs numpy evaluator, max relative gap {gap:.1e}")
-    if gap > 1e-4:
-        raise RuntimeError(f"pytorch_mppi and ours do not cost the same problem (relative gap {gap:.1e})")
 
-    state = torch.as_tensor(problem.state, dtype=torch.float32)
-    for _ in range(WARMUP_CALLS):
-        action = controller.command(state)
-    report_plan("pytorch_mppi", problem, controller.U.numpy().astype(float))
-    if not float(action[0]) > 0.0:
-        raise RuntimeError("pytorch_mppi: the first planned speed is not positive; the plan is not sane")
-    without = plan_cost_without_perturbation_cost(torch_problem, problem, num_samples, horizon_steps)
-    print(f"  pytorch_mppi without its perturbation cost: plan cost {without:.2f}")
-    steps["pytorch_mppi"] = (lambda: controller.command(state), max(1, repeats // 4))
+    steps: dict[str, tuple[Callable[[], Any], int]] = {}
+    for name, noise in (("ours", "numpy"), ("ours_philox", "philox")):
+        ours = make_ours(num_samples, horizon_steps, threads, noise)
+        for _ in range(WARMUP_CALLS):
+            plan = ours.plan(problem)
+        report_plan(name, problem, plan.controls)
+        if not plan.controls[0, 0] > 0.0:
+            raise RuntimeError(f"{name}: the first planned speed is not positive; the plan is not sane")
+        steps[name] = ((lambda planner=ours: planner.plan(problem)), repeats)
+
+    if JAX_IMPORT_ERROR is None:
+        jax_peer = JaxMPPI(problem, tables, num_samples, horizon_steps)
+        gap = check_jax_same_cost(jax_peer, problem, probe)
+        print(f"  cost parity:  JAX batch cost vs numpy evaluator, max relative gap {gap:.1e}")
+        if gap > 1e-4:
+            raise RuntimeError(f"the JAX peer and ours do not cost the same problem (relative gap {gap:.1e})")
+        for _ in range(WARMUP_CALLS):  # the first call compiles
+            jax_peer.command()
+        report_plan("jax", problem, jax_peer.plan.astype(float))
+        if not jax_peer.plan[0, 0] > 0.0:
+            raise RuntimeError("jax: the first planned speed is not positive; the plan is not sane")
+        steps["jax"] = (jax_peer.command, max(1, repeats // 2))
+
+    if TORCH_IMPORT_ERROR is None:
+        torch_problem = TorchProblem.build(problem, tables)
+        controller = make_pytorch_mppi(torch_problem, num_samples, horizon_steps)
+        gap = check_same_cost(controller, problem, probe)
+        print(f"  cost parity:  pytorch_mppi rollout cost vs numpy evaluator, max relative gap {gap:.1e}")
+        if gap > 1e-4:
+            raise RuntimeError(f"pytorch_mppi and ours do not cost the same problem (relative gap {gap:.1e})")
+        state = torch.as_tensor(problem.state, dtype=torch.float32)
+        for _ in range(WARMUP_CALLS):
+            action = controller.command(state)
+        report_plan("pytorch_mppi", problem, controller.U.numpy().astype(float))
+        if not float(action[0]) > 0.0:
+            raise RuntimeError("pytorch_mppi: the first planned speed is not positive; the plan is not sane")
+        without = plan_cost_without_perturbation_cost(torch_problem, problem, num_samples, horizon_steps)
+        print(f"  pytorch_mppi without its perturbation cost: plan cost {without:.2f}")
+        steps["pytorch_mppi"] = ((lambda: controller.command(state)), max(1, repeats // 4))
+
     timings = time_in_rounds(steps)
-    result["ours_ms"], result["ours_p90_ms"] = timings["ours"]
-    result["pytorch_mppi_ms"], result["pytorch_mppi_p90_ms"] = timings["pytorch_mppi"]
-    result["ratio"] = result["pytorch_mppi_ms"] / result["ours_ms"]
+    result: dict[str, Any] = {"samples": num_samples, "horizon": horizon_steps}
+    for name in ("ours", "ours_philox", "jax", "pytorch_mppi"):
+        result[f"{name}_ms"], result[f"{name}_p90_ms"] = timings.get(name, (None, None))
+    # Every ratio is peer_ms / ours_ms: both sides are in the record.
+    result["ratio"] = ratio(result["pytorch_mppi_ms"], result["ours_ms"])
+    result["jax_ratio"] = ratio(result["jax_ms"], result["ours_ms"])
+    result["philox_ratio"] = ratio(result["pytorch_mppi_ms"], result["ours_philox_ms"])
+    result["philox_jax_ratio"] = ratio(result["jax_ms"], result["ours_philox_ms"])
     return result
 
 
@@ -341,25 +484,33 @@ def print_table(cases: list[dict[str, Any]]) -> None:
     def cell(value: float | None, digits: int, unit: str = "") -> str:
         return "n/a" if value is None else f"{value:.{digits}f}{unit}"
 
-    header = ("samples", "horizon", "ours_ms", "ours_p90_ms", "pytorch_mppi_ms", "ratio")
+    header = (
+        "samples",
+        "horizon",
+        "ours_ms",
+        "ours_philox",
+        "jax_ms",
+        "pytorch_mppi_ms",
+        "ratio",
+        "jax_ratio",
+        "ph_ratio",
+        "ph_jax_r",
+    )
     print("\n" + " ".join(f"{name:>{width}}" for name, width in zip(header, COLUMN_WIDTHS)))
     for case in cases:
-        print(
-            " ".join(
-                f"{text:>{width}}"
-                for text, width in zip(
-                    (
-                        str(case["samples"]),
-                        str(case["horizon"]),
-                        cell(case["ours_ms"], 3),
-                        cell(case["ours_p90_ms"], 3),
-                        cell(case["pytorch_mppi_ms"], 2),
-                        cell(case["ratio"], 1, "x"),
-                    ),
-                    COLUMN_WIDTHS,
-                )
-            )
+        texts = (
+            str(case["samples"]),
+            str(case["horizon"]),
+            cell(case["ours_ms"], 3),
+            cell(case["ours_philox_ms"], 3),
+            cell(case["jax_ms"], 3),
+            cell(case["pytorch_mppi_ms"], 2),
+            cell(case["ratio"], 1, "x"),
+            cell(case["jax_ratio"], 2, "x"),
+            cell(case["philox_ratio"], 1, "x"),
+            cell(case["philox_jax_ratio"], 2, "x"),
         )
+        print(" ".join(f"{text:>{width}}" for text, width in zip(texts, COLUMN_WIDTHS)))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -399,13 +550,22 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(
             "note: the pytorch_mppi comparison needs `pip install -e '.[bench]'` "
-            f"({TORCH_IMPORT_ERROR}); measuring ours only, the pytorch_mppi fields are null"
+            f"({TORCH_IMPORT_ERROR}); its fields are null"
         )
+    if JAX_IMPORT_ERROR is None:
+        print(f"jax {machine['jax']} ({machine['jax_backend']}), float32, XLA_FLAGS={machine['xla_flags']!r}")
+    else:
+        print(f"note: the JAX peer needs `pip install -e '.[bench]'` ({JAX_IMPORT_ERROR}); its fields are null")
 
     cases = [run_case(samples, horizon, args.repeats, args.numba_threads) for samples, horizon in CASES]
     machine["numba_threading_layer"] = numba.threading_layer()  # known once a parallel kernel has run
+    machine["load_average_after"] = load_average()
     print_table(cases)
-    print(f"(ratio = pytorch_mppi_ms / ours_ms; numba threading layer: {machine['numba_threading_layer']})")
+    print(
+        "(ratio = pytorch_mppi_ms / ours_ms, jax_ratio = jax_ms / ours_ms; ph_ratio and ph_jax_r the same "
+        f"over ours_philox_ms; numba threading layer: {machine['numba_threading_layer']}; "
+        f"load average {machine['load_average_before']} -> {machine['load_average_after']})"
+    )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as out:
             json.dump({"machine": machine, "cases": cases}, out, indent=2)

@@ -10,7 +10,13 @@ What is measured
        rollout and cost of every sample, the importance update, the plan's numpy cost breakdown,
        the 16 logged rollouts and the warm-start shift. The kernel's share is timed on its own
        (``kernel_median_ms``: one ``road_rollout_costs`` call on the same problems).
-    2. ``predictor``: the wall-clock time of one ``RuleBasedRoadPredictor.predict`` call (every
+    2. ``unicycle_800x20_ms``: the unicycle MPPI step of ``benchmarks/mppi_step.py`` at 800 samples x
+       20 steps (its problem and planner, ``make_problem`` / ``make_ours``, on as many threads as the
+       road planner), timed in the same process and the same rounds, so that every case's
+       ``unicycle_ratio`` (``warm_median_ms / unicycle_800x20_ms``) compares two medians of one run: on
+       the shared machines only such ratios are comparable between runs. Issue 16's target: the road
+       step with 2 others at lambda 5 within ``UNICYCLE_RATIO_TARGET`` (1.5x) of it.
+    3. ``predictor``: the wall-clock time of one ``RuleBasedRoadPredictor.predict`` call (every
        vehicle's two modes, the car following and the merge into one Gaussian each).
 
 The replayed problems
@@ -58,7 +64,7 @@ from pa_compare.costs.road import RoadPlanningProblem  # noqa: E402
 from pa_compare.families.road.closed_loop import make_road_predictor, others_for, simulate_road  # noqa: E402
 from pa_compare.families.road.episode import make_vehicle_planners  # noqa: E402
 from pa_compare.families.road.scenario import RoadScenario, make_road_scenario, t_junction  # noqa: E402
-from pa_compare.planning.interface import RoadPlannerSpec
+from pa_compare.planning.interface import RoadPlannerSpec  # noqa: E402
 from pa_compare.planning.registry import make_planner  # noqa: E402
 from planners.mppi.planner import kernel_threads  # noqa: E402
 from planners.mppi.road_kernel import road_rollout_costs  # noqa: E402
@@ -68,6 +74,10 @@ EPISODE_SEED = 0
 LAMBDAS = (0.0, 5.0)
 EGO = "minor"
 TARGET_MS = 3.0  # issue 6: one vehicle's MPPI step on the 2-core machine
+UNICYCLE_SHAPE = (800, 20)  # samples, steps of the unicycle step timed alongside
+UNICYCLE_RATIO_TARGET = 1.5  # issue 16: road step (2 others, lambda 5) <= 1.5 x the unicycle 800 x 20 step
+UNICYCLE_RATIO_CASE = (2, 5.0)
+UNICYCLE_WARMUP_CALLS = 5
 
 
 def scenario_with(others: int, max_time_s: float) -> RoadScenario:
@@ -128,9 +138,33 @@ def kernel_sequence(scenario: RoadScenario, predictability_weight: float, proble
     durations = []
     with kernel_threads(planner.config.num_threads):  # as many threads as inside plan
         for problem in problems[1:]:
-            arguments = planner._kernel_arguments(problem)
-            durations.append(timed(lambda: road_rollout_costs(*arguments, planner._costs, planner._states)))
+            inputs = planner._kernel_inputs(problem)
+            durations.append(
+                timed(lambda: road_rollout_costs(inputs, planner._controls, planner._costs, planner._states))
+            )
     return durations
+
+
+def unicycle_step(threads: int | None) -> Callable[[], Any]:
+    """One warm 800 x 20 unicycle MPPI step of ``benchmarks/mppi_step.py`` (its problem and planner).
+
+    ``mppi_step`` imports torch for its comparison, which this benchmark does not need: the import is
+    blocked while it loads (its ``ImportError`` path), so a missing or broken torch does not matter.
+    """
+    blocked = "torch" not in sys.modules
+    if blocked:
+        sys.modules["torch"] = None  # type: ignore[assignment]  # makes ``import torch`` raise ImportError
+    try:
+        import mppi_step
+    finally:
+        if blocked:
+            del sys.modules["torch"]
+    samples, horizon = UNICYCLE_SHAPE
+    problem = mppi_step.make_problem(horizon)
+    planner = mppi_step.make_ours(samples, horizon, threads)
+    for _ in range(UNICYCLE_WARMUP_CALLS):
+        planner.plan(problem)
+    return lambda: planner.plan(problem)
 
 
 def stats_ms(seconds) -> dict[str, float]:
@@ -153,12 +187,17 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
     plans: dict[tuple[int, float], list[list[float]]] = {case: [] for case in cases}
     kernels: dict[tuple[int, float], list[float]] = {case: [] for case in cases}
     predictions: dict[int, list[float]] = {others: [] for others in (1, 2)}
+    unicycle = unicycle_step(make_ego_planner(replays[2][0], 0.0).config.num_threads)
+    unicycle_calls = max(len(problems) - 1 for _, problems, _ in replays.values())
+    unicycle_durations: list[float] = []
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
         for round_index in range(rounds):
             order = cases if round_index % 2 == 0 else cases[::-1]
-            for others, value in order:
+            for position, (others, value) in enumerate(order):
+                if position == len(order) // 2:  # the unicycle step amid the road cases of the round
+                    unicycle_durations.extend(timed(unicycle) for _ in range(unicycle_calls))
                 scenario, problems, _ = replays[others]
                 plans[(others, value)].append(plan_sequence(scenario, value, problems))
                 kernels[(others, value)].extend(kernel_sequence(scenario, value, problems))
@@ -169,6 +208,7 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
     finally:
         if gc_was_enabled:
             gc.enable()
+    unicycle_ms = stats_ms(unicycle_durations)["median_ms"]
     results = []
     for others, value in cases:
         cold = [sequence[0] for sequence in plans[(others, value)]]
@@ -185,26 +225,54 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
                 "kernel_median_ms": stats_ms(kernels[(others, value)])["median_ms"],
                 "target_ms": TARGET_MS,
                 "meets_target": warm["median_ms"] <= TARGET_MS,
+                "unicycle_800x20_ms": unicycle_ms,
+                "unicycle_ratio": warm["median_ms"] / unicycle_ms,
             }
         )
     predictor_results = [{"vehicles": others + 1, **stats_ms(predictions[others])} for others in (1, 2)]
     steps = {others + 1: len(replays[others][1]) for others in (1, 2)}
-    return {"cases": results, "predictor": predictor_results, "replayed_steps": steps}
+    ratio_case = next(case for case in results if (case["others"], case["lambda"]) == UNICYCLE_RATIO_CASE)
+    unicycle_report = {
+        "samples": UNICYCLE_SHAPE[0],
+        "horizon": UNICYCLE_SHAPE[1],
+        "unicycle_800x20_ms": unicycle_ms,
+        "calls": len(unicycle_durations),
+        "target_case": {"others": UNICYCLE_RATIO_CASE[0], "lambda": UNICYCLE_RATIO_CASE[1]},
+        "road_warm_median_ms": ratio_case["warm_median_ms"],
+        "ratio": ratio_case["unicycle_ratio"],
+        "ratio_target": UNICYCLE_RATIO_TARGET,
+        "meets_ratio_target": ratio_case["unicycle_ratio"] <= UNICYCLE_RATIO_TARGET,
+    }
+    return {
+        "cases": results,
+        "unicycle_800x20_ms": unicycle_ms,
+        "unicycle": unicycle_report,
+        "predictor": predictor_results,
+        "replayed_steps": steps,
+    }
 
 
 def print_tables(report: dict[str, Any]) -> None:
     print(
         "\n| other vehicles | lambda | cold (ms) | warm median (ms) | warm p90 (ms) | warm max (ms) | kernel median (ms) |"
-        " warm steps | target |"
+        " warm steps | target | unicycle 800x20 (ms) | road / unicycle |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|")
     for case in report["cases"]:
         verdict = "met" if case["meets_target"] else "missed"
         print(
             f"| {case['others']} | {case['lambda']:g} | {case['cold_ms']:.1f} | {case['warm_median_ms']:.2f} | "
             f"{case['warm_p90_ms']:.2f} | {case['warm_max_ms']:.2f} | {case['kernel_median_ms']:.2f} | "
-            f"{case['warm_steps']} | <= {case['target_ms']:g} ms: {verdict} |"
+            f"{case['warm_steps']} | <= {case['target_ms']:g} ms: {verdict} | {case['unicycle_800x20_ms']:.2f} | "
+            f"{case['unicycle_ratio']:.2f}x |"
         )
+    unicycle = report["unicycle"]
+    verdict = "met" if unicycle["meets_ratio_target"] else "missed"
+    print(
+        f"\nroad step ({unicycle['target_case']['others']} others, lambda {unicycle['target_case']['lambda']:g}) "
+        f"{unicycle['road_warm_median_ms']:.2f} ms / unicycle 800 x 20 step {unicycle['unicycle_800x20_ms']:.2f} ms "
+        f"= {unicycle['ratio']:.2f}x (target <= {unicycle['ratio_target']:g}x: {verdict})"
+    )
     print("\n| vehicles | predict median (ms) | p90 (ms) | max (ms) | calls |")
     print("|---:|---:|---:|---:|---:|")
     for entry in report["predictor"]:

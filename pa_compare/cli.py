@@ -16,18 +16,26 @@ extra; settings CommonRoad has no place for (costs, predictor, planner) come fro
 A run writes ``DIR/results.csv`` (one row per run, appended as runs finish; an existing one is
 resumed: finished runs are skipped, failed ones retried), ``DIR/summary.md`` (mean +- std per
 variant), ``DIR/single-agent.png`` and ``DIR/single-agent.rrd``, and prints the summary table.
-Unknown scenario or planner names exit with status 2 and list the valid names.
+Every bad input is a usage error: exit status 2 and one line on stderr naming the argument (or the
+config setting) and what is valid, before anything runs (no output folder is created). Counts are
+whole numbers (``--runs``, ``--workers`` >= 1, ``--seed`` >= 0); ``--lambdas`` and ``--planners`` are
+comma-separated lists with no empty entries (``1,,2`` is refused as a likely typo rather than read as
+``1,2``) and no repeats, and every lambda is a finite number >= 0; ``--dask`` runs on the cluster's
+workers, so it cannot be combined with ``--workers``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from pa_compare.core.kl import MIXTURE_KL_METHODS
+from pa_compare.experiment.config import ConfigError
 from pa_compare.experiment.request import RunRequest
 from pa_compare.families import FAMILIES, family_of
 from pa_compare.planning.registry import available_planners, check_planners_solve, planner_entry
@@ -40,33 +48,68 @@ EXIT_INTERRUPTED = 130
 USAGE_ERRORS = (ValueError, OSError, KeyError, ImportError)
 
 
-def _float_list(text: str) -> list[float]:
-    try:
-        values = [float(part) for part in text.split(",") if part.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
-    if not values:
-        raise argparse.ArgumentTypeError("expected at least one number")
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line (no usage block), so every usage error reads the same."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _entries(text: str, what: str) -> list[str]:
+    """The comma-separated entries of ``text``: at least one, none empty, none repeated."""
+    entries = [part.strip() for part in text.split(",")]
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got an empty list")
+    if "" in entries:
+        raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got an empty entry in {text!r}")
+    return entries
+
+
+def _lambda_list(text: str) -> list[float]:
+    """Comma-separated predictability weights: finite numbers >= 0, each listed once."""
+    values = []
+    for entry in _entries(text, "numbers >= 0"):
+        try:
+            value = float(entry)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated numbers >= 0, got {entry!r}") from None
+        if not (math.isfinite(value) and value >= 0):
+            raise argparse.ArgumentTypeError(f"every predictability weight must be a finite number >= 0, got {entry!r}")
+        if value in values:
+            raise argparse.ArgumentTypeError(f"{entry!r} is listed twice")
+        values.append(value)
     return values
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return value
+def _whole_number(minimum: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {text!r}")
+        return value
+
+    parse.__name__ = f"whole number >= {minimum}"
+    return parse
+
+
+_positive_int = _whole_number(1)
+_non_negative_int = _whole_number(0)
 
 
 def _name_list(text: str) -> list[str]:
-    return [part.strip() for part in text.split(",") if part.strip()]
+    names = _entries(text, "names")
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise argparse.ArgumentTypeError(f"{', '.join(repeated)} listed twice")
+    return names
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pa-compare", description=__doc__.split("\n\n")[0])
-    commands = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="pa-compare", description=__doc__.split("\n\n")[0])
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     listing = commands.add_parser(
         "list", help="name the scenarios, the planners and which families each planner solves"
     )
@@ -75,18 +118,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     export = commands.add_parser("export", help="write a built-in road scenario as CommonRoad XML")
     export.add_argument("scenario", help="t-junction, lane-merge or t-junction-3")
-    export.add_argument("path", type=Path, help="the .xml file to write")
+    export.add_argument("path", type=Path, help="the .xml file to write (in an existing folder)")
+    export.set_defaults(export_parser=export)
     run = commands.add_parser("run", help="run an experiment and write its table, figure and recording")
     run.add_argument("scenario", help=f"one of: {', '.join(name for family in FAMILIES for name in family.scenarios)}")
     run.add_argument("--planners", type=_name_list, default=["mppi"], help="comma-separated planner names")
     run.add_argument(
         "--lambdas",
-        type=_float_list,
+        type=_lambda_list,
         default=None,
-        help="comma-separated predictability weights (default 0,2,5,10,15,20,40)",
+        help="comma-separated predictability weights, finite and >= 0 (default 0,2,5,10,15,20,40)",
     )
-    run.add_argument("--runs", type=int, default=1, help="runs per (planner, lambda); run i uses seed S+i")
-    run.add_argument("--seed", type=int, default=0, help="base seed")
+    run.add_argument(
+        "--runs", type=_positive_int, default=1, help="runs per (planner, lambda), >= 1; run i uses seed S+i"
+    )
+    run.add_argument("--seed", type=_non_negative_int, default=0, help="base seed, >= 0")
     run.add_argument("--out", type=Path, default=None, help="output folder (default recordings/SCENARIO)")
     run.add_argument(
         "--kl-method",
@@ -98,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         type=Path,
         default=None,
-        help="TOML file of scenario settings to override (see pa_compare/config.py)",
+        help="TOML file of scenario settings to override (see pa_compare/experiment/config.py)",
     )
     run.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
     run.add_argument(
@@ -119,16 +165,34 @@ def build_parser() -> argparse.ArgumentParser:
         help="run on the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://host:8786)",
     )
     run.add_argument("--fresh", action="store_true", help="delete DIR/results.csv first instead of resuming it")
+    run.set_defaults(run_parser=run)  # so the checks across arguments report as ``pa-compare run``
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the command line ``argv``; returns the exit status (2 for a usage error, also argparse's)."""
+    try:
+        args = _parse(argv)
+    except SystemExit as exit_:  # argparse's usage errors, --help: a status to return, as for every other error
+        return exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else EXIT_USAGE)
     if args.command == "list":
         return _list(as_json=args.json)
     if args.command == "export":
         return _export(args)
     return _run(args)
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The parsed arguments, after the checks that span several of them (``SystemExit(2)`` if bad)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.error("a command is required: list, run or export")
+    if args.command == "run":
+        _check_run_arguments(args.run_parser, args)
+    if args.command == "export" and not args.path.parent.is_dir():
+        args.export_parser.error(f"argument path: no such folder: {args.path.parent}")
+    return args
 
 
 def planner_matrix() -> list[dict[str, object]]:
@@ -164,6 +228,20 @@ def _list(as_json: bool = False) -> int:
     return 0
 
 
+def _check_run_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The checks of ``run``'s arguments that span more than one (argparse checks each on its own)."""
+    if args.dask is not None:
+        if not args.dask.strip():
+            parser.error("argument --dask: expected a scheduler address such as tcp://HOST:8786, got ''")
+        if args.workers != 1:
+            parser.error(
+                "argument --workers: not with --dask (a Dask sweep runs on the cluster's workers); leave --workers at 1"
+            )
+    if args.config is not None and not args.config.is_file():
+        what = "is a folder, not a file" if args.config.is_dir() else "no such file"
+        parser.error(f"argument --config: {what}: {args.config}")
+
+
 def _run(args: argparse.Namespace) -> int:
     """``pa-compare run SCENARIO``: the family that owns the scenario runs it."""
     request = RunRequest(
@@ -186,15 +264,26 @@ def _run(args: argparse.Namespace) -> int:
         # A planner that cannot solve the family's problem is refused before anything is loaded or run.
         check_planners_solve(request.planners, family.problem_kind, f"the {family.name} scenario {args.scenario!r}")
         outcome = family.run(request)
+    except ConfigError as error:
+        return _usage_error(_config_error(error, args.config))
     except USAGE_ERRORS as error:
         return _usage_error(error)
     return _report(outcome)
 
 
+def _config_error(error: ConfigError, path: Path | None) -> Exception:
+    """A config error led by ``--config FILE`` (once, whether or not the message names the file)."""
+    if path is None:
+        return error
+    message = str(error).removeprefix(f"{path}: ")
+    return ValueError(f"--config {path}: {message}")
+
+
 def _usage_error(error: Exception) -> int:
     # A KeyError's str() adds quotes around the message; print the message itself.
-    message = error.args[0] if isinstance(error, KeyError) else error
-    print(f"error: {message}", file=sys.stderr)
+    message = str(error.args[0] if isinstance(error, KeyError) and error.args else error)
+    # One line: a multi-line message (e.g. from a library) is folded onto it.
+    print(f"error: {' | '.join(line.strip() for line in message.splitlines() if line.strip())}", file=sys.stderr)
     return EXIT_USAGE
 
 

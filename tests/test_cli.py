@@ -181,9 +181,7 @@ def test_record_all_writes_one_recording_per_run_from_the_pool_workers(tmp_path)
 
 @pytest.mark.parametrize("flag, value", [("--workers", "0"), ("--workers", "two")])
 def test_bad_worker_counts_are_usage_errors(flag, value, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(["run", "single-agent", flag, value])
-    assert exit_info.value.code == 2
+    assert cli.main(["run", "single-agent", flag, value]) == 2  # argparse's error, returned as the status
     assert "--workers" in capsys.readouterr().err
 
 

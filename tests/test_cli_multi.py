@@ -21,7 +21,7 @@ def test_list_shows_the_multi_agent_scenarios(capsys):
 def test_unknown_circle_size_lists_the_valid_names(capsys):
     assert cli.main(["run", "circle-9"]) == 2
     err = capsys.readouterr().err
-    assert "unknown scenario 'circle-9'" in err and "circle-N" in err and "swap-sym" in err
+    assert "scenario 'circle-9'" in err and "circle-N" in err and "swap-sym" in err
 
 
 def test_a_tiny_sweep_writes_rows_summary_figure_and_recordings(tmp_path, capsys):

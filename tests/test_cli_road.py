@@ -3,8 +3,6 @@
 import csv
 import math
 
-import pytest
-
 from pa_compare import cli
 from pa_compare.experiment.results import read_results, result_columns
 from pa_compare.families.road.experiment import table_2_markdown
@@ -17,7 +15,7 @@ SHORT = "max_time_s = 1.0\n[planner_options.mppi]\nnum_samples = 64\n"
 def test_list_shows_the_road_scenarios_and_planners(capsys):
     assert cli.main(["list"]) == 0
     out = capsys.readouterr().out
-    for name in ("t-junction", "lane-merge", "table-2", "road planners"):
+    for name in ("t-junction", "lane-merge", "table-2", "planners (x: solves the family's problem)"):
         assert name in out
 
 
@@ -70,7 +68,7 @@ def test_a_tiny_road_sweep_writes_rows_summary_and_figure(tmp_path, capsys):
 def test_bad_road_input_is_a_usage_error(tmp_path, capsys):
     assert cli.main(["run", "t-junction", "--planners", "no-such", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "unknown road planner(s) no-such" in err and "mppi" in err
+    assert "unknown planner(s) no-such" in err and "mppi" in err
     assert cli.main(["run", "lane-merge", "--kl-method", "weighted", "--out", str(tmp_path)]) == 2
     assert "--kl-method" in capsys.readouterr().err
     config = tmp_path / "bad.toml"
@@ -127,7 +125,8 @@ def test_table_2_shows_shares_of_runs_in_percent():
 
 
 def test_export_then_run_a_commonroad_file(tmp_path, capsys):
-    pytest.importorskip("commonroad", reason="the CommonRoad tests need the extra: pip install -e '.[dev,commonroad]'")
+    import commonroad  # noqa: F401  (the dev extra installs commonroad-io: missing, this fails)
+
     path = tmp_path / "my-merge.xml"
     assert cli.main(["export", "lane-merge", str(path)]) == 0
     config = tmp_path / "short.toml"
@@ -157,7 +156,8 @@ def test_export_then_run_a_commonroad_file(tmp_path, capsys):
 
 
 def test_a_broken_commonroad_file_is_a_usage_error_naming_the_file(tmp_path, capsys):
-    pytest.importorskip("commonroad", reason="the CommonRoad tests need the extra: pip install -e '.[dev,commonroad]'")
+    import commonroad  # noqa: F401  (the dev extra installs commonroad-io: missing, this fails)
+
     path = tmp_path / "broken.xml"
     path.write_text("<commonRoad")
     assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 2

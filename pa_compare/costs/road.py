@@ -1,25 +1,14 @@
 """The road planning problem and its cost (docs/design.md, "Experiment settings"), in numpy.
 
-Per step ``k = 1..H`` of a plan of bicycle states (``pa_compare.core.dynamics``), with the Frenet
-coordinates ``(s_k, d_k)`` of the centre of gravity on the vehicle's reference path:
-
-    progress   -w_progress (s_k - s_{k-1})                    (sums to -w_progress (s_H - s_0))
-    lateral     w_lateral d_k^2
-    speed       w_speed (v_k - v_target)^2
-    boundary    w_boundary (max(0, d_k + w/2 - room_left)^2 + max(0, -d_k + w/2 - room_right)^2)
-    collision   w_collision sum_o max_{a, b} overlap(ego circle a, circle b of vehicle o)
-    predictability  lambda gamma^k KL(N(p_k, Sigma_q) || p(x_k))
-    effort      w_acc a_k^2 + w_steer_rate steer_rate_k^2       (0 by default)
+The cost of a plan of bicycle states (``pa_compare.core.dynamics``) is the sum of the terms declared
+in ``pa_compare.costs.terms.ROAD_TERMS`` (progress, lateral, speed, boundary, collision,
+predictability, effort; their formulas and units are written there and nowhere else), computed on
+the Frenet coordinates ``(s_k, d_k)`` of the centre of gravity on the vehicle's reference path.
 
 Footprints are covered by ``C`` equal circles along the body axis (``Footprint``). The collision
-overlap of an ego circle at ``p`` with another vehicle's circle whose centre is uncertain,
-``c ~ N(mu, Sigma)``, is the expected value of a Gaussian-shaped contact kernel of length
-``l = collision_length_fraction * (r_a + r_b)``:
-
-    overlap = E[exp(-|p - c|^2 / (2 l^2))] = l^2 / sqrt(det S) exp(-0.5 (p - mu)^T S^-1 (p - mu)),
-    S = Sigma + Sigma_q + l^2 I.
-
-It is probability-like: 1 for coincident certain circles, and a wider prediction spreads the same
+overlap of an ego circle with another vehicle's circle whose centre is uncertain is the expected
+value of a Gaussian-shaped contact kernel (the formula is the ``collision`` declaration). It is
+probability-like: 1 for coincident certain circles, and a wider prediction spreads the same
 mass thinner instead of blocking more road (docs/design.md, "Calibration notes": an unnormalised term makes planners
 silently more conservative as predictions widen). With the default fraction 0.5 the kernel is
 ``exp(-2) = 0.14`` where two circles touch, 0.31 for two cars side by side touching, and about 0.01
@@ -45,8 +34,9 @@ from pa_compare.core.validation import (
     check_non_negative,
     check_positive,
 )
+from pa_compare.costs.terms import ROAD_TERMS, term_names
 
-ROAD_COST_TERMS = ("progress", "lateral", "speed", "boundary", "collision", "predictability", "effort")
+ROAD_COST_TERMS: tuple[str, ...] = term_names(ROAD_TERMS)
 
 
 @dataclass(frozen=True)
@@ -191,13 +181,14 @@ class PredictedVehicles:
 
 @dataclass(frozen=True)
 class RoadCostConfig:
-    """Weights of the road cost; defaults are the authors' settings where they are known (docs/design.md, "Experiment settings").
+    """Weights of the road cost (``pa_compare.costs.terms.ROAD_TERMS`` gives the formulas); defaults are the
+    authors' settings where they are known (docs/design.md, "Experiment settings").
 
     Attributes:
-        progress_weight, lateral_weight, speed_weight, target_speed_mps: ``0.3 (-progress) +
-            5 d^2 + 0.05 (v - 6)^2`` per step.
-        boundary_weight: the squared hinge beyond the lane's edge (the vehicle's half width included).
-        collision_weight: per step and other vehicle, times the overlap in [0, 1].
+        progress_weight, lateral_weight, speed_weight, target_speed_mps: weights of the
+            ``progress``, ``lateral`` and ``speed`` terms and the speed they pull toward (m/s).
+        boundary_weight: weight of the squared hinges beyond the lane's edges.
+        collision_weight: weight of the summed overlaps (each in [0, 1]) with the other vehicles.
         collision_length_fraction: the contact kernel's length as a fraction of the two circle radii.
         predictability_weight: lambda; discount: gamma in (0, 1]; planned_position_std_m: Sigma_q = std^2 I.
         acceleration_weight, steer_rate_weight: control effort (0: the authors' road cost has none).

@@ -1,10 +1,11 @@
 """CasADi twins of the cost terms in ``pa_compare.costs.unicycle``, for gradient-based planners.
 
-The terms are the same formulas as the numpy evaluator (``pa_compare.costs.unicycle`` gives them); a parity
-test (``tests/costs/test_symbolic_costs.py``) evaluates both at points where every term, hinge and
-collision included, is active. Everything is written for planar positions with the 2x2 inverse and
-determinant spelt out, so the expressions stay scalar SX graphs that IPOPT differentiates exactly
-and cheaply (no ``casadi.inv`` or ``det`` nodes, which do not expand).
+The terms are the ones declared in ``pa_compare.costs.terms.UNICYCLE_TERMS`` (which gives the formulas),
+keyed by the same names as the numpy evaluator; a parity test (``tests/costs/test_symbolic_costs.py``)
+evaluates both, term by term, at points where every term, hinge and collision included, is active.
+Everything is written for planar positions with the 2x2 inverse and determinant spelt out, so the
+expressions stay scalar SX graphs that IPOPT differentiates exactly and cheaply (no ``casadi.inv``
+or ``det`` nodes, which do not expand).
 
 Conventions: a position is a ``(2, 1)`` casadi column; a covariance is given by its three distinct
 entries ``(s_xx, s_xy, s_yy)`` so that a covariance parameter is three scalars.
@@ -109,8 +110,8 @@ def symbolic_cost_terms(
             ``None`` turns the term off.
 
     Returns:
-        ``{term: scalar expression}`` with the keys of ``pa_compare.costs.unicycle.COST_TERMS`` (plus any stage
-        terms of the config, under their names).
+        ``{term: scalar expression}`` keyed by ``pa_compare.costs.unicycle.COST_TERMS`` in that order
+        (plus any stage terms of the config, under their names).
     """
     horizon = controls.shape[0]
     positions = [states[k + 1, :2].T for k in range(horizon)]

@@ -1,22 +1,13 @@
-"""Cost terms of the planning problem, with weights as data, and the numpy evaluator.
+"""Cost terms of the unicycle planning problem, with weights as data, and the numpy evaluator.
 
-The total cost of a trajectory over ``H`` steps (states ``x_0..x_H``, controls ``u_0..u_{H-1}``,
-positions ``p_k``) is the sum of four terms:
-
-- ``goal``: ``goal_weight * sum_{k=1..H} (sqrt(||p_k - goal||^2 + delta^2) - delta)`` with
-  ``delta = goal_smoothing_m``: the distance to the goal (metres), rounded off within ``delta`` of the
-  goal (a pseudo-Huber distance; ``delta = 0`` is the exact distance);
-- ``control_effort``: ``sum_{k=0..H-1} u_k^T diag(control_effort_weights) u_k``;
-- ``collision``: ``collision_weight * sum_k sum_o max(0, r_o - ||p_k - c_{k,o}||)^2``, a smooth
-  (C^1) hinge on the predicted obstacle discs;
-- ``predictability``: ``lambda * sum_{k=1..H} gamma^k KL(N(p_k, Sigma_q) || p_k(x))``, with ``p_k`` the
-  shared prediction model's prediction of the ego at step ``k`` (paper eq. 5).
-
-plus any extra ``StageCostTerm`` listed in ``CostConfig.stage_terms`` (e.g. legibility), each under its
-own name.
+The total cost of a plan is the sum of the terms declared in ``pa_compare.costs.terms.UNICYCLE_TERMS``
+(goal, control_effort, collision, predictability; their formulas and units are written there and
+nowhere else), plus any extra ``StageCostTerm`` listed in ``CostConfig.stage_terms`` (e.g.
+legibility), each under its own name.
 
 ``evaluate_cost_terms`` is the single numpy evaluator: every reported cost comes from it, and the
-fused MPPI kernel (``planners/mppi/kernel.py``) is tested against it.
+CasADi twin (``pa_compare.costs.symbolic``) and the fused MPPI kernel (``planners/mppi/kernel.py``)
+are tested against it term by term.
 """
 
 from __future__ import annotations
@@ -36,8 +27,9 @@ from pa_compare.core.validation import (
     check_positive,
     check_positive_int,
 )
+from pa_compare.costs.terms import UNICYCLE_TERMS, term_names
 
-COST_TERMS: tuple[str, ...] = ("goal", "control_effort", "collision", "predictability")
+COST_TERMS: tuple[str, ...] = term_names(UNICYCLE_TERMS)
 
 
 @runtime_checkable
@@ -65,7 +57,7 @@ class StageCostTerm(Protocol):
 
 @dataclass(frozen=True)
 class CostConfig:
-    """Weights and settings of the cost terms (module docstring gives the formulas).
+    """Weights and settings of the cost terms (``pa_compare.costs.terms.UNICYCLE_TERMS`` gives the formulas).
 
     Attributes:
         goal_weight: weight of the summed distance to the goal (1/m).

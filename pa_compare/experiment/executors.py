@@ -5,13 +5,17 @@ completes (completion order). Closing the iterator early (an interrupt, an error
 cancels the jobs that have not started and releases the workers. The task itself never raises for
 a failed run: it returns the error in its outcome, so one bad run never stops the others. A run
 whose worker process dies (a crash in native code, an out-of-memory kill) becomes the outcome
-``task.crashed(run, error)`` instead of ending the sweep.
+``task.crashed(run, error)`` instead of ending the sweep. Pool workers end as soon as the sweep
+process dies (even by SIGKILL), so none outlives it to write next to a resumed sweep.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
+import os
 import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
@@ -130,7 +134,7 @@ class ProcessPoolSweepExecutor:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            self.worker_count, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_interrupts
+            self.worker_count, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
         )
 
     def close(self) -> None:
@@ -156,12 +160,32 @@ class ProcessPoolSweepExecutor:
                     process.join(timeout=5.0)
 
 
-def _ignore_interrupts() -> None:
-    """Pool workers leave Ctrl-C to the parent, which cancels the sweep and stops them.
+#: The exit status of a pool worker that ends because its sweep process died.
+ORPHANED_WORKER_EXIT = 70
 
-    Otherwise the terminal's SIGINT also reaches every idle worker, which dies with a traceback.
+
+def _init_worker() -> None:
+    """Set up a pool worker: leave Ctrl-C to the parent, and die with the parent.
+
+    Ctrl-C: the parent cancels the sweep and stops the workers; otherwise the terminal's SIGINT also
+    reaches every idle worker, which dies with a traceback.
+
+    Dying with the parent: a sweep process killed outright (SIGKILL, the out-of-memory killer) cannot
+    stop its workers, which would go on running their episodes and writing their recordings next to
+    those of a resumed sweep. Each worker watches its parent's sentinel (a pipe that closes when the
+    parent dies) on a daemon thread and exits at once when it fires.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = multiprocessing.parent_process()
+    if parent is not None and parent.sentinel is not None:
+        threading.Thread(
+            target=_exit_when_parent_dies, args=(parent.sentinel,), name="exit-when-parent-dies", daemon=True
+        ).start()
+
+
+def _exit_when_parent_dies(sentinel: int) -> None:
+    multiprocessing.connection.wait([sentinel])
+    os._exit(ORPHANED_WORKER_EXIT)
 
 
 class DaskSweepExecutor:

@@ -1,7 +1,7 @@
 """Results tables: the columns of a run's row, how values are written and read back, and the summary.
 
 Rows are appended by ``pa_compare.experiment.results_store`` (atomically, one per finished run). The summary is
-mean +- std over runs per (scenario, planner, lambda), like the paper's tables.
+mean +- std over runs per (scenario, planner, lambda), like the paper's tables (the value alone over one run).
 """
 
 from __future__ import annotations
@@ -94,25 +94,34 @@ def summarise(rows: Iterable[Mapping[str, object]], metrics: Sequence[str]) -> l
     return summary
 
 
+def summary_cell(
+    statistics: tuple[float, float, int], runs: int, mean_format: str = ".3f", std_format: str = ".3f"
+) -> str:
+    """One summary cell from a metric's ``(mean, std, count)`` over a group of ``runs`` runs.
+
+    ``mean +- std`` over several values, the value alone over one (its std would always read 0),
+    ``-`` over none; ``(n/N)`` is appended when only ``n`` of the ``N`` runs had a value (e.g. a time
+    to goal when some runs never arrived).
+    """
+    mean, std, count = statistics
+    if count == 0:
+        return "-"
+    cell = f"{mean:{mean_format}}" if count == 1 else f"{mean:{mean_format}} +- {std:{std_format}}"
+    if count < runs:
+        cell += f" ({count}/{runs})"
+    return cell
+
+
 def markdown_table(summary: Sequence[Mapping[str, object]], metrics: Mapping[str, str]) -> str:
-    """A paper-style markdown table: one row per group, ``mean +- std`` per metric.
+    """A paper-style markdown table: one row per group, one ``summary_cell`` per metric.
 
     Args:
-        metrics: column name -> header label. A cell shows ``(n/N)`` when only ``n`` of the ``N`` runs
-            had a value (e.g. a time to goal when some runs never arrived), and ``-`` when none had.
+        metrics: column name -> header label.
     """
     header = ["planner", "lambda", "runs", *metrics.values()]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for entry in summary:
         cells = [str(entry["planner"]), f"{entry['lambda']:g}", str(entry["runs"])]
-        for metric in metrics:
-            mean, std, count = entry[metric]
-            if count == 0:
-                cells.append("-")
-                continue
-            cell = f"{mean:.3f} +- {std:.3f}"
-            if count < entry["runs"]:
-                cell += f" ({count}/{entry['runs']})"
-            cells.append(cell)
+        cells += [summary_cell(entry[metric], int(entry["runs"])) for metric in metrics]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

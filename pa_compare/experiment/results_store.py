@@ -1,8 +1,9 @@
 """A results table on disk that survives crashes: one atomic line per finished run, resumable.
 
-Every row is appended as one complete line in a single ``write`` on a file opened for appending,
-then flushed and fsynced, so after a crash the file holds every finished row and at most one
-partial last line (a write cut short by the operating system or the disk filling up). Opening an
+Every row is appended as one complete line in a single ``write`` (more only if the system writes
+just part of it) on a file opened for appending, then fsynced, so after a crash the file holds every finished row and at most one
+partial last line (a write cut short by a kill or the disk filling up; a write that fails with an
+error is cut back at once, so the file then holds only complete rows). Opening an
 existing table drops such a partial line, checks that its header is exactly the expected columns
 (a table of another shape is an error that says what differs, never silently mixed) and hands back
 the rows already there, so a sweep can skip the runs they finished.
@@ -11,6 +12,7 @@ the rows already there, so a sweep can skip the runs they finished.
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import os
 from collections.abc import Mapping, Sequence
@@ -42,7 +44,11 @@ class ResultsStore:
         # O_APPEND: every write lands at the end, even if another handle moved the offset.
         self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         if not self.existing_rows and self.path.stat().st_size == 0:
-            self._write_line(self.columns)
+            try:
+                self._write_line(self.columns)
+            except OSError:
+                self.close()
+                raise
 
     def append(self, row: Mapping[str, object]) -> dict[str, object]:
         """Write one row (every column, nothing else) durably; returns it as it reads back from the file."""
@@ -71,10 +77,34 @@ class ResultsStore:
         # check; error messages are flattened by the sweep, this is the last guard.
         csv.writer(buffer, lineterminator="\n").writerow([cell.replace("\r", " ").replace("\n", " ") for cell in cells])
         data = buffer.getvalue().encode()
-        written = os.write(self._fd, data)
-        if written != len(data):  # a short write: leave a partial line that the next open drops
-            raise OSError(f"{self.path}: wrote {written} of {len(data)} bytes of a row")
-        os.fsync(self._fd)
+        size_before = os.fstat(self._fd).st_size
+        try:
+            written = os.write(self._fd, data)
+            # A short write (e.g. the disk filled up in the middle of the line): write the rest, which
+            # either completes the line or raises the actual error.
+            while written < len(data):
+                more = os.write(self._fd, data[written:])
+                if more == 0:
+                    raise OSError(errno.EIO, f"wrote {written} of the {len(data)} bytes of a row")
+                written += more
+            os.fsync(self._fd)
+        except OSError as error:
+            self._cut_back(size_before)
+            remedy = "free some space" if error.errno in (errno.ENOSPC, errno.EDQUOT) else "fix the cause"
+            raise OSError(
+                error.errno,
+                f"{self.path}: cannot append a row ({error.strerror or error}); every row before it is "
+                f"complete in the file: {remedy} and run the same command again to resume",
+            ) from error
+
+    def _cut_back(self, size: int) -> None:
+        """Remove what a failed write left after ``size`` bytes; if even that fails, the next open drops it."""
+        try:
+            if os.fstat(self._fd).st_size > size:
+                os.ftruncate(self._fd, size)
+                os.fsync(self._fd)
+        except OSError:
+            pass
 
     def _drop_partial_last_line(self) -> bool:
         """Cut the file back to its last complete line; True if something was cut."""

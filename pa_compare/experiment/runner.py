@@ -15,6 +15,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from pa_compare.core.naming import number_name, variant_path
 from pa_compare.experiment.progress import ProgressPrinter, ProgressReporter
 from pa_compare.experiment.results import read_results
 from pa_compare.experiment.settings import check_settings
@@ -76,15 +77,11 @@ def sweep_title(label: str, seed: int) -> Callable[[Sequence[Row], Sequence[Run]
 
 def variant_entity(run: Run) -> str:
     """The entity prefix of a run's variant in a recording, e.g. ``t-junction/mppi/lambda_2p5``."""
-    from pa_compare.recording.stream import variant_path  # rerun is loaded only where something is recorded
-
     return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
 
 
 def variant_file_stem(run: Run) -> str:
     """File name stem of a run's variant, e.g. ``swap-sym_lambda_2p5`` (the planner is added unless mppi)."""
-    from pa_compare.recording.stream import number_name
-
     planner_part = "" if run.planner == "mppi" else f"_{run.planner}"
     return f"{run.scenario}{planner_part}_lambda_{number_name(run.predictability_weight)}"
 

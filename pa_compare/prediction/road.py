@@ -28,6 +28,10 @@ merged into one Gaussian per step (moment matching), like Wale-Net's output; the
 
 Conflict points are found from the reference paths alone: the first arc length at which one path
 comes within ``conflict_distance_m`` of the other.
+
+Variants of the rule model subclass ``RuleBasedRoadPredictor`` and override its two hooks,
+``arrival_time`` (how the arrival times of the sigmoid are estimated) and ``yield_profile`` (the
+yield mode of one vehicle); docs/studies/lane_merge_deadlock/study.py does so.
 """
 
 from __future__ import annotations
@@ -244,7 +248,7 @@ class RuleBasedRoadPredictor:
         go_s = np.stack([self._go_profile(progress[i], speeds[i]) for i in range(count)])  # (N, H)
         go_s = self._follow_leaders(go_s, progress, speeds)
         go_weights, stop_lines = self._go_weights_and_stop_lines(progress, speeds)
-        yield_s = np.stack([self._yield_profile(progress[i], speeds[i], stop_lines[i]) for i in range(count)])
+        yield_s = np.stack([self.yield_profile(i, progress[i], speeds[i], stop_lines[i]) for i in range(count)])
         predictions, headings, mode_means = (
             [],
             np.empty((count, self.horizon_steps)),
@@ -279,9 +283,9 @@ class RuleBasedRoadPredictor:
             arcs[k] = s
         return arcs
 
-    def _arrival_time(self, s: float, v: float, target_s: float) -> float:
+    def arrival_time(self, s: float, v: float, target_s: float) -> float:
         """Seconds until the go profile from ``(s, v)`` reaches ``target_s`` (0 if already there):
-        constant acceleration (or deceleration) to ``go_speed``, then that speed."""
+        constant acceleration (or deceleration) to ``go_speed``, then that speed. A subclass hook."""
         gap = target_s - s
         if gap <= 0.0:
             return 0.0
@@ -294,8 +298,9 @@ class RuleBasedRoadPredictor:
             return (math.sqrt(discriminant) - v) / (sign * rate) if sign > 0 else (v - math.sqrt(discriminant)) / rate
         return ramp_time + (gap - ramp_distance) / target_v
 
-    def _yield_profile(self, s: float, v: float, stop_s: float) -> np.ndarray:
-        """``(H,)`` arc lengths of the yield mode: brake to stand at ``stop_s`` (at most ``max_braking``)."""
+    def yield_profile(self, vehicle: int, s: float, v: float, stop_s: float) -> np.ndarray:
+        """``(H,)`` arc lengths of vehicle ``vehicle``'s yield mode from ``(s, v)``: brake to stand at
+        ``stop_s`` (at most ``max_braking``); with no stop line (NaN) the go profile. A subclass hook."""
         if math.isnan(stop_s):
             return self._go_profile(s, v)
         gap = stop_s - s
@@ -321,8 +326,8 @@ class RuleBasedRoadPredictor:
             i, j = conflict.first, conflict.second
             if self._passed(progress[i], conflict.first_s_m) or self._passed(progress[j], conflict.second_s_m):
                 continue
-            t_i = self._arrival_time(progress[i], speeds[i], conflict.first_s_m)
-            t_j = self._arrival_time(progress[j], speeds[j], conflict.second_s_m)
+            t_i = self.arrival_time(progress[i], speeds[i], conflict.first_s_m)
+            t_j = self.arrival_time(progress[j], speeds[j], conflict.second_s_m)
             bias = config.priority_bias * (float(self.has_priority[i]) - float(self.has_priority[j]))
             w_i = _sigmoid((t_j - t_i) / config.arrival_scale_s + bias)
             clipped = np.clip([w_i, 1.0 - w_i], config.min_go_weight, config.max_go_weight)

@@ -19,9 +19,7 @@ random store id and random view ids; ``rerun rrd compare`` ignores those (and bl
 
 from __future__ import annotations
 
-import math
 import os
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,9 +30,6 @@ import rerun.blueprint as rrb
 from pa_compare.core.validation import check_positive, check_positive_int
 
 APPLICATION_ID = "pa-compare"
-
-
-ENTITY_PART = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
 @dataclass(frozen=True)
@@ -65,42 +60,6 @@ class RecordingConfig:
         check_positive_int("ellipse_every_steps", self.ellipse_every_steps)
         check_positive_int("ellipse_points", self.ellipse_points)
         check_positive("heading_arrow_m", self.heading_arrow_m)
-
-
-def number_name(value: float) -> str:
-    """An entity-safe spelling of a number: ``2.5 -> "2p5"``, ``10.0 -> "10"``, ``-1 -> "m1"``.
-
-    Rerun escapes ``.``, ``=`` and spaces in entity paths, and blueprint filters then no longer
-    match what a reader types, so numbers are spelled without them.
-    """
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"value: must be finite, got {value}")
-    text = repr(value)
-    if text.endswith(".0"):
-        text = text[:-2]
-    return text.replace("-", "m").replace("+", "").replace(".", "p")
-
-
-def variant_path(planner: str, lambda_value: float) -> str:
-    """The entity prefix of one ``(planner, predictability weight)`` variant, e.g. ``mppi/lambda_2p5``."""
-    return check_variant(f"{planner}/lambda_{number_name(lambda_value)}")
-
-
-def run_recording_path(runs_dir: str | Path, scenario: str, planner: str, lambda_value: float, seed: int) -> Path:
-    """Where ``--record-all`` writes one run, e.g. ``runs/single-agent_mppi_lambda_2p5_seed_3.rrd``."""
-    return Path(runs_dir) / f"{scenario}_{planner}_lambda_{number_name(lambda_value)}_seed_{int(seed)}.rrd"
-
-
-def check_variant(variant: str) -> str:
-    """Return ``variant`` if every ``/``-separated part is made of letters, digits, ``_`` and ``-``."""
-    parts = variant.split("/")
-    if not all(ENTITY_PART.match(part) for part in parts):
-        raise ValueError(
-            f"variant: {variant!r} is not entity-safe; use '/'-separated parts of letters, digits, "
-            "'_' and '-' (e.g. variant_path('mppi', 2.5) == 'mppi/lambda_2p5')"
-        )
-    return variant
 
 
 def duration_ns(times_s: np.ndarray) -> np.ndarray:

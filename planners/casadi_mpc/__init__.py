@@ -4,6 +4,9 @@ from pa_compare.planning.interface import ProblemKind
 from pa_compare.planning.registry import PlannerEntry
 
 CASADI_MPC = PlannerEntry(
-    factories={ProblemKind.UNICYCLE_SINGLE: "planners.casadi_mpc.planner:make_casadi_mpc"},
+    factories={
+        ProblemKind.UNICYCLE_SINGLE: "planners.casadi_mpc.planner:make_casadi_mpc",
+        ProblemKind.UNICYCLE_GAME: "planners.casadi_mpc.planner:make_casadi_mpc",
+    },
     description="gradient MPC (CasADi + IPOPT), closed-form KL",
 )

@@ -247,6 +247,9 @@ class CasadiMPCPlanner:
             cost_breakdown={name: float(value) for name, value in breakdown.items()},
             solve_time_s=time.perf_counter() - started,
             status=status,
+            # A gradient planner samples nothing: no rollouts, shaped (0, H + 1, 3) like a sampler's.
+            rollouts=np.zeros((0, states.shape[0], states.shape[1])),
+            rollout_weights=np.zeros(0),
         )
 
     def _solve(self, solver, arguments: dict, nlp: _NLP, horizon: int) -> tuple[str, np.ndarray | None]:

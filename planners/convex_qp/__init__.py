@@ -4,6 +4,9 @@ from pa_compare.planning.interface import ProblemKind
 from pa_compare.planning.registry import PlannerEntry
 
 CONVEX_QP = PlannerEntry(
-    factories={ProblemKind.UNICYCLE_SINGLE: "planners.convex_qp.planner:make_convex_qp"},
+    factories={
+        ProblemKind.UNICYCLE_SINGLE: "planners.convex_qp.planner:make_convex_qp",
+        ProblemKind.UNICYCLE_GAME: "planners.convex_qp.planner:make_convex_qp",
+    },
     description="convex QP (cvxpy + OSQP) on the linearised unicycle",
 )

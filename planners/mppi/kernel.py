@@ -11,9 +11,11 @@ series to degree 13 (error below 1e-15 for ``|omega dt| <= 0.5``, far below the 
 the rollout itself). The bounds guarantee the angle range: ``rotation_by_series`` is only set when
 ``max |omega| dt <= 0.5``; otherwise the exact ``cos``/``sin`` are used.
 
-``rollout_costs`` is the hot path's twin of ``pa_compare.costs.unicycle.evaluate_cost_terms`` (same terms,
-same formulas); ``tests/planners/mppi/test_mppi.py`` checks that the two agree at points where every term is
-active.
+``rollout_costs`` is the hot path's twin of ``pa_compare.costs.unicycle.evaluate_cost_terms`` (the terms
+declared in ``pa_compare.costs.terms.UNICYCLE_TERMS``, same formulas); ``tests/planners/mppi/test_mppi.py``
+checks that the two agree, term by term, at points where every term is active. The cost's inputs
+travel in one named structure, ``UnicycleCostInputs``, built once per planning call by
+``MPPIPlanner._kernel_cost_inputs``.
 
 Determinism with threads: the samples are split into ``NOISE_STREAMS`` fixed blocks, and block ``c``
 always draws from generator ``c``. Which thread runs a block does not change the numbers, so the same
@@ -26,9 +28,13 @@ planner falls back to the numpy backend for it.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
+from llvmlite import ir as llvm_ir
+from numba.core import types
+from numba.extending import intrinsic
 
 KL_CODES = {"weighted": 0, "variational": 1}
 NOISE_STREAMS = 4
@@ -36,6 +42,35 @@ SERIES_ROTATION_MAX_ANGLE = 0.5  # rad; the Taylor series below is exact to floa
 # Reassociation lets LLVM vectorise the reductions; the flags that assume no NaN or infinity are
 # left out on purpose, because non-finite costs must still be detected and given weight 0.
 _FAST_MATH = {"reassoc", "contract", "nsz", "arcp"}
+
+
+class UnicycleCostInputs(NamedTuple):
+    """What the kernels need to roll out and cost the samples, fixed for one planning call.
+
+    numba takes a ``NamedTuple`` as one argument (each field keeps its own type) and reads its
+    fields by name inside compiled code. Arrays should be C-contiguous and read-only, so every call
+    hits the same compiled specialisation (``MPPIPlanner._kernel_cost_inputs``).
+
+    The weight fields carry the names of the ``CostConfig`` fields declared in
+    ``pa_compare.costs.terms.UNICYCLE_TERMS``; the predictability weight lambda reaches the kernel
+    folded into ``kl_step_weights``.
+    """
+
+    dt_s: float  # step length (s)
+    rotation_by_series: bool  # rotate the heading by the Taylor series (``uses_series_rotation``)
+    goal: np.ndarray  # (2,) m
+    goal_weight: float  # 1/m
+    goal_smoothing_m: float  # delta of the pseudo-Huber goal distance (m)
+    control_effort_weights: np.ndarray  # (2,) (w_v, w_omega)
+    kl_step_weights: np.ndarray  # (H,) lambda * gamma^k; all zero switches the term off
+    kl_weights: np.ndarray  # (H, G) mode weights
+    kl_means: np.ndarray  # (H, G, 2) m
+    kl_precisions: np.ndarray  # (H, G, 2, 2) 1/m^2
+    kl_offsets: np.ndarray  # (H, G) the mode KLs' constant parts
+    kl_code: int  # KL_CODES
+    obstacle_centres: np.ndarray  # (H, O, 2) m
+    obstacle_radii: np.ndarray  # (O,) m
+    collision_weight: float  # 1/m^2
 
 
 def uses_series_rotation(low, high, dt_s: float) -> bool:
@@ -51,21 +86,7 @@ def sample_and_cost(
     generators,  # tuple of NOISE_STREAMS numpy Generators
     low,  # (2,)
     high,  # (2,)
-    dt_s,
-    rotation_by_series,
-    goal,  # (2,)
-    goal_weight,
-    goal_smoothing_m,
-    effort_weights,  # (2,)
-    kl_step_weights,  # (H,) lambda * gamma^k; all zero switches the term off
-    kl_weights,  # (H, G)
-    kl_means,  # (H, G, 2)
-    kl_precisions,  # (H, G, 2, 2)
-    kl_offsets,  # (H, G)
-    kl_code,
-    obstacle_centres,  # (H, O, 2)
-    obstacle_radii,  # (O,)
-    collision_weight,
+    inputs,  # UnicycleCostInputs
     controls_out,  # (H, 2, M) written: the clipped sampled control sequences
     costs_out,  # (M,) written: total cost per sample
 ):
@@ -79,28 +100,14 @@ def sample_and_cost(
     num_blocks = len(generators)
     for block in numba.prange(num_blocks):
         lo, hi = _block_bounds(block, num_blocks, num_samples)
-        x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, kl_weights.shape[1])
+        x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, inputs.kl_weights.shape[1])
         for k in range(nominal.shape[0]):
             _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
             _advance_and_cost_step(
                 controls_out[k, 0, lo:hi],
                 controls_out[k, 1, lo:hi],
                 k,
-                dt_s,
-                rotation_by_series,
-                goal,
-                goal_weight,
-                goal_smoothing_m,
-                effort_weights,
-                kl_step_weights,
-                kl_weights,
-                kl_means,
-                kl_precisions,
-                kl_offsets,
-                kl_code,
-                obstacle_centres,
-                obstacle_radii,
-                collision_weight,
+                inputs,
                 x,
                 y,
                 cos_h,
@@ -123,51 +130,19 @@ def sample_controls(nominal, noise_chol, generators, low, high, controls_out):
 
 
 @numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH)
-def rollout_costs(
-    state,
-    controls,
-    dt_s,
-    rotation_by_series,
-    goal,
-    goal_weight,
-    goal_smoothing_m,
-    effort_weights,
-    kl_step_weights,
-    kl_weights,
-    kl_means,
-    kl_precisions,
-    kl_offsets,
-    kl_code,
-    obstacle_centres,
-    obstacle_radii,
-    collision_weight,
-    costs_out,
-):
-    """The cost half of ``sample_and_cost`` for given ``controls`` ``(H, 2, M)`` (same arguments)."""
+def rollout_costs(state, controls, inputs, costs_out):
+    """The cost half of ``sample_and_cost``: ``state`` ``(3,)``, given ``controls`` ``(H, 2, M)``,
+    ``inputs`` a ``UnicycleCostInputs``; writes ``costs_out`` ``(M,)``."""
     num_samples = costs_out.shape[0]
     for block in numba.prange(NOISE_STREAMS):
         lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
-        x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, kl_weights.shape[1])
+        x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, inputs.kl_weights.shape[1])
         for k in range(controls.shape[0]):
             _advance_and_cost_step(
                 controls[k, 0, lo:hi],
                 controls[k, 1, lo:hi],
                 k,
-                dt_s,
-                rotation_by_series,
-                goal,
-                goal_weight,
-                goal_smoothing_m,
-                effort_weights,
-                kl_step_weights,
-                kl_weights,
-                kl_means,
-                kl_precisions,
-                kl_offsets,
-                kl_code,
-                obstacle_centres,
-                obstacle_radii,
-                collision_weight,
+                inputs,
                 x,
                 y,
                 cos_h,
@@ -249,33 +224,18 @@ def _sample_step(k, lo, hi, nominal, noise_chol, generator, low, high, controls_
 
 
 @numba.njit(cache=True, inline="always")
-def _advance_and_cost_step(
-    speed,
-    turn,
-    k,
-    dt_s,
-    rotation_by_series,
-    goal,
-    goal_weight,
-    goal_smoothing_m,
-    effort_weights,
-    kl_step_weights,
-    kl_weights,
-    kl_means,
-    kl_precisions,
-    kl_offsets,
-    kl_code,
-    obstacle_centres,
-    obstacle_radii,
-    collision_weight,
-    x,
-    y,
-    cos_h,
-    sin_h,
-    cost,
-    mode_kls,
-):
-    """Apply step ``k``'s controls ``speed``, ``turn`` (one block) and add the cost of the new states."""
+def _advance_and_cost_step(speed, turn, k, inputs, x, y, cos_h, sin_h, cost, mode_kls):
+    """Apply step ``k``'s controls ``speed``, ``turn`` (one block) and add the cost of the new states.
+
+    ``inputs`` is the ``UnicycleCostInputs``; ``x, y, cos_h, sin_h`` ``(count,)`` are the block's
+    rollout state, advanced in place; ``cost`` ``(count,)`` accumulates; ``mode_kls`` is scratch.
+    """
+    # Plain locals, so the loops below read exactly as before the inputs were bundled.
+    dt_s, rotation_by_series = inputs.dt_s, inputs.rotation_by_series
+    goal, goal_weight, goal_smoothing_m = inputs.goal, inputs.goal_weight, inputs.goal_smoothing_m
+    effort_weights, kl_step_weights = inputs.control_effort_weights, inputs.kl_step_weights
+    obstacle_centres, obstacle_radii = inputs.obstacle_centres, inputs.obstacle_radii
+    collision_weight = inputs.collision_weight
     count = speed.shape[0]
     for m in range(count):
         v, w = speed[m], turn[m]
@@ -301,7 +261,17 @@ def _advance_and_cost_step(
             cost[m] += collision_weight * gap * gap
     if kl_step_weights[k] > 0.0:
         _add_mixture_kl(
-            k, x, y, kl_step_weights[k], kl_weights, kl_means, kl_precisions, kl_offsets, kl_code, cost, mode_kls
+            k,
+            x,
+            y,
+            kl_step_weights[k],
+            inputs.kl_weights,
+            inputs.kl_means,
+            inputs.kl_precisions,
+            inputs.kl_offsets,
+            inputs.kl_code,
+            cost,
+            mode_kls,
         )
 
 
@@ -382,3 +352,240 @@ def rollout_positions(state, controls, dt_s, rotation_by_series, positions_out):
                 cos_h, sin_h = cos_h * c - sin_h * s, sin_h * c + cos_h * s
                 positions_out[m, k, 0] = x
                 positions_out[m, k, 1] = y
+
+
+# --- counter-based noise (MPPIConfig.noise = "philox") ------------------------------------------
+#
+# Philox4x32-10 (Salmon et al., "Parallel random numbers: as easy as 1, 2, 3", SC 2011; the Random123
+# reference, whose known-answer vectors tests/planners/mppi/test_mppi_options.py checks) maps a
+# 128-bit counter and a 64-bit key to 128 random bits with no state carried from draw to draw. The
+# counter of sample m, step k, iteration i is (m, k, i mod 2^32, i div 2^32) and the key comes from
+# the seed, so every number is a pure function of (seed, i, k, m): independent of the blocks and the
+# threads by construction, and the loop over samples has no loop-carried dependency, so LLVM
+# vectorises it (the numpy generators' draws are sequential, about 4 ns a number).
+#
+# The two normals of (m, k) are one Box-Muller pair: R = sqrt(-2 ln u) with u uniform on (0, 1] on a
+# 2^-52 grid (52 bits of r0, r1; the largest |z| is 8.5), and an angle uniform on a 2^-32 grid of the
+# circle (r2: 2 bits pick the quadrant, 30 the angle inside it); r3 is unused. ln and cos / sin are
+# polynomials written here (numba has no vectorised libm without SVML): ln from the exponent and a
+# degree-17 atanh series of the mantissa (relative error below 1e-15), cos / sin from Taylor series
+# to degree 16 / 17 on |a| <= pi / 4 (error below 1e-15). So z is N(0, I) up to float64 rounding and
+# the 8.5-sigma truncation of the radius (probability 2^-52). The kernels that draw them use numba's
+# ``error_model="numpy"``: the default inserts a zero-division check before the series' division,
+# a branch that stops the loop vectorising (the divisor is at least 1.7).
+
+_PHILOX_M0 = np.uint64(0xD2511F53)
+_PHILOX_M1 = np.uint64(0xCD9E8D57)
+_PHILOX_W0 = np.uint64(0x9E3779B9)
+_PHILOX_W1 = np.uint64(0xBB67AE85)
+_LOW32 = np.uint64(0xFFFFFFFF)
+_MANTISSA = np.uint64(0x000FFFFFFFFFFFFF)
+_ONE_BITS = np.uint64(0x3FF0000000000000)
+_TWO52_BITS = np.uint64(0x4330000000000000)  # the float 2^52
+_LN2 = math.log(2.0)
+_SQRT2 = math.sqrt(2.0)
+
+
+@intrinsic
+def _float_from_bits(typingctx, bits):
+    """Reinterpret a ``uint64`` as the ``float64`` with the same bits (vectorises: one bitcast)."""
+    sig = types.float64(types.uint64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], llvm_ir.DoubleType())
+
+    return sig, codegen
+
+
+@intrinsic
+def _bits_from_float(typingctx, value):
+    """Reinterpret a ``float64`` as the ``uint64`` with the same bits."""
+    sig = types.uint64(types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], llvm_ir.IntType(64))
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, inline="always")
+def philox4x32(c0, c1, c2, c3, k0, k1):
+    """Philox4x32-10 of the counter ``(c0..c3)`` under the key ``(k0, k1)``; every value is a ``uint64``
+    holding 32 bits. Returns the four 32-bit output words (as ``uint64``)."""
+    for _ in range(10):
+        p0 = _PHILOX_M0 * c0
+        p1 = _PHILOX_M1 * c2
+        c0, c1, c2, c3 = (p1 >> np.uint64(32)) ^ c1 ^ k0, p1 & _LOW32, (p0 >> np.uint64(32)) ^ c3 ^ k1, p0 & _LOW32
+        k0 = (k0 + _PHILOX_W0) & _LOW32
+        k1 = (k1 + _PHILOX_W1) & _LOW32
+    return c0, c1, c2, c3
+
+
+@numba.njit(cache=True, inline="always")
+def _small_to_float(bits):
+    """``float(bits)`` for a ``uint64`` below 2^52, by the 2^52 bit trick (AVX2 has no vector
+    integer-to-float conversion of 64-bit lanes, so ``float()`` would stop the loop vectorising)."""
+    return _float_from_bits(bits | _TWO52_BITS) - 4503599627370496.0
+
+
+@numba.njit(cache=True, inline="always")
+def _log_unit(u):
+    """``ln u`` for ``0 < u <= 1`` (normal numbers): exponent and an atanh series of the mantissa.
+
+    Branch-free (selects only), so the loops that call it vectorise.
+    """
+    bits = _bits_from_float(u)
+    exponent = _small_to_float(bits >> np.uint64(52)) - 1023.0
+    mantissa = _float_from_bits((bits & _MANTISSA) | _ONE_BITS)  # [1, 2)
+    high = mantissa > _SQRT2  # centre the mantissa on 1: [sqrt(2)/2, sqrt(2)]
+    mantissa = mantissa * 0.5 if high else mantissa
+    exponent = exponent + 1.0 if high else exponent
+    s = (mantissa - 1.0) / (mantissa + 1.0)  # |s| <= 0.172
+    s2 = s * s
+    series = 1.0 + s2 * (
+        1.0 / 3
+        + s2
+        * (1.0 / 5 + s2 * (1.0 / 7 + s2 * (1.0 / 9 + s2 * (1.0 / 11 + s2 * (1.0 / 13 + s2 * (1.0 / 15 + s2 / 17))))))
+    )
+    return exponent * _LN2 + 2.0 * s * series
+
+
+@numba.njit(cache=True, inline="always")
+def _cos_sin_quarter(angle):
+    """``(cos a, sin a)`` for ``|a| <= pi / 4``: Taylor series to degree 16 / 17 (Horner form)."""
+    a2 = angle * angle
+    cosine = 1.0 - a2 / 2.0 * (
+        1.0
+        - a2
+        / 12.0
+        * (
+            1.0
+            - a2
+            / 30.0
+            * (1.0 - a2 / 56.0 * (1.0 - a2 / 90.0 * (1.0 - a2 / 132.0 * (1.0 - a2 / 182.0 * (1.0 - a2 / 240.0)))))
+        )
+    )
+    sine = angle * (
+        1.0
+        - a2
+        / 6.0
+        * (
+            1.0
+            - a2
+            / 20.0
+            * (
+                1.0
+                - a2
+                / 42.0
+                * (1.0 - a2 / 72.0 * (1.0 - a2 / 110.0 * (1.0 - a2 / 156.0 * (1.0 - a2 / 210.0 * (1.0 - a2 / 272.0)))))
+            )
+        )
+    )
+    return cosine, sine
+
+
+@numba.njit(cache=True, inline="always")
+def philox_normal_pair(sample, step, iteration_low, iteration_high, k0, k1):
+    """The two standard normals of ``(sample, step)`` at one iteration (all ``uint64``)."""
+    r0, r1, r2, _ = philox4x32(sample, step, iteration_low, iteration_high, k0, k1)
+    # u uniform on (0, 1]: 2 - [1, 2) from 52 random bits.
+    u = 2.0 - _float_from_bits((((r0 << np.uint64(32)) | r1) >> np.uint64(12)) | _ONE_BITS)
+    radius = math.sqrt(-2.0 * _log_unit(u))
+    fraction = (_small_to_float(r2 & np.uint64(0x3FFFFFFF)) + 0.5) * (1.0 / 1073741824.0)  # (0, 1)
+    c, s = _cos_sin_quarter((fraction - 0.5) * (0.5 * math.pi))
+    # Rotate by quadrant * pi / 2 (the top 2 bits of r2); the angle is then uniform on the circle.
+    odd = (r2 & np.uint64(0x40000000)) != np.uint64(0)
+    c, s = (-s if odd else c), (c if odd else s)
+    half_turn = (r2 & np.uint64(0x80000000)) != np.uint64(0)
+    c, s = (-c if half_turn else c), (-s if half_turn else s)
+    return radius * c, radius * s
+
+
+@numba.njit(cache=True, inline="always")
+def _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out):
+    """Step ``k`` of samples ``[lo, hi)`` from the counter-based noise (``z0``, ``z1`` scratch)."""
+    k0, k1 = np.uint64(key[0]), np.uint64(key[1])
+    iteration_low, iteration_high = np.uint64(iteration) & _LOW32, np.uint64(iteration) >> np.uint64(32)
+    step = np.uint64(k)
+    for j in range(hi - lo):
+        z0[j], z1[j] = philox_normal_pair(np.uint64(lo + j), step, iteration_low, iteration_high, k0, k1)
+    v0, w0 = nominal[k, 0], nominal[k, 1]
+    l00, l10, l11 = noise_chol[0, 0], noise_chol[1, 0], noise_chol[1, 1]
+    for j in range(hi - lo):
+        controls_out[k, 0, lo + j] = min(max(v0 + l00 * z0[j], low[0]), high[0])
+        controls_out[k, 1, lo + j] = min(max(w0 + l10 * z0[j] + l11 * z1[j], low[1]), high[1])
+    if lo <= 0 < hi:
+        controls_out[k, 0, 0] = min(max(v0, low[0]), high[0])
+        controls_out[k, 1, 0] = min(max(w0, low[1]), high[1])
+    if lo <= 1 < hi:
+        controls_out[k, 0, 1] = min(max(0.0, low[0]), high[0])
+        controls_out[k, 1, 1] = min(max(0.0, low[1]), high[1])
+
+
+@numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH, error_model="numpy")
+def sample_and_cost_philox(state, nominal, noise_chol, key, iteration, low, high, inputs, controls_out, costs_out):
+    """``sample_and_cost`` with the counter-based noise: ``key`` ``(2,)`` uint32 words from the seed,
+    ``iteration`` the planner's iteration counter (every iteration must use a new one)."""
+    num_samples = costs_out.shape[0]
+    for block in numba.prange(NOISE_STREAMS):
+        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
+        x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, inputs.kl_weights.shape[1])
+        z0, z1 = np.empty(hi - lo), np.empty(hi - lo)
+        for k in range(nominal.shape[0]):
+            _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out)
+            _advance_and_cost_step(
+                controls_out[k, 0, lo:hi],
+                controls_out[k, 1, lo:hi],
+                k,
+                inputs,
+                x,
+                y,
+                cos_h,
+                sin_h,
+                cost,
+                mode_kls,
+            )
+        costs_out[lo:hi] = cost
+
+
+@numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH, error_model="numpy")
+def sample_controls_philox(nominal, noise_chol, key, iteration, low, high, controls_out):
+    """The sampling half of ``sample_and_cost_philox`` alone (the same numbers)."""
+    num_samples = controls_out.shape[2]
+    for block in numba.prange(NOISE_STREAMS):
+        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
+        z0, z1 = np.empty(hi - lo), np.empty(hi - lo)
+        for k in range(nominal.shape[0]):
+            _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def philox_normals(key, iteration, num_samples, horizon_steps, out):
+    """The raw ``z`` the planner's counter-based noise uses: ``out`` ``(H, 2, M)`` (for tests)."""
+    k0, k1 = np.uint64(key[0]), np.uint64(key[1])
+    iteration_low, iteration_high = np.uint64(iteration) & _LOW32, np.uint64(iteration) >> np.uint64(32)
+    for k in range(horizon_steps):
+        for m in range(num_samples):
+            out[k, 0, m], out[k, 1, m] = philox_normal_pair(
+                np.uint64(m), np.uint64(k), iteration_low, iteration_high, k0, k1
+            )
+
+
+@numba.njit(cache=True)
+def logged_rollouts(state, controls, order, dt_s, states_out):
+    """States ``(R, H + 1, 3)`` of the samples ``order`` ``(R,)`` of ``controls`` ``(H, 2, M)``.
+
+    The same arithmetic, in the same order and without fast-math, as
+    ``pa_compare.compiled.rollouts.unicycle_rollout`` (so the logged rollouts are bit-identical to
+    it), minus its gather, transpose and copy of the chosen samples.
+    """
+    for r in range(order.shape[0]):
+        m = order[r]
+        x, y, heading = state[0], state[1], state[2]
+        states_out[r, 0, 0], states_out[r, 0, 1], states_out[r, 0, 2] = x, y, heading
+        for k in range(controls.shape[0]):
+            v, w = controls[k, 0, m], controls[k, 1, m]
+            x += v * math.cos(heading) * dt_s
+            y += v * math.sin(heading) * dt_s
+            heading += w * dt_s
+            states_out[r, k + 1, 0], states_out[r, k + 1, 1], states_out[r, k + 1, 2] = x, y, heading

@@ -34,6 +34,7 @@ from pa_compare.core.dynamics import ControlBounds
 from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan, PlanningProblem
 from pa_compare.core.validation import check_covariance, check_integer, check_positive, check_positive_int
+from pa_compare.costs.terms import UNICYCLE_TERMS, weights_of
 from pa_compare.costs.unicycle import (
     CostConfig,
     PredictabilityTables,
@@ -46,14 +47,19 @@ from pa_compare.planning.interface import PlannerSpec
 from planners.mppi.kernel import (
     KL_CODES,
     NOISE_STREAMS,
+    UnicycleCostInputs,
     importance_update,
+    logged_rollouts,
     rollout_positions,
     sample_and_cost,
+    sample_and_cost_philox,
     sample_controls,
+    sample_controls_philox,
     uses_series_rotation,
 )
 
 BACKENDS = ("auto", "numba", "numpy")
+NOISES = ("numpy", "philox")
 
 
 @dataclass(frozen=True)
@@ -87,6 +93,13 @@ class MPPIConfig:
             bounds; MPPI's sampling noise otherwise sets a floor on the executed acceleration.
             0 (default) switches smoothing off.
         control_smoothing_order: polynomial order of that filter (< the window).
+        noise: where the standard normals come from. ``numpy`` (default): ``NOISE_STREAMS`` numpy
+            SFC64 generators drawn in sequence, block ``c`` of the samples from generator ``c``.
+            ``philox``: the counter-based Philox4x32-10 generator inside the kernel
+            (``planners/mppi/kernel.py``), every number a pure function of (seed, iteration, step,
+            sample); the same N(0, I) distribution, several times cheaper per number, but other
+            numbers, so every sampled plan and closed-loop result differs from ``numpy``'s. Both are
+            deterministic for a seed and independent of ``num_threads``.
     """
 
     num_samples: int = 800
@@ -104,6 +117,7 @@ class MPPIConfig:
     temperature_relative_to_cost_spread: bool = False
     control_smoothing_window: int = 0
     control_smoothing_order: int = 2
+    noise: str = "numpy"
 
     def __post_init__(self) -> None:
         if check_positive_int("num_samples", self.num_samples) < 2:
@@ -133,6 +147,8 @@ class MPPIConfig:
                     f"control_smoothing_order: must be < control_smoothing_window "
                     f"({self.control_smoothing_window}), got {self.control_smoothing_order}"
                 )
+        if self.noise not in NOISES:
+            raise ValueError(f"noise: unknown noise {self.noise!r}; valid: {', '.join(NOISES)}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
 
@@ -155,6 +171,8 @@ class MPPIWarmStart:
     def reset(self) -> None:
         """Zero the nominal controls (clipped into the bounds) and restart the noise generators."""
         self._generators = noise_generators(self.config.seed)
+        self._noise_key = philox_key(self.config.seed)
+        self._noise_iteration = 0  # the counter-based noise's iteration counter
         self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
         self._first_step = True
 
@@ -182,6 +200,16 @@ class MPPIPlanner(MPPIWarmStart):
         # Only needed (and only filled) when the cost has stage terms.
         self._positions = np.empty((self.config.num_samples, self.config.horizon_steps, 2))
         self._weights = np.empty(self.config.num_samples)
+        # The cost's declared weights under their config names, as the kernel takes them (fixed per
+        # planner); lambda reaches the kernel folded into the per-step table lambda gamma^k.
+        weights = {
+            name: read_only(value) if isinstance(value, tuple) else value
+            for name, value in weights_of(self.cost, UNICYCLE_TERMS).items()
+        }
+        del weights["predictability_weight"]
+        self._kernel_weights = weights
+        horizon = self.config.horizon_steps
+        self._no_obstacles = (read_only(np.zeros((horizon, 0, 2))), read_only(np.zeros(0)))
         self._backend = self.config.backend
         if self._backend == "auto":
             self._backend = "numba" if self.cost.kl_method in KL_CODES else "numpy"
@@ -196,12 +224,12 @@ class MPPIPlanner(MPPIWarmStart):
         tables = self._predictability_tables(problem)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         kernel_state = read_only(problem.state)
-        kernel_cost_args = self._kernel_cost_arguments(problem, tables)
+        kernel_inputs = self._kernel_cost_inputs(problem, tables)
         failures = 0
         last = None  # the last iteration that produced an update
         with kernel_threads(config.num_threads):
             for _ in range(iterations):
-                iteration = self._iterate(problem, tables, kernel_state, kernel_cost_args)
+                iteration = self._iterate(problem, tables, kernel_state, kernel_inputs)
                 if iteration is None:
                     failures += 1
                 else:
@@ -235,52 +263,72 @@ class MPPIPlanner(MPPIWarmStart):
             return PredictabilityTables.disabled(self.config.horizon_steps)
         return PredictabilityTables.build(problem.ego_prediction, self.cost, self.config.horizon_steps)
 
-    def _kernel_cost_arguments(self, problem: PlanningProblem, tables: PredictabilityTables) -> tuple:
-        """The cost arguments of ``sample_and_cost``, fixed for one planning call.
+    def _kernel_cost_inputs(self, problem: PlanningProblem, tables: PredictabilityTables) -> UnicycleCostInputs:
+        """The kernels' ``UnicycleCostInputs`` for one planning call (the one place they are built).
 
         Every array goes in C-contiguous and read-only: numba compiles one specialisation per
         layout and writeability, so mixed inputs (e.g. the disabled tables at lambda = 0 and the
         cached read-only ones at lambda > 0) would compile the kernel twice.
         """
-        horizon = self.config.horizon_steps
-        if problem.obstacles is None:
-            centres, radii = np.zeros((horizon, 0, 2)), np.zeros(0)
-        else:
-            centres, radii = problem.obstacles.centres[:horizon], problem.obstacles.radii
         frozen = read_only
-        return (
-            self.config.dt_s,
-            self._rotation_by_series,
-            frozen(problem.goal),
-            self.cost.goal_weight,
-            self.cost.goal_smoothing_m,
-            frozen(self.cost.control_effort_weights),
-            frozen(tables.step_weights),
-            frozen(tables.weights),
-            frozen(tables.means),
-            frozen(tables.precisions),
-            frozen(tables.offsets),
-            KL_CODES.get(self.cost.kl_method, 0),
-            frozen(centres),
-            frozen(radii),
-            self.cost.collision_weight,
+        if problem.obstacles is None:
+            centres, radii = self._no_obstacles
+        else:
+            centres = frozen(problem.obstacles.centres[: self.config.horizon_steps])
+            radii = frozen(problem.obstacles.radii)
+        return UnicycleCostInputs(
+            dt_s=self.config.dt_s,
+            rotation_by_series=self._rotation_by_series,
+            goal=frozen(problem.goal),
+            goal_smoothing_m=self.cost.goal_smoothing_m,
+            kl_step_weights=frozen(tables.step_weights),
+            kl_weights=frozen(tables.weights),
+            kl_means=frozen(tables.means),
+            kl_precisions=frozen(tables.precisions),
+            kl_offsets=frozen(tables.offsets),
+            kl_code=KL_CODES.get(self.cost.kl_method, 0),
+            obstacle_centres=centres,
+            obstacle_radii=radii,
+            **self._kernel_weights,
         )
 
     def _iterate(
-        self, problem: PlanningProblem, tables: PredictabilityTables, kernel_state: np.ndarray, kernel_cost_args: tuple
+        self,
+        problem: PlanningProblem,
+        tables: PredictabilityTables,
+        kernel_state: np.ndarray,
+        kernel_inputs: UnicycleCostInputs,
     ) -> _Iteration | None:
+        philox = self.config.noise == "philox"
+        if philox:
+            iteration = self._noise_iteration
+            self._noise_iteration += 1
         if self._backend == "numba":
-            sample_and_cost(
-                kernel_state,
-                self._nominal,
-                self._noise_chol,
-                self._generators,
-                self._low,
-                self._high,
-                *kernel_cost_args,
-                self._controls,
-                self._costs,
-            )
+            if philox:
+                sample_and_cost_philox(
+                    kernel_state,
+                    self._nominal,
+                    self._noise_chol,
+                    self._noise_key,
+                    iteration,
+                    self._low,
+                    self._high,
+                    kernel_inputs,
+                    self._controls,
+                    self._costs,
+                )
+            else:
+                sample_and_cost(
+                    kernel_state,
+                    self._nominal,
+                    self._noise_chol,
+                    self._generators,
+                    self._low,
+                    self._high,
+                    kernel_inputs,
+                    self._controls,
+                    self._costs,
+                )
             if self.cost.stage_terms:
                 rollout_positions(
                     kernel_state, self._controls, self.config.dt_s, self._rotation_by_series, self._positions
@@ -290,7 +338,14 @@ class MPPIPlanner(MPPIWarmStart):
         else:
             # The same samples as the fused kernel, costed by the numpy evaluator, which also has
             # the KL methods without a kernel.
-            sample_controls(self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls)
+            if philox:
+                sample_controls_philox(
+                    self._nominal, self._noise_chol, self._noise_key, iteration, self._low, self._high, self._controls
+                )
+            else:
+                sample_controls(
+                    self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls
+                )
             controls = self._controls.transpose(2, 0, 1)  # (M, H, 2) for the evaluator
             terms = evaluate_cost_terms(
                 unicycle_rollout(problem.state, controls, self.config.dt_s),
@@ -312,8 +367,9 @@ class MPPIPlanner(MPPIWarmStart):
         if last is None or count == 0:
             return np.zeros((0, self.config.horizon_steps + 1, 3)), np.zeros(0)
         order = heaviest(last.weights, count)
-        states = unicycle_rollout(problem.state, last.controls[:, :, order].transpose(2, 0, 1), self.config.dt_s)
-        return states, last.weights[order].copy()
+        states = np.empty((count, self.config.horizon_steps + 1, 3))
+        logged_rollouts(problem.state, last.controls, order, self.config.dt_s, states)
+        return states, last.weights[order]
 
 
 def heaviest(weights: np.ndarray, count: int) -> np.ndarray:
@@ -328,6 +384,13 @@ def heaviest(weights: np.ndarray, count: int) -> np.ndarray:
 def noise_generators(seed: int) -> tuple[np.random.Generator, ...]:
     """The ``NOISE_STREAMS`` generators of the sampling kernels, block ``c`` drawing from generator ``c``."""
     return tuple(np.random.Generator(np.random.SFC64(s)) for s in np.random.SeedSequence(seed).spawn(NOISE_STREAMS))
+
+
+def philox_key(seed: int) -> np.ndarray:
+    """The 64-bit Philox key of ``seed`` as two ``uint32`` words (read-only)."""
+    key = np.random.SeedSequence(seed).generate_state(2, np.uint32)
+    key.flags.writeable = False
+    return key
 
 
 def softmax_temperature(config: MPPIConfig, costs: np.ndarray) -> float:

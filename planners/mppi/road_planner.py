@@ -21,6 +21,7 @@ from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan
 from pa_compare.costs.road import RoadCostConfig, RoadCostTables, RoadPlanningProblem, road_cost_terms
+from pa_compare.costs.terms import ROAD_TERMS, weights_of
 from pa_compare.planning.interface import RoadPlannerSpec
 from planners.mppi.kernel import sample_controls
 from planners.mppi.planner import (
@@ -32,21 +33,7 @@ from planners.mppi.planner import (
     kernel_threads,
     read_only,
 )
-from planners.mppi.road_kernel import (
-    ACCELERATION,
-    BOUNDARY,
-    COLLISION,
-    HALF_WIDTH,
-    LATERAL,
-    PROGRESS,
-    SPEED,
-    STEER_RATE,
-    TARGET_SPEED,
-    WEIGHT_LAYOUT,
-    locate_on_path,
-    road_rollout_costs,
-    search_window,
-)
+from planners.mppi.road_kernel import RoadKernelInputs, locate_on_path, road_rollout_costs, search_window
 
 ROAD_MPPI_DEFAULTS: dict[str, Any] = {
     "num_samples": 400,
@@ -76,7 +63,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         started = time.perf_counter()
         config = self.config
         tables = RoadCostTables.build(problem, self.cost, config.horizon_steps)
-        arguments = self._kernel_arguments(problem, tables)
+        inputs = self._kernel_inputs(problem, tables)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
@@ -84,7 +71,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
                 sample_controls(
                     self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls
                 )
-                road_rollout_costs(*arguments, self._costs, self._states)
+                road_rollout_costs(inputs, self._controls, self._costs, self._states)
                 nominal, ess = importance_step(config, self._costs, self._controls, self._weights)
                 final_ok = nominal is not None
                 if nominal is None:
@@ -119,8 +106,11 @@ class RoadMPPIPlanner(MPPIWarmStart):
             effective_sample_size=last_ess,
         )
 
-    def _kernel_arguments(self, problem: RoadPlanningProblem, tables: RoadCostTables | None = None) -> tuple:
-        """The kernel's inputs for one planning call (read-only and contiguous: one compiled specialisation)."""
+    def _kernel_inputs(self, problem: RoadPlanningProblem, tables: RoadCostTables | None = None) -> RoadKernelInputs:
+        """The kernel's ``RoadKernelInputs`` for one planning call (the one place they are built).
+
+        Arrays go in read-only and contiguous, and every weight as a float: one compiled specialisation.
+        """
         config = self.config
         if tables is None:
             tables = RoadCostTables.build(problem, self.cost, config.horizon_steps)
@@ -128,43 +118,35 @@ class RoadMPPIPlanner(MPPIWarmStart):
         reference = problem.reference
         vertices, arc = reference.path.vertices, reference.path.arc_lengths
         segment, progress = locate_on_path(vertices, arc, float(problem.state[0]), float(problem.state[1]))
-        cost = self.cost
-        weights = np.empty(len(WEIGHT_LAYOUT))
-        weights[[PROGRESS, LATERAL, SPEED, TARGET_SPEED, BOUNDARY, COLLISION, ACCELERATION, STEER_RATE]] = (
-            cost.progress_weight,
-            cost.lateral_weight,
-            cost.speed_weight,
-            cost.target_speed_mps,
-            cost.boundary_weight,
-            cost.collision_weight,
-            cost.acceleration_weight,
-            cost.steer_rate_weight,
-        )
-        # The problem's footprint, not the planner's vehicle: a caller may plan for another box.
-        weights[HALF_WIDTH] = problem.footprint.width_m / 2
+        # The declared weights under their config names.
+        weights = {name: float(value) for name, value in weights_of(self.cost, ROAD_TERMS).items()}
+        # lambda reaches the kernel folded into the per-step table lambda gamma^k.
+        del weights["predictability_weight"]
         frozen = read_only
         window = search_window(self.vehicle.max_speed_mps, config.dt_s, reference.spacing_m)
-        return (
-            frozen(problem.state),
-            self._controls,
-            config.dt_s,
-            self._parameters,
-            frozen(vertices),
-            frozen(arc),
-            frozen(reference.room_left_m),
-            frozen(reference.room_right_m),
-            segment,
-            progress,
-            window,
-            frozen(weights),
-            frozen(problem.footprint.offsets_m),
-            frozen(problem.others.circles[:horizon]),
-            frozen(tables.collision.inverses[:horizon]),
-            frozen(tables.collision.scales[:horizon]),
-            frozen(tables.kl_step_weights),
-            frozen(tables.kl_means),
-            frozen(tables.kl_precisions),
-            frozen(tables.kl_offsets),
+        return RoadKernelInputs(
+            state=frozen(problem.state),
+            dt_s=config.dt_s,
+            parameters=self._parameters,
+            vertices=frozen(vertices),
+            arc_lengths=frozen(arc),
+            room_left=frozen(reference.room_left_m),
+            room_right=frozen(reference.room_right_m),
+            start_segment=segment,
+            start_progress=progress,
+            window=window,
+            target_speed_mps=float(self.cost.target_speed_mps),
+            # The problem's footprint, not the planner's vehicle: a caller may plan for another box.
+            half_width_m=float(problem.footprint.width_m / 2),
+            circle_offsets=frozen(problem.footprint.offsets_m),
+            other_circles=frozen(problem.others.circles[:horizon]),
+            collision_inverses=frozen(tables.collision.inverses[:horizon]),
+            collision_scales=frozen(tables.collision.scales[:horizon]),
+            kl_step_weights=frozen(tables.kl_step_weights),
+            kl_means=frozen(tables.kl_means),
+            kl_precisions=frozen(tables.kl_precisions),
+            kl_offsets=frozen(tables.kl_offsets),
+            **weights,
         )
 
     def _best_rollouts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

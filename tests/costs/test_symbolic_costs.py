@@ -1,5 +1,7 @@
 """CasADi cost twins: parity with the numpy evaluator, and KL derivatives against finite differences."""
 
+import zlib
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -7,6 +9,7 @@ import pytest
 from pa_compare.core.kl import gaussian_kl, mixture_kl
 from pa_compare.core.types import Obstacles, PlanningProblem, Prediction
 from pa_compare.costs.symbolic import gaussian_kl_2d, mixture_kl_2d, symbolic_cost_terms
+from pa_compare.costs.terms import UNICYCLE_TERMS, term_names, with_only
 from pa_compare.costs.unicycle import CostConfig, evaluate_cost_terms
 from planners.casadi_mpc.planner import _NLP, CasadiMPCConfig, _Structure
 
@@ -77,7 +80,8 @@ def assert_derivatives_match(symbolic, reference, point):
 @pytest.mark.parametrize("method", ["gaussian", "variational", "weighted"])
 @pytest.mark.parametrize("extreme_weights", [False, True])
 def test_kl_gradient_and_hessian_match_finite_differences(method, extreme_weights):
-    rng = np.random.default_rng(hash((method, extreme_weights)) % 2**32)
+    # crc32, not hash(): str hashes are salted per process, so hash() would draw other cases on every run.
+    rng = np.random.default_rng(zlib.crc32(f"{method}/{extreme_weights}".encode()))
     for case in range(30):
         modes = 1 if method == "gaussian" else int(rng.integers(2, 5))
         weights, means, covs = random_mixture(rng, modes, extreme_weights)
@@ -162,16 +166,50 @@ def test_nlp_objective_equals_the_numpy_evaluator_with_every_term_active(method,
         objective = ca.Function("f", [nlp.decision, nlp.parameter_vector], [nlp.objective])
         got = float(objective(nlp.pack(controls, states), nlp.parameters(problem, 6)))
         assert got == pytest.approx(sum(float(v) for v in expected.values()), rel=1e-10)
-        symbolic = symbolic_cost_terms(
-            ca.DM(states),
-            ca.DM(controls),
-            ca.DM(problem.goal),
-            cost,
-            _numeric_prediction(problem),
-            _numeric_obstacles(problem),
-        )
-        for name, value in expected.items():
-            assert float(ca.evalf(symbolic[name])) == pytest.approx(float(value), rel=1e-10, abs=1e-12), name
+        symbolic = symbolic_terms(states, controls, problem, cost)
+        # Both twins compute exactly the declared terms, in the declared order: no term missing in
+        # either, none computed beyond the declaration.
+        assert tuple(expected) == tuple(symbolic) == term_names(UNICYCLE_TERMS)
+        for term in UNICYCLE_TERMS:
+            got = float(ca.evalf(symbolic[term.name]))
+            assert got == pytest.approx(float(expected[term.name]), rel=1e-10, abs=1e-12), term.name
+
+
+@pytest.mark.parametrize("name", term_names(UNICYCLE_TERMS))
+def test_each_declared_term_alone_is_the_whole_symbolic_cost(name):
+    """With every other declared weight zero, the CasADi terms other than ``name`` vanish and
+    ``name`` equals the evaluator's (a weight read by the wrong term would show here)."""
+    rng = np.random.default_rng(13)
+    cost = CostConfig(
+        goal_weight=0.7,
+        control_effort_weights=(0.3, 0.2),
+        collision_weight=50.0,
+        predictability_weight=4.0,
+        discount=0.8,
+        kl_method="variational",
+    )
+    alone = with_only(cost, UNICYCLE_TERMS, name)
+    for _ in range(5):
+        states, controls, problem = active_problem(rng)
+        expected = evaluate_cost_terms(states, controls, problem, alone)
+        symbolic = {
+            key: float(ca.evalf(value)) for key, value in symbolic_terms(states, controls, problem, alone).items()
+        }
+        assert float(expected[name]) > 0
+        assert symbolic[name] == pytest.approx(float(expected[name]), rel=1e-10, abs=1e-12)
+        assert all(value == 0.0 for key, value in symbolic.items() if key != name), symbolic
+
+
+def symbolic_terms(states, controls, problem, cost):
+    """``symbolic_cost_terms`` of one numeric trajectory (casadi DM expressions)."""
+    return symbolic_cost_terms(
+        ca.DM(states),
+        ca.DM(controls),
+        ca.DM(problem.goal),
+        cost,
+        _numeric_prediction(problem),
+        _numeric_obstacles(problem),
+    )
 
 
 def test_objective_gradient_matches_finite_differences_of_the_numpy_evaluator():

@@ -8,9 +8,9 @@ appends to.
 import csv
 import math
 import multiprocessing
-import time
 from functools import partial
 
+import psutil
 import pytest
 import sweep_fakes
 
@@ -135,18 +135,17 @@ def test_an_interrupt_keeps_every_finished_row_and_says_so(tmp_path):
 
 def test_an_interrupt_stops_the_process_pool_without_waiting_for_running_runs(tmp_path):
     runs = planned(runs=3, lambdas=(0.0,))  # seeds 10, 11, 12
+    # Seed 10 starts and waits for a gate that never opens; seed 11 interrupts once it has started.
     result = sweep(tmp_path, runs, workers=2, interrupt_seeds={11}, slow_seeds={10})
     assert result.interrupted
-    # Seed 10 was still sleeping when seed 11 interrupted: it was stopped, not awaited.
+    # Seed 10 was stopped, not awaited: its process is gone and it never finished.
+    slow_pid = int((tmp_path / "started_10").read_text())
+    assert not psutil.pid_exists(slow_pid) or psutil.Process(slow_pid).status() == psutil.STATUS_ZOMBIE
     assert not (tmp_path / "finished_10").exists()
     # Seed 12 may have finished on the other worker meanwhile; the interrupted and stopped runs did not.
     assert {row["seed"] for row in result.rows} <= {12}
     assert behaviour(read_results(tmp_path / "results.csv")) == behaviour(result.rows)
-    # Every worker is gone; the poll only absorbs a process table that lags on a loaded machine.
-    for _ in range(100):
-        if not multiprocessing.active_children():
-            break
-        time.sleep(0.1)
+    # Every worker was stopped and joined before run_sweep returned.
     assert multiprocessing.active_children() == []
 
 

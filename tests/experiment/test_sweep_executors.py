@@ -3,13 +3,10 @@ on every executor: the oracle is the in-process sweep of the same runs."""
 
 import math
 import socket
-import time
 from functools import partial
 
+import distributed
 import pytest
-
-distributed = pytest.importorskip("distributed")
-
 import sweep_fakes  # noqa: E402
 
 from pa_compare.experiment.sweep import plan_runs, run_sweep  # noqa: E402
@@ -57,12 +54,19 @@ def free_port():
         return probe.getsockname()[1]
 
 
-def test_an_unreachable_dask_address_is_a_clear_error_before_any_run(tmp_path):
+def test_an_unreachable_dask_address_is_a_clear_error_before_any_run(tmp_path, monkeypatch):
     address = f"tcp://127.0.0.1:{free_port()}"
-    started = time.monotonic()
+    timeouts = []
+    real_client = distributed.Client
+
+    def client(*args, **kwargs):
+        timeouts.append(kwargs.get("timeout"))
+        return real_client(*args, **kwargs)
+
+    monkeypatch.setattr(distributed, "Client", client)
     with pytest.raises(ConnectionError, match=f"cannot connect to the Dask scheduler at '{address}' within 1 s"):
         fake_sweep(tmp_path, "x", dask_address=address, dask_connect_timeout_s=1.0)
-    assert time.monotonic() - started < 30  # a guard against a hang, not a speed check
+    assert timeouts == [1.0]  # the connection attempt is bounded by the configured timeout, not Dask's default
     assert sweep_fakes.calls(tmp_path / "x-calls.txt") == []
 
 

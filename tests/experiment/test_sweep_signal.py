@@ -44,9 +44,15 @@ def test_ctrl_c_on_a_pool_sweep_keeps_finished_rows_and_stops_every_process(tmp_
     assert "interrupted" in stderr and "Traceback" not in stderr
     rows = read_results(results)
     assert 2 <= len(rows) < 28 and all(row["status"] == "ok" for row in rows)
-    time.sleep(0.5)
     # No live process of the sweep's group is left (a zombie is dead: it only awaits a reaper, and
-    # orphans reparented to a container's init may never get one).
-    listing = subprocess.run(["ps", "-o", "stat=,args=", "-g", str(process.pid)], capture_output=True, text=True)
-    alive = [line for line in listing.stdout.splitlines() if line.strip() and not line.lstrip().startswith("Z")]
+    # orphans reparented to a container's init may never get one). The CLI joins its workers before
+    # it exits; multiprocessing's resource tracker ends when it sees the CLI gone, a moment later.
+    deadline = time.monotonic() + 30
+    while (alive := live_processes_of_group(process.pid)) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert alive == []
+
+
+def live_processes_of_group(group):
+    listing = subprocess.run(["ps", "-o", "stat=,args=", "-g", str(group)], capture_output=True, text=True)
+    return [line for line in listing.stdout.splitlines() if line.strip() and not line.lstrip().startswith("Z")]

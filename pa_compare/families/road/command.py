@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pa_compare.config import apply_overrides, load_overrides
+from pa_compare.experiment.config import apply_overrides, load_overrides
 from pa_compare.experiment.request import RunRequest
 from pa_compare.experiment.runner import ExperimentOutcome
 from pa_compare.families.road.experiment import run_road_experiment

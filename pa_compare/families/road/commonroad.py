@@ -59,7 +59,9 @@ message starts with the file name and names the element: a file that is not XML,
 that does not follow the CommonRoad 2020a schema (with the line), a lanelet whose geometry ``Lane`` rejects
 (``lanelet ID``), a planning problem whose start is on no lanelet, whose goal cannot be reached along
 successors, whose reference path leaves the road or whose vehicle is spawned off-road (``planning problem
-ID``). A missing file raises ``FileNotFoundError``.
+ID``), a lanelet longer than ``MAX_LANELET_LENGTH_M``; and, at the boundary, whatever numpy or commonroad-io
+raise on content the checks did not foresee (``cannot use it: TypeError: ...``), naming the planning problem or
+lanelet where known. A missing file raises ``FileNotFoundError``.
 """
 
 from __future__ import annotations
@@ -89,6 +91,12 @@ YIELD_SIGNS = ("YIELD", "STOP")  # traffic sign kinds (enum member names, the sa
 PRIORITY_SIGNS = ("PRIORITY", "RIGHT_OF_WAY")
 _PROGRESS_TOLERANCE_M = 1e-3  # the exporter's check that a scenario loads back as itself
 _RESERVED_OVERRIDES = ("network", "vehicles")
+#: Longest lanelet accepted (m): routes are resampled every 0.5 m, so a lanelet thousands of km long (a
+#: mistyped coordinate) would exhaust memory instead of failing.
+MAX_LANELET_LENGTH_M = 100_000.0
+#: What numpy, shapely or commonroad-io may raise on content that passed the schema; the reader turns
+#: each into a ``CommonRoadError`` naming the file and, where known, the element.
+_CONTENT_ERRORS = (ValueError, TypeError, ArithmeticError, LookupError, AttributeError)
 
 
 class CommonRoadError(RoadError):
@@ -156,7 +164,12 @@ def load_commonroad(
     except Exception as error:  # commonroad-io signals bad content with asserts and bare Exceptions
         raise CommonRoadError(f"{path}: commonroad-io cannot read it: {type(error).__name__}: {error}") from error
     settings = {"name": path.stem, "source": str(path), **scenario_overrides}
-    return _from_commonroad(cr_scenario, problems, names, settings, default_priority)
+    try:
+        return _from_commonroad(cr_scenario, problems, names, settings, default_priority)
+    except CommonRoadError:
+        raise
+    except _CONTENT_ERRORS as error:  # the boundary: whatever the checks below missed still names the file
+        raise CommonRoadError(f"{path}: cannot use it: {type(error).__name__}: {error}") from error
 
 
 # --- pa-compare -> CommonRoad -----------------------------------------------------------------------
@@ -290,7 +303,12 @@ def _from_commonroad(
     for problem_id, problem in problems.planning_problem_dict.items():
         name = names.get(problem_id, f"vehicle_{problem_id}")
         element = f"{source}: planning problem {problem_id} (vehicle {name!r})"
-        vehicle, kind, goal_step = _vehicle_from(problem, network, name, element, parameters, signs)
+        try:
+            vehicle, kind, goal_step = _vehicle_from(problem, network, name, element, parameters, signs)
+        except CommonRoadError:
+            raise
+        except _CONTENT_ERRORS as error:
+            raise CommonRoadError(f"{element}: cannot use it: {type(error).__name__}: {error}") from error
         vehicles.append(vehicle)
         sign_kinds.append(kind)
         last_goal_step = max(last_goal_step, goal_step)
@@ -313,18 +331,26 @@ def _from_commonroad(
 def _network_from(cr_network, source: str) -> RoadNetwork:
     lanes = []
     for lanelet in cr_network.lanelets:
+        element = f"{source}: lanelet {lanelet.lanelet_id}"
         try:
-            lanes.append(
-                Lane(
-                    int(lanelet.lanelet_id),
-                    np.asarray(lanelet.left_vertices, dtype=float),
-                    np.asarray(lanelet.right_vertices, dtype=float),
-                    tuple(lanelet.successor),
-                    tuple(lanelet.predecessor),
-                )
+            lane = Lane(
+                int(lanelet.lanelet_id),
+                np.asarray(lanelet.left_vertices, dtype=float),
+                np.asarray(lanelet.right_vertices, dtype=float),
+                tuple(lanelet.successor),
+                tuple(lanelet.predecessor),
             )
+            length = lane.centre.length_m
         except RoadError as error:
-            raise CommonRoadError(f"{source}: lanelet {lanelet.lanelet_id}: {error}") from error
+            raise CommonRoadError(f"{element}: {error}") from error
+        except _CONTENT_ERRORS as error:
+            raise CommonRoadError(f"{element}: cannot use it: {type(error).__name__}: {error}") from error
+        if not length <= MAX_LANELET_LENGTH_M:
+            raise CommonRoadError(
+                f"{element}: its centre line is {length:.3g} m long, more than {MAX_LANELET_LENGTH_M:.0f} m "
+                "(a mistyped coordinate?)"
+            )
+        lanes.append(lane)
     try:
         return RoadNetwork(tuple(lanes))
     except RoadError as error:

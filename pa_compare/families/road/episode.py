@@ -78,7 +78,7 @@ def record_road_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log
 
     The recording id is the file's name, fixed by the run, so the same run gives the same recording.
     """
-    from pa_compare.recording.stream import run_recording_path
+    from pa_compare.core.naming import run_recording_path
 
     path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
     return record_road_log(path, run, log, metrics)

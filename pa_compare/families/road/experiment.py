@@ -15,7 +15,7 @@ from pathlib import Path
 from pa_compare.core.types import RoadEpisodeLog
 from pa_compare.core.validation import check_integer
 from pa_compare.experiment.progress import ProgressReporter
-from pa_compare.experiment.results import markdown_table, summarise
+from pa_compare.experiment.results import markdown_table, summarise, summary_cell
 from pa_compare.experiment.runner import (
     ExperimentOutcome,
     ExperimentParts,
@@ -186,7 +186,7 @@ def _paper_layout(entries: Sequence[Mapping[str, object]]) -> str:
             elif metric in PERCENT_METRICS:
                 cells.append(f"{scale * mean:.1f}" + (f" ({count}/{entry['runs']})" if count < entry["runs"] else ""))
             else:
-                cells.append(f"{mean:.4g} +- {std:.2g}")
+                cells.append(summary_cell(entry[metric], int(entry["runs"]), ".4g", ".2g"))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

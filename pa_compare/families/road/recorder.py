@@ -13,6 +13,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pa_compare.core.naming import ENTITY_PART, check_variant
 from pa_compare.core.roads import Polyline
 from pa_compare.core.types import RoadEpisodeLog
 from pa_compare.families.road.metrics import accelerations, speeds, vehicle_corners, yaw_rates
@@ -25,10 +26,8 @@ from pa_compare.recording.drawing import (
     vehicle_colours,
 )
 from pa_compare.recording.stream import (
-    ENTITY_PART,
     RecordingConfig,
     SavingRecorder,
-    check_variant,
     duration_ns,
     new_stream,
     send_columns,

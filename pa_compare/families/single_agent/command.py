@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
 
-from pa_compare.config import apply_overrides, load_overrides
+from pa_compare.experiment.config import apply_overrides, load_overrides
 from pa_compare.experiment.request import RunRequest
 from pa_compare.experiment.runner import ExperimentOutcome
 from pa_compare.families.single_agent.experiment import run_single_agent_experiment
@@ -15,7 +16,8 @@ def run_command(request: RunRequest) -> ExperimentOutcome:
     scenario = SingleAgentScenario()
     if request.config is not None:
         overrides = load_overrides(request.config)
-        if "predictability_weight" in overrides.get("cost", {}):
+        cost = overrides.get("cost")
+        if isinstance(cost, Mapping) and "predictability_weight" in cost:
             raise ValueError("cost.predictability_weight: set by --lambdas, not by the config file")
         scenario = apply_overrides(scenario, overrides)
     if request.kl_method is not None:

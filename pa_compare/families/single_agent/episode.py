@@ -38,8 +38,8 @@ def record_single_agent_run(runs_dir: Path, run: Run, metrics: dict[str, object]
     The recording id is the file's name, fixed by the run, so the same run gives the same file.
     """
     # Imported here: rerun is loaded only by workers that record.
+    from pa_compare.core.naming import run_recording_path, variant_path
     from pa_compare.families.single_agent.recorder import EpisodeRecorder
-    from pa_compare.recording.stream import run_recording_path, variant_path
 
     path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
     recorder = EpisodeRecorder(recording_id=path.stem)

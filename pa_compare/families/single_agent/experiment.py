@@ -85,7 +85,10 @@ def run_single_agent_experiment(
         scenario.planner_options, ProblemKind.UNICYCLE_SINGLE, "planner_options of the single-agent task"
     )
     for name in planners:  # bad planner options fail here, before any run starts
-        make_planner(name, scenario.planner_spec(0.0, seed), **scenario.planner_options.get(name, {}))
+        # At the largest lambda: some checks only apply with a predictability term (a gradient
+        # planner refuses a KL method without a closed form, e.g. monte_carlo, only for lambda > 0).
+        weight = max(lambdas, default=0.0) if uses_predictability_weight(name) else 0.0
+        make_planner(name, scenario.planner_spec(weight, seed), **scenario.planner_options.get(name, {}))
     files = {"results": out_dir / "results.csv"}
     if fresh:
         files["results"].unlink(missing_ok=True)
@@ -136,8 +139,8 @@ def _headline(row: Mapping[str, object]) -> str:
 def _record(logs: Mapping[Run, EpisodeLog], rows: Mapping[tuple, Mapping[str, object]], path: Path) -> Path:
     """One .rrd with the kept run of every variant under its own entity prefix."""
     # Imported here: rerun is only loaded when a recording is asked for.
+    from pa_compare.core.naming import check_variant, variant_path
     from pa_compare.families.single_agent.recorder import EpisodeRecorder
-    from pa_compare.recording.stream import check_variant, variant_path
 
     recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
     for run, log in logs.items():

@@ -47,6 +47,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pa_compare.core.naming import ENTITY_PART, check_variant
 from pa_compare.core.types import EpisodeLog
 from pa_compare.families.shared_metrics import plan_changes_aligned
 from pa_compare.recording.drawing import (
@@ -60,10 +61,8 @@ from pa_compare.recording.drawing import (
     weight_colours,
 )
 from pa_compare.recording.stream import (
-    ENTITY_PART,
     RecordingConfig,
     SavingRecorder,
-    check_variant,
     duration_ns,
     new_stream,
     send_columns,

@@ -133,8 +133,9 @@ def _episode_log(scenario, states, controls, solutions, step_plans, arrival, hor
             plan_costs[t, agent] = plan.total_cost
             solve_times[t, agent] = plan.solve_time_s
             kept = plan.rollouts.shape[0]
-            rollouts[t, agent, :kept] = plan.rollouts
-            rollout_weights[t, agent, :kept] = plan.rollout_weights
+            if kept:  # gradient planners log none (the Plan default is (0, 0, 3), as in the single-agent loop)
+                rollouts[t, agent, :kept] = plan.rollouts
+                rollout_weights[t, agent, :kept] = plan.rollout_weights
             row.append(plan.status)
         statuses.append(tuple(row))
     return MultiAgentEpisodeLog(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from pa_compare.config import apply_overrides, load_overrides
+from pa_compare.experiment.config import apply_overrides, load_overrides
 from pa_compare.experiment.request import RunRequest
 from pa_compare.experiment.runner import ExperimentOutcome
 from pa_compare.families.swapping.experiment import run_multi_agent_experiment

@@ -83,8 +83,8 @@ def recorded_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
 def record_multi_agent_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log: MultiAgentEpisodeLog) -> Path:
     """Write one run to its own ``.rrd`` in ``runs_dir`` (inside the worker that simulated it)."""
     # Imported here: rerun is loaded only by workers that record.
+    from pa_compare.core.naming import run_recording_path
     from pa_compare.families.swapping.recorder import MultiAgentRecorder
-    from pa_compare.recording.stream import run_recording_path
 
     path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
     recorder = MultiAgentRecorder(recording_id=path.stem)

@@ -12,6 +12,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pa_compare.core.naming import check_variant
 from pa_compare.families.swapping.metrics import PASSING_WINDING_RAD, pair_distances, pair_windings, total_turn
 from pa_compare.recording.drawing import (
     PLAN_COLOUR,
@@ -23,7 +24,6 @@ from pa_compare.recording.drawing import (
 from pa_compare.recording.stream import (
     RecordingConfig,
     SavingRecorder,
-    check_variant,
     duration_ns,
     new_stream,
     send_columns,

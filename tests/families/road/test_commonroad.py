@@ -13,9 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-pytest.importorskip("commonroad", reason="the CommonRoad tests need the extra: pip install -e '.[dev,commonroad]'")
-
 from lxml import etree  # noqa: E402  (commonroad-io depends on lxml)
 
 from pa_compare.core.roads import RoadError  # noqa: E402

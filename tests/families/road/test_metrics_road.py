@@ -212,3 +212,54 @@ def test_plans_that_follow_the_executed_path_have_zero_aligned_planning_effort()
     assert planning_effort_aligned(log) == pytest.approx(0.0, abs=1e-24)
     # The index-aligned form sees every step's shift: horizon + 1 positions, each (v dt)^2 apart.
     assert ROAD_METRICS["planning_effort"](log) == pytest.approx((horizon + 1) * (4.0 * dt) ** 2, rel=1e-9)
+
+
+def three_vehicle_log():
+    """Three vehicles standing still at hand-picked places, with hand-picked arrivals and solve times.
+
+    Pairwise centre distances: |v0 v1| = 5 (a 3-4-5 triangle), |v0 v2| = 10, |v1 v2| = hypot(3, 4 - 10).
+    """
+    steps, dt = 40, 0.1
+    x = np.tile([0.0, 3.0, 0.0], (steps + 1, 1))
+    y = np.tile([0.0, 4.0, 10.0], (steps + 1, 1))
+    # v1 moves 1 m closer to v0 along the line between them at one step only: gap 4 m there.
+    x[17, 1], y[17, 1] = 3.0 * 0.8, 4.0 * 0.8
+    states = states_from(x, y, np.zeros_like(x), np.zeros_like(x))
+    progress = np.zeros((steps + 1, 3))
+    progress[12:, 0] = 50.0  # v0 passes its goal (50 m) at step 12
+    progress[30:, 2] = 50.0  # v2 at step 30, v1 never
+    log = road_log(states, dt_s=dt, progress_m=progress, goal_progress_m=[50.0] * 3, has_priority=(True, False, False))
+    solve_ms = np.tile([2.0, 8.0, 5.0], (steps, 1))
+    solve_ms[0] = [90.0, 91.0, 92.0]  # the warm-up step
+    statuses = [("ok",) * 3 for _ in range(steps)]
+    statuses[3] = ("ok", "max_iterations", "ok")
+    statuses[9] = ("failed", "failed", "ok")
+    return type(log)(**{**log.__dict__, "solve_times_s": solve_ms / 1e3, "plan_statuses": tuple(statuses)})
+
+
+def test_min_gap_is_the_closest_pair_at_the_closest_step():
+    log = three_vehicle_log()
+    assert ROAD_METRICS["min_gap_m"](log) == pytest.approx(4.0, rel=1e-12)
+    # Without the close step, the 3-4-5 pair at 5 m is the closest.
+    far = type(log)(**{**log.__dict__, "states": np.delete(log.states, 17, axis=0)})
+    assert ROAD_METRICS["min_gap_m"](far) == pytest.approx(5.0, rel=1e-12)
+
+
+def test_time_to_goal_averages_the_vehicles_that_arrived():
+    metrics = road_metrics(three_vehicle_log())
+    assert metrics["time_to_goal_s"] == pytest.approx((12 + 30) / 2 * 0.1, rel=1e-12)
+    assert metrics["reached_fraction"] == pytest.approx(2 / 3, rel=1e-12)
+
+
+def test_time_to_goal_is_nan_when_nobody_arrived():
+    log = three_vehicle_log()
+    nobody = type(log)(**{**log.__dict__, "arrival_steps": np.full(3, -1)})
+    assert np.isnan(road_metrics(nobody)["time_to_goal_s"])
+    assert road_metrics(nobody)["reached_fraction"] == 0.0
+
+
+def test_solve_time_median_and_planner_failures_by_hand():
+    metrics = road_metrics(three_vehicle_log())
+    # 120 entries: 39 each of 2, 5, 8 ms and one each of 90, 91, 92: the 60th and 61st sorted are both 5 ms.
+    assert metrics["median_solve_time_ms"] == pytest.approx(5.0, rel=1e-12)
+    assert metrics["planner_failures"] == 3  # one at step 3, two at step 9

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun.chunk as rr_chunk
 
-rr_chunk = pytest.importorskip("rerun.chunk")
-
+from pa_compare.core.naming import run_recording_path  # noqa: E402
 from pa_compare.core.roads import Polyline  # noqa: E402
 from pa_compare.costs.road import Footprint  # noqa: E402
 from pa_compare.experiment.runner import variant_entity  # noqa: E402
@@ -29,7 +29,6 @@ from pa_compare.families.road.metrics import ROAD_WALL_CLOCK_METRICS  # noqa: E4
 from pa_compare.families.road.recorder import ROAD_SERIES, RoadRecorder, RoadRecordingConfig, road_view_bounds  # noqa: E402
 from pa_compare.families.road.scenario import make_road_scenario  # noqa: E402
 from pa_compare.recording.drawing import footprint_fill_strips, vehicle_colours  # noqa: E402
-from pa_compare.recording.stream import run_recording_path  # noqa: E402
 
 SCENARIO = "t-junction"
 LAMBDAS = (0.0, 2.5)
@@ -101,7 +100,7 @@ def _column(rows: dict[str, list], suffix: str) -> list:
 def _rerun_cli() -> Path:
     cli = Path(sys.executable).parent / "rerun"
     if not cli.exists():
-        pytest.skip(f"the rerun CLI is not installed next to {sys.executable}")
+        pytest.fail(f"the rerun CLI is not installed next to {sys.executable} (rerun-sdk installs it)")
     return cli
 
 

@@ -5,7 +5,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from rerun.chunk import RrdReader
 
 from pa_compare.experiment.results import read_results
@@ -40,7 +39,6 @@ def rerun_cli():
     return str(candidate) if candidate.exists() else shutil.which("rerun")
 
 
-@pytest.mark.skipif(rerun_cli() is None, reason="the rerun command is not installed next to this Python")
 def test_the_same_configuration_gives_the_same_recording(tmp_path):
     first, second = run(tmp_path / "a"), run(tmp_path / "b")
     result = subprocess.run(

@@ -85,3 +85,31 @@ def test_belief_times_and_goal_time():
     assert metrics.final_belief_true_goal(log) == pytest.approx(1.0)
     never = make_log(log.states, log.controls, log.plan_states, log.beliefs[:, ::-1], reached=False)
     assert np.isnan(metrics.t_belief_0p8_s(never)) and np.isnan(metrics.time_to_goal_s(never))
+
+
+def timed_log(solve_times_s, statuses=None):
+    """The straight-line episode with the given per-step solve times (s) and planner statuses."""
+    log = straight_line_log(steps=len(solve_times_s))
+    statuses = ("ok",) * len(solve_times_s) if statuses is None else tuple(statuses)
+    return type(log)(**{**log.__dict__, "solve_times_s": np.asarray(solve_times_s, float), "plan_statuses": statuses})
+
+
+def test_solve_time_median_and_p90_by_hand():
+    # Sorted: 1, 2, 3, 4, 10 ms. Median: the middle one, 3 ms. p90 (linear between order statistics):
+    # rank 0.9 * (5 - 1) = 3.6, so 4 + 0.6 * (10 - 4) = 7.6 ms.
+    log = timed_log([0.004, 0.001, 0.003, 0.010, 0.002])
+    assert metrics.median_solve_time_ms(log) == pytest.approx(3.0, rel=1e-12)
+    assert metrics.p90_solve_time_ms(log) == pytest.approx(7.6, rel=1e-12)
+
+
+def test_solve_time_median_of_an_even_count_is_the_mean_of_the_middle_two():
+    # Sorted 1, 2, 6, 8 ms: median (2 + 6) / 2 = 4 ms; p90 rank 0.9 * 3 = 2.7: 6 + 0.7 * (8 - 6) = 7.4 ms.
+    log = timed_log([0.008, 0.002, 0.006, 0.001])
+    assert metrics.median_solve_time_ms(log) == pytest.approx(4.0, rel=1e-12)
+    assert metrics.p90_solve_time_ms(log) == pytest.approx(7.4, rel=1e-12)
+
+
+def test_planner_failures_count_every_status_but_ok():
+    log = timed_log([1e-3] * 5, statuses=["ok", "max_iterations", "ok", "infeasible", "ok"])
+    assert metrics.planner_failures(log) == 2
+    assert metrics.single_agent_metrics(log)["planner_failures"] == 2

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun.chunk as rr_chunk
 
-rr_chunk = pytest.importorskip("rerun.chunk")
-
+from pa_compare.core.naming import variant_path
 from pa_compare.core.types import EpisodeLog  # noqa: E402
 from pa_compare.families.single_agent import metrics  # noqa: E402
 from pa_compare.families.single_agent.closed_loop import simulate_single_agent  # noqa: E402
@@ -22,7 +22,7 @@ from pa_compare.families.single_agent.recorder import EpisodeRecorder  # noqa: E
 from pa_compare.families.single_agent.scenario import SingleAgentScenario  # noqa: E402
 from pa_compare.planning.registry import make_planner  # noqa: E402
 from pa_compare.recording.drawing import covariance_ellipse_points, weight_colours  # noqa: E402
-from pa_compare.recording.stream import RecordingConfig, variant_path  # noqa: E402
+from pa_compare.recording.stream import RecordingConfig  # noqa: E402
 
 LAMBDAS = (0.0, 10.0)
 SCENE_ENTITIES = (
@@ -107,7 +107,7 @@ def _static_row(chunks: list, entity: str) -> dict[str, list]:
 def _rerun_cli() -> Path:
     cli = Path(sys.executable).parent / "rerun"
     if not cli.exists():
-        pytest.skip(f"the rerun CLI is not installed next to {sys.executable}")
+        pytest.fail(f"the rerun CLI is not installed next to {sys.executable} (rerun-sdk installs it)")
     return cli
 
 

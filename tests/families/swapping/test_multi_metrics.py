@@ -105,3 +105,62 @@ def test_acceleration_uses_only_the_steps_before_arrival():
     # Agent 0: |dv| = 0.2 for 4 changes over its 5 active steps -> 1 m/s^2; agent 1 also sees the drop to 0.
     expected_1 = (4 * 0.2 + 0.8) / 9 / DT
     assert multi_agent_metrics(log)["mean_abs_acc"] == pytest.approx((1.0 + expected_1) / 2)
+
+
+def solve_log():
+    """Three agents, four steps: agent 1 arrives at step 2 and agent 2 at step 1 (parked after), agent 0 never.
+
+    Solve times (ms) per step and agent; the parked entries are 900 ms so that counting them would show.
+    """
+    states = np.zeros((5, 3, 3))
+    states[:, 1, 1] = 5.0
+    states[:, 2, 1] = 10.0
+    log = make_log(states, arrival=[-1, 2, 1])
+    statuses = (
+        ("ok", "ok", "ok"),
+        ("max_iterations", "ok", "parked"),
+        ("ok", "parked", "parked"),
+        ("infeasible", "parked", "parked"),
+    )
+    solve_ms = np.array([[4.0, 1.0, 7.0], [2.0, 3.0, 900.0], [5.0, 900.0, 900.0], [6.0, 900.0, 900.0]])
+    return type(log)(
+        **{
+            **log.__dict__,
+            "plan_statuses": statuses,
+            "solve_times_s": solve_ms / 1e3,
+            "game_statuses": ("ok", "Maximum_Iterations_Exceeded (fallback)", "ok", "Infeasible_Problem_Detected"),
+            "game_solve_times_s": np.array([30.0, 10.0, 20.0, 50.0]) / 1e3,
+        }
+    )
+
+
+def test_agent_solve_median_leaves_out_parked_agents():
+    # Planning entries: 4, 1, 7 | 2, 3 | 5 | 6 -> sorted 1 2 3 4 5 6 7, median 4 ms (900 ms never counted).
+    assert multi_agent_metrics(solve_log())["median_solve_time_ms"] == pytest.approx(4.0, rel=1e-12)
+
+
+def test_agent_solve_median_of_an_all_parked_log_is_nan():
+    log = solve_log()
+    parked = type(log)(**{**log.__dict__, "plan_statuses": tuple(("parked",) * 3 for _ in range(4))})
+    assert np.isnan(multi_agent_metrics(parked)["median_solve_time_ms"])
+
+
+def test_game_solve_median_by_hand():
+    # 30, 10, 20, 50 ms -> sorted 10 20 30 50, median (20 + 30) / 2 = 25 ms.
+    assert multi_agent_metrics(solve_log())["median_game_solve_ms"] == pytest.approx(25.0, rel=1e-12)
+
+
+def test_game_and_planner_failures_count_by_hand():
+    metrics = multi_agent_metrics(solve_log())
+    assert metrics["game_failures"] == 2  # steps 1 and 3 are not "ok"
+    assert metrics["planner_failures"] == 2  # agent 0 at steps 1 and 3; "parked" is not a failure
+
+
+def test_arrival_metrics_by_hand():
+    log = solve_log()  # agent 0 never arrives
+    metrics = multi_agent_metrics(log)
+    assert metrics["reached_fraction"] == pytest.approx(2 / 3)
+    assert np.isnan(metrics["time_to_goal_s"]) and not metrics["success"]
+    arrived = type(log)(**{**log.__dict__, "arrival_steps": np.array([3, 2, 1])})
+    assert multi_agent_metrics(arrived)["time_to_goal_s"] == pytest.approx(3 * DT)  # the last arrival
+    assert multi_agent_metrics(arrived)["reached_fraction"] == 1.0

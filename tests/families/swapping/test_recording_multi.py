@@ -8,8 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-rr_chunk = pytest.importorskip("rerun.chunk")
+import rerun.chunk as rr_chunk
 
 from pa_compare.experiment.sweep import Run  # noqa: E402
 from pa_compare.families.swapping.episode import run_multi_agent_episode  # noqa: E402
@@ -73,7 +72,7 @@ def test_predicted_turn_of_a_pair_is_its_rotation_in_closed_form():
 def test_same_log_gives_recordings_that_rerun_calls_equal(tmp_path, episode):
     cli = Path(sys.executable).parent / "rerun"
     if not cli.exists():
-        pytest.skip("the rerun CLI is not installed next to the interpreter")
+        pytest.fail("the rerun CLI is not installed next to the interpreter (rerun-sdk installs it)")
     first, second = _save(tmp_path / "a.rrd", episode), _save(tmp_path / "b.rrd", episode)
     result = subprocess.run([str(cli), "rrd", "compare", str(first), str(second)], capture_output=True, timeout=60)
     assert result.returncode == 0, result.stderr

@@ -10,11 +10,12 @@ from scipy.special import softmax
 from pa_compare.compiled.rollouts import unicycle_rollout
 from pa_compare.core.dynamics import ControlBounds
 from pa_compare.core.types import Obstacles, PlanningProblem, Prediction
+from pa_compare.costs.terms import UNICYCLE_TERMS, term_names, weights_of, with_only
 from pa_compare.costs.unicycle import CostConfig, PredictabilityTables, evaluate_cost_terms, total_cost
 from pa_compare.prediction.observer import GoalObserver, GoalObserverConfig
 from planners.mppi.kernel import (
-    KL_CODES,
     SERIES_ROTATION_MAX_ANGLE,
+    UnicycleCostInputs,
     _cos_sin_small,
     importance_update,
     rollout_costs,
@@ -39,51 +40,71 @@ def obstacle_problem():
 
 
 def kernel_costs(problem, controls, cost, horizon, rotation_by_series=True):
-    """The kernel's costs of ``(M, H, 2)`` control sequences."""
+    """The kernel's costs of ``(M, H, 2)`` control sequences (dt 0.2 s), from the planner's own inputs."""
+    planner = MPPIPlanner(MPPIConfig(horizon_steps=horizon, dt_s=0.2), cost)
     tables = PredictabilityTables.build(problem.ego_prediction, cost, horizon)
+    inputs = planner._kernel_cost_inputs(problem, tables)._replace(rotation_by_series=rotation_by_series)
     costs = np.empty(controls.shape[0])
-    rollout_costs(
-        problem.state,
-        np.ascontiguousarray(controls.transpose(1, 2, 0)),
-        0.2,
-        rotation_by_series,
-        problem.goal,
-        cost.goal_weight,
-        cost.goal_smoothing_m,
-        np.asarray(cost.control_effort_weights),
-        tables.step_weights,
-        tables.weights,
-        tables.means,
-        tables.precisions,
-        tables.offsets,
-        KL_CODES[cost.kl_method],
-        problem.obstacles.centres,
-        problem.obstacles.radii,
-        cost.collision_weight,
-        costs,
-    )
+    rollout_costs(problem.state, np.ascontiguousarray(controls.transpose(1, 2, 0)), inputs, costs)
     return costs
+
+
+EVERY_TERM = CostConfig(
+    control_effort_weights=(0.3, 0.7),
+    collision_weight=50.0,
+    predictability_weight=4.0,
+    planned_position_covariance=((0.02, 0.005), (0.005, 0.01)),
+)
+
+
+def active_controls(count=256):
+    """Sampled sequences that drive through ``obstacle_problem``'s obstacles: every term is active."""
+    rng = np.random.default_rng(0)
+    return ControlBounds().clip(rng.normal([0.8, 0.0], [0.6, 0.8], size=(count, 20, 2)))
 
 
 @pytest.mark.parametrize("rotation_by_series", [True, False])
 @pytest.mark.parametrize("kl_method", ["weighted", "variational"])
 def test_kernel_costs_equal_the_numpy_evaluator_with_every_term_active(kl_method, rotation_by_series):
     problem = obstacle_problem()
-    cost = CostConfig(
-        control_effort_weights=(0.3, 0.7),
-        collision_weight=50.0,
-        predictability_weight=4.0,
-        kl_method=kl_method,
-        planned_position_covariance=((0.02, 0.005), (0.005, 0.01)),
-    )
-    rng = np.random.default_rng(0)
-    controls = ControlBounds().clip(rng.normal([0.8, 0.0], [0.6, 0.8], size=(256, 20, 2)))
+    cost = replace(EVERY_TERM, kl_method=kl_method)
+    controls = active_controls()
     terms = evaluate_cost_terms(unicycle_rollout(problem.state, controls, 0.2), controls, problem, cost)
     assert np.mean(terms["collision"] > 0) > 0.5  # most samples drive through an obstacle
     for name in ("goal", "control_effort", "predictability"):
         assert np.all(terms[name] > 0), name
     got = kernel_costs(problem, controls, cost, 20, rotation_by_series)
     np.testing.assert_allclose(got, total_cost(terms), rtol=1e-11)
+
+
+@pytest.mark.parametrize("kl_method", ["weighted", "variational"])
+@pytest.mark.parametrize("name", term_names(UNICYCLE_TERMS))
+def test_each_declared_term_alone_equals_its_numpy_term_in_the_kernel(name, kl_method):
+    """Driven by ``UNICYCLE_TERMS``: with every other declared weight zero, the kernel's cost is the
+    evaluator's ``name`` term, which is active, and the evaluator's other terms vanish."""
+    problem = obstacle_problem()
+    cost = with_only(replace(EVERY_TERM, kl_method=kl_method), UNICYCLE_TERMS, name)
+    controls = active_controls()
+    terms = evaluate_cost_terms(unicycle_rollout(problem.state, controls, 0.2), controls, problem, cost)
+    assert tuple(terms) == term_names(UNICYCLE_TERMS)
+    assert np.mean(terms[name] > 0) > 0.5, name
+    for other in set(terms) - {name}:
+        np.testing.assert_array_equal(terms[other], 0.0, err_msg=other)
+    got = kernel_costs(problem, controls, cost, 20)
+    np.testing.assert_allclose(got, terms[name], rtol=1e-11, atol=1e-12)
+
+
+def test_the_kernel_computes_no_undeclared_term_and_takes_every_declared_weight():
+    # With every declared weight zero the kernel's cost must vanish: a cost it added beyond the
+    # declaration would show here.
+    problem = obstacle_problem()
+    zero = with_only(EVERY_TERM, UNICYCLE_TERMS, "goal")
+    zero = replace(zero, goal_weight=0.0)
+    np.testing.assert_array_equal(kernel_costs(problem, active_controls(64), zero, 20), 0.0)
+    # Every declared weight reaches the kernel under its config name, except lambda, which the
+    # predictability tables carry as lambda gamma^k.
+    declared = set(weights_of(EVERY_TERM, UNICYCLE_TERMS)) - {"predictability_weight"}
+    assert declared <= set(UnicycleCostInputs._fields)
 
 
 def test_kernel_parity_test_detects_a_wrong_weight():

@@ -23,11 +23,12 @@ from pa_compare.costs.road import (
     RoadPlanningProblem,
     road_cost_terms,
 )
+from pa_compare.costs.terms import ROAD_TERMS, term_names, weights_of, with_only
 from pa_compare.families.road.metrics import box_overlap
 from pa_compare.families.road.scenario import make_road_scenario
 from pa_compare.planning.interface import RoadPlannerSpec
 from pa_compare.planning.registry import make_planner
-from planners.mppi.road_kernel import road_rollout_costs
+from planners.mppi.road_kernel import RoadKernelInputs, road_rollout_costs
 
 VEHICLE = BicycleParameters()
 FOOTPRINT = Footprint.of(VEHICLE)
@@ -42,10 +43,10 @@ def planner_for(cost: RoadCostConfig, seed: int = 0, **options):
 
 def kernel_costs(planner, problem: RoadPlanningProblem, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The kernel's costs ``(M,)`` and states ``(M, H, 5)`` of ``(M, H, 2)`` control sequences."""
-    arguments = list(planner._kernel_arguments(problem))
-    arguments[1] = np.ascontiguousarray(controls.transpose(1, 2, 0))
     costs, states = np.empty(len(controls)), np.empty((len(controls), controls.shape[1], 5))
-    road_rollout_costs(*arguments, costs, states)
+    road_rollout_costs(
+        planner._kernel_inputs(problem), np.ascontiguousarray(controls.transpose(1, 2, 0)), costs, states
+    )
     return costs, states
 
 
@@ -106,6 +107,37 @@ def test_kernel_costs_equal_the_numpy_evaluator_with_every_term_active():
         assert np.all(terms[name] > 0), name
     assert np.all(terms["progress"] < 0)
     np.testing.assert_allclose(costs, sum(terms.values()), rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", term_names(ROAD_TERMS))
+def test_each_declared_term_alone_equals_its_numpy_term_in_the_kernel(name):
+    """Driven by ``ROAD_TERMS``: with every other declared weight zero, the kernel's cost is the
+    evaluator's ``name`` term, which is active, and the evaluator's other terms vanish."""
+    rng = np.random.default_rng(0)
+    problem, state = turning_problem(rng)
+    controls = sampled_controls(rng, 400)
+    cost = with_only(EVERY_TERM, ROAD_TERMS, name)
+    costs, _ = kernel_costs(planner_for(cost), problem, controls)
+    terms = road_cost_terms(bicycle_rollout(state, controls, DT, VEHICLE), controls, problem, cost)
+    assert tuple(terms) == term_names(ROAD_TERMS)
+    assert np.mean(terms[name] != 0) > 0.5, name
+    for other in set(terms) - {name}:
+        np.testing.assert_array_equal(terms[other], 0.0, err_msg=other)
+    np.testing.assert_allclose(costs, terms[name], rtol=1e-9, atol=1e-12)
+
+
+def test_the_kernel_computes_no_undeclared_term_and_takes_every_declared_weight():
+    # With every declared weight zero the kernel's cost must vanish: a cost it added beyond the
+    # declaration would show here.
+    rng = np.random.default_rng(0)
+    problem, _ = turning_problem(rng)
+    zero = replace(with_only(EVERY_TERM, ROAD_TERMS, "effort"), acceleration_weight=0.0, steer_rate_weight=0.0)
+    costs, _ = kernel_costs(planner_for(zero), problem, sampled_controls(rng, 64))
+    np.testing.assert_array_equal(costs, 0.0)
+    # Every declared weight reaches the kernel under its config name, except lambda, which the
+    # KL tables carry as lambda gamma^k.
+    declared = set(weights_of(EVERY_TERM, ROAD_TERMS)) - {"predictability_weight"}
+    assert declared <= set(RoadKernelInputs._fields)
 
 
 def test_kernel_parity_detects_a_changed_weight_and_a_dropped_vehicle():

@@ -3,7 +3,7 @@
 import pytest
 
 from pa_compare import cli
-from pa_compare.config import apply_overrides, load_overrides
+from pa_compare.experiment.config import apply_overrides, load_overrides
 from pa_compare.families.single_agent.scenario import SingleAgentScenario
 
 
