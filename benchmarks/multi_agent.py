@@ -1,7 +1,15 @@
 """Multi-agent timings: the game prediction, the MPPI control cycle of circle-N, a full Table 1.
 
 What is measured
-    1. ``game``: wall-clock time of one warm-started game solve (4 agents of ``swap-sym``, 20 steps,
+    0. ``game``: the game solvers side by side (``GameConfig.solver``, "ipopt" the reference and
+       "fatrop"), on the same replayed closed-loop joint states: for 4 agents the states of the two
+       ``swap-sym`` closed loops of item 1 (lambda = 0 and 2.5), for 8 agents those of a ``circle-8``
+       closed loop at lambda = 2.5. Every solver runs its own warm-start chain over each episode's
+       states, interleaved state by state with the other solver so machine load hits both alike;
+       "warm" is every solve after the first of an episode. One entry per (agents, solver):
+       ``warm_median_ms``, ``warm_p90_ms``, ``fallbacks`` (solves that did not converge), plus the
+       solve count and the median iterations; the printed table adds the ratio to the reference.
+    1. ``game_closed_loop``: wall-clock time of one warm-started game solve (4 agents of ``swap-sym``, 20 steps,
        the joint NLP of ``pa_compare.prediction.game``) from the states a closed loop produces: a
        seeded ``swap-sym`` episode at lambda = 0 and one at lambda = 2.5 are run and every step's solve
        time is taken from the log, except the first (cold) solve, reported on its own. Median and p90.
@@ -19,11 +27,14 @@ What is measured
 
 How to run
     ``python benchmarks/multi_agent.py [--quick] [--runs R] [--skip-table] [--json PATH]``
+    (``uptime`` before and after: on a shared machine the load changes every figure, not the ratios
+    of the interleaved solver comparison)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -40,6 +51,7 @@ from pa_compare.families.swapping.closed_loop import simulate_multi_agent  # noq
 from pa_compare.families.swapping.episode import make_agent_planners, run_multi_agent_episode  # noqa: E402
 from pa_compare.families.swapping.experiment import run_multi_agent_experiment  # noqa: E402
 from pa_compare.families.swapping.scenario import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario  # noqa: E402
+from pa_compare.prediction.game import GAME_SOLVERS, GamePredictionModel  # noqa: E402
 
 
 def _stats_ms(seconds) -> dict[str, float]:
@@ -52,11 +64,13 @@ def _stats_ms(seconds) -> dict[str, float]:
     }
 
 
-def bench_game(max_time_s: float, predictability_weight: float) -> dict:
+def bench_game(max_time_s: float, predictability_weight: float, episodes: list | None = None) -> dict:
     scenario = make_swap_scenario("swap-sym", max_time_s=max_time_s)
     _, log = run_multi_agent_episode(
         Run("swap-sym", "mppi", predictability_weight, seed=0, run_index=0), {"swap-sym": scenario}
     )
+    if episodes is not None:
+        episodes.append((scenario, log.game_states[:, :, 0]))
     return {
         "lambda": predictability_weight,
         "cold_ms": float(1e3 * log.game_solve_times_s[0]),
@@ -66,10 +80,52 @@ def bench_game(max_time_s: float, predictability_weight: float) -> dict:
     }
 
 
-def bench_control_cycle(agents: int, max_time_s: float) -> dict:
+def bench_game_solvers(agents: int, episodes: list) -> list[dict]:
+    """Replay each episode's joint states ``(T, N, 3)`` through every game solver, interleaved."""
+    times = {solver: [] for solver in GAME_SOLVERS}
+    iterations = {solver: [] for solver in GAME_SOLVERS}
+    fallbacks = dict.fromkeys(GAME_SOLVERS, 0)
+    for scenario, states in episodes:
+        models = {
+            solver: GamePredictionModel(
+                dataclasses.replace(scenario.game, solver=solver),
+                scenario.goal_positions,
+                scenario.horizon_steps,
+                scenario.dt_s,
+                scenario.bounds,
+            )
+            for solver in GAME_SOLVERS
+        }
+        for step, joint_state in enumerate(states):
+            for solver, model in models.items():
+                solution = model.solve(joint_state)
+                fallbacks[solver] += solution.status != "ok"
+                if step > 0:
+                    times[solver].append(solution.solve_time_s)
+                    iterations[solver].append(solution.iterations)
+    rows = []
+    for solver in GAME_SOLVERS:
+        stats = _stats_ms(times[solver])
+        rows.append(
+            {
+                "agents": agents,
+                "solver": solver,
+                "warm_median_ms": stats["median_ms"],
+                "warm_p90_ms": stats["p90_ms"],
+                "fallbacks": fallbacks[solver],
+                "warm_solves": stats["count"],
+                "iterations_median": float(np.median(iterations[solver])),
+            }
+        )
+    return rows
+
+
+def bench_control_cycle(agents: int, max_time_s: float, episodes: list | None = None) -> dict:
     scenario = make_swap_scenario(f"circle-{agents}", max_time_s=max_time_s)
     planners = make_agent_planners(scenario, "mppi", 2.5, run_seed=0)
     log = simulate_multi_agent(scenario, planners, scenario.initial_states(0))
+    if episodes is not None:
+        episodes.append((scenario, log.game_states[:, :, 0]))
     cycle = log.solve_times_s[1:].sum(axis=1)  # parked agents contribute 0
     return {
         "agents": agents,
@@ -129,15 +185,19 @@ def main(argv=None) -> int:
     runs = args.runs if args.runs is not None else (1 if args.quick else 50)
     report = {"machine": describe(("numpy", "numba", "casadi")), "quick": args.quick}
     # The game sees harder states when the agents ignore its prediction (lambda = 0): both are timed.
-    report["game"] = [bench_game(6.0 if args.quick else 30.0, value) for value in (0.0, 2.5)]
-    for game in report["game"]:
+    four_agents: list = []
+    report["game_closed_loop"] = [bench_game(6.0 if args.quick else 30.0, value, four_agents) for value in (0.0, 2.5)]
+    for game in report["game_closed_loop"]:
         print(
             f"game solve, 4 agents x 20 steps, swap-sym lambda={game['lambda']:g}: cold {game['cold_ms']:.1f} ms, "
             f"warm median {game['warm']['median_ms']:.1f} ms, p90 {game['warm']['p90_ms']:.1f} ms, max "
             f"{game['warm']['max_ms']:.1f} ms ({game['warm']['count']} solves, median "
             f"{game['iterations_median']:.0f} iterations, {game['fallbacks']} fallbacks)"
         )
-    report["control_cycle"] = [bench_control_cycle(n, 3.0 if args.quick else 10.0) for n in (2, 4, 8)]
+    eight_agents: list = []
+    report["control_cycle"] = [
+        bench_control_cycle(n, 3.0 if args.quick else 10.0, eight_agents if n == 8 else None) for n in (2, 4, 8)
+    ]
     print("\n| agents | steps | MPPI cycle median (ms) | p90 (ms) | game median (ms) | game p90 (ms) |")
     print("|---:|---:|---:|---:|---:|---:|")
     for case in report["control_cycle"]:
@@ -145,6 +205,18 @@ def main(argv=None) -> int:
         print(
             f"| {case['agents']} | {case['steps']} | {cycle['median_ms']:.2f} | {cycle['p90_ms']:.2f} | "
             f"{solve['median_ms']:.1f} | {solve['p90_ms']:.1f} |"
+        )
+    report["game"] = bench_game_solvers(4, four_agents) + bench_game_solvers(8, eight_agents)
+    print("\nGame solvers on the same replayed closed-loop states (4 agents: swap-sym lambda = 0 and 2.5; 8: circle-8)")
+    print("| agents | solver | warm median (ms) | warm p90 (ms) | median iterations | fallbacks | median vs ipopt |")
+    print("|---:|---|---:|---:|---:|---:|---:|")
+    reference = {row["agents"]: row for row in report["game"] if row["solver"] == "ipopt"}
+    for row in report["game"]:
+        speedup = reference[row["agents"]]["warm_median_ms"] / row["warm_median_ms"]
+        print(
+            f"| {row['agents']} | {row['solver']} | {row['warm_median_ms']:.1f} | {row['warm_p90_ms']:.1f} | "
+            f"{row['iterations_median']:.0f} | {row['fallbacks']} of {row['warm_solves'] + len(four_agents if row['agents'] == 4 else eight_agents)} | "
+            f"{speedup:.2f}x |"
         )
     if not args.skip_table:
         report["table_1"] = bench_table_1(runs)

@@ -20,8 +20,10 @@ constraints are shared, so this is a potential game with potential ``Phi = sum_i
 sum_{i<j} C_ij``: the KKT conditions of the single NLP "minimise Phi subject to all constraints" are,
 row by row, the KKT conditions of every player's problem with common multipliers on the shared
 constraints. A local solution of the joint NLP is therefore a *variational* generalised Nash
-equilibrium. We solve that NLP with CasADi + IPOPT (not an ALGAMES augmented-Lagrangian loop);
-``tests/prediction/test_game.py`` re-derives every player's KKT conditions independently at the returned point.
+equilibrium. We solve that NLP with CasADi + IPOPT (``GameConfig.solver = "ipopt"``, the reference)
+or, in the stage-wise OCP form of ``pa_compare.prediction.game_stagewise``, with fatrop
+(``"fatrop"``); ``tests/prediction/test_game.py`` re-derives every player's KKT conditions
+independently at the returned point, for both.
 
 Symmetry breaking (tie-break, documented and deterministic). In a symmetric swap "all pass left" and
 "all pass right" are equally good equilibria, and which one a solver returns depends on rounding and
@@ -30,10 +32,10 @@ counter-clockwise rotation of the pair's relative vector ``r = p_j - p_i`` while
 (``w(d) = exp(-d^2 / (2 rotation_range_m^2))``), so the tie is always broken the same way: pairs
 rotate counter-clockwise about each other, every agent passes the others on the same side (a
 "roundabout"). The reward is small against the goal term: it decides ties, not routes. For the same
-joint state the solver returns the same bits (IPOPT with MUMPS is deterministic).
+joint state the solver returns the same bits (IPOPT with MUMPS and fatrop are deterministic).
 
 Warm start and failure. Each solve starts from the previous solution shifted by one step (last
-control repeated); IPOPT is capped at ``max_iterations``. If it does not converge, the model returns
+control repeated; IPOPT also from the shifted multipliers); the solver is capped at ``max_iterations``. If it does not converge, the model returns
 the shifted previous solution and says so in ``status`` (the closed loop never waits on a solver).
 
 Prediction: agent ``i`` is predicted as ``N(p_i,k, prediction_std_m^2 I)`` around its equilibrium
@@ -65,6 +67,7 @@ from pa_compare.core.validation import (
 
 GOAL_DISTANCE_SMOOTHING_M = 0.1  # eps of the smoothed distance: differentiable at the goal
 _ROTATION_NORM_EPS_M2 = 1e-6  # keeps the rotation term finite if two positions coincide
+GAME_SOLVERS: tuple[str, ...] = ("ipopt", "fatrop")  # GameConfig.solver; "ipopt" is the reference
 
 
 @dataclass(frozen=True)
@@ -83,11 +86,17 @@ class GameConfig:
         rotation_range_m: distance scale of the rotation reward's closeness weight (m).
         prediction_std_m: std of every predicted position (m); the prediction covariance is
             ``prediction_std_m^2 I`` at every step.
-        max_iterations: IPOPT iteration cap per solve.
+        max_iterations: the solver's iteration cap per solve.
         cold_start_restarts: a cold solve (the first after ``reset``, with no warm start) that hits
             the cap is continued from its last iterate up to this many times, because the straight-line
             guess can be far from any equilibrium; warm solves are never restarted.
-        tolerance: IPOPT's convergence tolerance.
+        tolerance: the solver's convergence tolerance (IPOPT ``tol``, fatrop ``tol``).
+        solver: ``"ipopt"`` (default and reference: the agent-major NLP solved by IPOPT + MUMPS with
+            a primal-dual warm start) or ``"fatrop"`` (the stage-wise formulation of
+            ``pa_compare.prediction.game_stagewise`` solved by fatrop's Riccati-based interior point).
+            Both return the same equilibria in the same layout, with multipliers that satisfy the
+            reference KKT conditions; fatrop is not the default because it measured slower and fell
+            back more often (docs/benchmarks.md, "Game solvers").
     """
 
     separation_m: float = 1.4
@@ -103,8 +112,11 @@ class GameConfig:
     max_iterations: int = 60
     cold_start_restarts: int = 4
     tolerance: float = 1e-6
+    solver: str = "ipopt"
 
     def __post_init__(self) -> None:
+        if self.solver not in GAME_SOLVERS:
+            raise ValueError(f"solver: unknown game solver {self.solver!r}; valid: {', '.join(GAME_SOLVERS)}")
         check_positive("separation_m", self.separation_m)
         for name in (
             "goal_weight",
@@ -134,7 +146,7 @@ class GameSolution:
         pairs: the ``P`` agent pairs ``(i, j)``, ``i < j``, in lexicographic order.
         prediction_std_m: the std of every predicted position (m).
         status: ``"ok"``, or what went wrong and what was returned instead.
-        iterations: IPOPT iterations of this solve.
+        iterations: solver iterations of this solve.
         solve_time_s: wall-clock time of this solve (never written to recordings).
         primal: the solver's flat variable vector; constraint_multipliers, bound_multipliers: its
             multipliers (CasADi sign convention). ``None`` when the solution is a fallback.
@@ -271,43 +283,29 @@ class GamePredictionModel:
             raise ValueError(f"joint_state: expected shape ({self.num_agents}, 3), got {joint_state.shape}")
         guess = self._initial_guess(joint_state)
         parameters = np.concatenate((joint_state.ravel(), self.goals.ravel()))
-        solvers = self._solvers
-        arguments = dict(
-            p=parameters, lbx=solvers.lower_x, ubx=solvers.upper_x, lbg=solvers.lower_g, ubg=solvers.upper_g
-        )
         previous = self._previous
-        if previous is not None and previous.primal is not None:
-            # Primal-dual warm start: the shifted multipliers let IPOPT start near the central path.
-            solver, restarts = solvers.warm, 0
-            arguments.update(
-                lam_x0=shift_variables(previous.bound_multipliers, self.layout),
-                lam_g0=shift_constraints(previous.constraint_multipliers, self.layout),
-            )
-        else:
-            solver = solvers.cold
-            restarts = self.config.cold_start_restarts if previous is None else 0
+        warm = previous is not None and previous.primal is not None
+        restarts = self.config.cold_start_restarts if previous is None else 0
         iterations = 0
         for _ in range(restarts + 1):
-            result = solver(x0=guess, **arguments)
-            stats = solver.stats()
-            primal = np.asarray(result["x"]).ravel()
-            iterations += int(stats.get("iter_count", 0))
-            converged = bool(stats.get("success", False)) and bool(np.all(np.isfinite(primal)))
-            if converged or stats.get("return_status") != "Maximum_Iterations_Exceeded":
+            outcome = self._solvers.solve(guess, parameters, previous if warm else None)
+            iterations += outcome.iterations
+            converged = outcome.success and bool(np.all(np.isfinite(outcome.primal)))
+            if converged or not outcome.hit_iteration_cap:
                 break
-            guess = primal  # continue where the capped solve stopped
+            guess = outcome.primal  # continue where the capped solve stopped
         if converged:
             solution = self._unpack(
                 joint_state,
-                primal,
+                outcome.primal,
                 "ok",
                 iterations,
                 started,
-                np.asarray(result["lam_g"]).ravel(),
-                np.asarray(result["lam_x"]).ravel(),
+                outcome.constraint_multipliers,
+                outcome.bound_multipliers,
             )
         else:
-            solution = self._fallback(joint_state, str(stats.get("return_status", "unknown")), iterations, started)
+            solution = self._fallback(joint_state, outcome.return_status, iterations, started)
         self._previous = solution
         return solution
 
@@ -413,8 +411,21 @@ def _shifted(controls: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Solvers:
-    """The compiled joint NLP: a cold-start and a primal-dual warm-start IPOPT, and the bounds."""
+class _Outcome:
+    """One call of a compiled solver, in the reference layout (``VariableLayout``, CasADi signs)."""
+
+    primal: np.ndarray
+    constraint_multipliers: np.ndarray
+    bound_multipliers: np.ndarray
+    iterations: int
+    success: bool
+    return_status: str
+    hit_iteration_cap: bool
+
+
+@dataclass(frozen=True)
+class _IpoptSolvers:
+    """The reference: the agent-major NLP as a cold-start and a primal-dual warm-start IPOPT, and its bounds."""
 
     cold: ca.Function
     warm: ca.Function
@@ -422,12 +433,37 @@ class _Solvers:
     upper_x: np.ndarray
     lower_g: np.ndarray
     upper_g: np.ndarray
+    layout: VariableLayout
+
+    def solve(self, guess: np.ndarray, parameters: np.ndarray, previous: GameSolution | None) -> _Outcome:
+        """Solve from ``guess``; with ``previous`` (a converged solution), warm-start its shifted multipliers."""
+        arguments = dict(p=parameters, lbx=self.lower_x, ubx=self.upper_x, lbg=self.lower_g, ubg=self.upper_g)
+        solver = self.cold
+        if previous is not None:
+            # Primal-dual warm start: the shifted multipliers let IPOPT start near the central path.
+            solver = self.warm
+            arguments.update(
+                lam_x0=shift_variables(previous.bound_multipliers, self.layout),
+                lam_g0=shift_constraints(previous.constraint_multipliers, self.layout),
+            )
+        result = solver(x0=guess, **arguments)
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        return _Outcome(
+            primal=np.asarray(result["x"]).ravel(),
+            constraint_multipliers=np.asarray(result["lam_g"]).ravel(),
+            bound_multipliers=np.asarray(result["lam_x"]).ravel(),
+            iterations=int(stats.get("iter_count", 0)),
+            success=bool(stats.get("success", False)),
+            return_status=status,
+            hit_iteration_cap=status == "Maximum_Iterations_Exceeded",
+        )
 
 
 @functools.lru_cache(maxsize=16)
 def _cached_solvers(
     config: GameConfig, num_agents: int, horizon_steps: int, dt_s: float, bounds: ControlBounds, thread_id: int
-) -> _Solvers:
+):
     """Build once per thread and problem shape (~0.3 s): every episode of a sweep reuses it.
 
     The goals and the joint state are NLP parameters, so one compiled problem serves every start.
@@ -435,7 +471,11 @@ def _cached_solvers(
     """
     layout = VariableLayout(num_agents, horizon_steps, tuple(combinations(range(num_agents), 2)))
     with _BUILD_LOCK:  # building (plugin loading, IPOPT set-up) is not safe in two threads at once
-        return _build_solvers(config, layout, dt_s, bounds)
+        if config.solver == "fatrop":
+            from pa_compare.prediction.game_stagewise import build_fatrop_solvers
+
+            return build_fatrop_solvers(config, layout, dt_s, bounds)
+        return _build_ipopt_solvers(config, layout, dt_s, bounds)
 
 
 _BUILD_LOCK = threading.Lock()
@@ -451,8 +491,8 @@ _WARM_START_OPTIONS = {
 }
 
 
-def _build_solvers(config: GameConfig, layout: VariableLayout, dt_s: float, bounds: ControlBounds) -> _Solvers:
-    """The joint NLP as two IPOPT solvers (cold and warm start), with its variable and constraint bounds."""
+def reference_problem(config: GameConfig, layout: VariableLayout, dt_s: float) -> dict:
+    """The joint NLP ``{"x", "p", "f", "g"}`` in the reference (``VariableLayout``) order."""
     num_agents, horizon = layout.num_agents, layout.horizon_steps
     variables = ca.SX.sym("z", layout.num_variables)
     parameters = ca.SX.sym("p", 5 * num_agents)
@@ -479,7 +519,35 @@ def _build_solvers(config: GameConfig, layout: VariableLayout, dt_s: float, boun
         for k in range(horizon):
             gap = states[i][k + 1][:2] - states[j][k + 1][:2]
             constraints.append(ca.dot(gap, gap) + slacks[index][k])
-    problem = {"x": variables, "p": parameters, "f": objective, "g": ca.vertcat(*constraints)}
+    return {"x": variables, "p": parameters, "f": objective, "g": ca.vertcat(*constraints)}
+
+
+def reference_bounds(config: GameConfig, layout: VariableLayout, bounds: ControlBounds):
+    """``lower_x, upper_x, lower_g, upper_g`` of the reference formulation (read-only arrays)."""
+    num_agents, horizon = layout.num_agents, layout.horizon_steps
+    lower_x = np.full(layout.num_variables, -np.inf)
+    upper_x = np.full(layout.num_variables, np.inf)
+    for agent in range(num_agents):
+        start = layout.agent_slice(agent).start + 3 * horizon
+        for k in range(horizon):
+            lower_x[start + 2 * k : start + 2 * k + 2] = bounds.low
+            upper_x[start + 2 * k : start + 2 * k + 2] = bounds.high
+    lower_x[layout.slack_slice] = 0.0
+    lower_g = np.zeros(layout.num_constraints)
+    upper_g = np.zeros(layout.num_constraints)
+    separation_rows = slice(num_agents * 3 * horizon, layout.num_constraints)
+    lower_g[separation_rows] = config.separation_m**2
+    upper_g[separation_rows] = np.inf
+    for bound in (lower_x, upper_x, lower_g, upper_g):
+        bound.flags.writeable = False
+    return lower_x, upper_x, lower_g, upper_g
+
+
+def _build_ipopt_solvers(
+    config: GameConfig, layout: VariableLayout, dt_s: float, bounds: ControlBounds
+) -> _IpoptSolvers:
+    """The joint NLP as two IPOPT solvers (cold and warm start), with its variable and constraint bounds."""
+    problem = reference_problem(config, layout, dt_s)
     options = {
         "expand": True,
         "print_time": False,
@@ -497,22 +565,7 @@ def _build_solvers(config: GameConfig, layout: VariableLayout, dt_s: float, boun
     warm = ca.nlpsol(
         "swap_game_warm", "ipopt", problem, {**options, "ipopt": {**options["ipopt"], **_WARM_START_OPTIONS}}
     )
-    lower_x = np.full(layout.num_variables, -np.inf)
-    upper_x = np.full(layout.num_variables, np.inf)
-    for agent in range(num_agents):
-        start = layout.agent_slice(agent).start + 3 * horizon
-        for k in range(horizon):
-            lower_x[start + 2 * k : start + 2 * k + 2] = bounds.low
-            upper_x[start + 2 * k : start + 2 * k + 2] = bounds.high
-    lower_x[layout.slack_slice] = 0.0
-    lower_g = np.zeros(layout.num_constraints)
-    upper_g = np.zeros(layout.num_constraints)
-    separation_rows = slice(num_agents * 3 * horizon, layout.num_constraints)
-    lower_g[separation_rows] = config.separation_m**2
-    upper_g[separation_rows] = np.inf
-    for bound in (lower_x, upper_x, lower_g, upper_g):
-        bound.flags.writeable = False
-    return _Solvers(cold, warm, lower_x, upper_x, lower_g, upper_g)
+    return _IpoptSolvers(cold, warm, *reference_bounds(config, layout, bounds), layout)
 
 
 def unicycle_step_symbolic(state, control, dt_s: float):
@@ -528,13 +581,11 @@ def own_cost(config: GameConfig, states, controls, goal, dt_s: float):
     """A player's separable cost: goal distance, effort and smoothness (states ``x_0..x_H``)."""
     cost = 0
     for k in range(1, len(states)):
-        offset = states[k][:2] - goal
-        cost += config.goal_weight * ca.sqrt(ca.dot(offset, offset) + GOAL_DISTANCE_SMOOTHING_M**2)
+        cost += goal_term(config, states[k][:2], goal)
     for k, control in enumerate(controls):
-        cost += config.speed_weight * control[0] ** 2 + config.turn_rate_weight * control[1] ** 2
+        cost += effort_term(config, control)
         if k > 0:
-            change = (control - controls[k - 1]) / dt_s
-            cost += config.acceleration_weight * change[0] ** 2 + config.turn_acceleration_weight * change[1] ** 2
+            cost += smoothness_term(config, control, controls[k - 1], dt_s)
     return cost
 
 
@@ -545,10 +596,30 @@ def pair_cost(config: GameConfig, states_i, states_j, slacks):
         for k in range(len(states_i) - 1):
             before = states_j[k][:2] - states_i[k][:2]
             after = states_j[k + 1][:2] - states_i[k + 1][:2]
-            cross = before[0] * after[1] - before[1] * after[0]
-            norms = ca.sqrt(
-                (ca.dot(before, before) + _ROTATION_NORM_EPS_M2) * (ca.dot(after, after) + _ROTATION_NORM_EPS_M2)
-            )
-            closeness = ca.exp(-ca.dot(before, before) / (2.0 * config.rotation_range_m**2))
-            cost -= config.rotation_reward * closeness * cross / norms
+            cost -= rotation_term(config, before, after)
     return cost
+
+
+def goal_term(config: GameConfig, position, goal):
+    """The smoothed distance of one predicted position to the goal, weighted."""
+    offset = position - goal
+    return config.goal_weight * ca.sqrt(ca.dot(offset, offset) + GOAL_DISTANCE_SMOOTHING_M**2)
+
+
+def effort_term(config: GameConfig, control):
+    """The quadratic effort of one control ``[v, omega]``."""
+    return config.speed_weight * control[0] ** 2 + config.turn_rate_weight * control[1] ** 2
+
+
+def smoothness_term(config: GameConfig, control, previous, dt_s: float):
+    """The quadratic weight on one control change per second."""
+    change = (control - previous) / dt_s
+    return config.acceleration_weight * change[0] ** 2 + config.turn_acceleration_weight * change[1] ** 2
+
+
+def rotation_term(config: GameConfig, before, after):
+    """The weighted counter-clockwise rotation reward of a pair's relative vector over one step."""
+    cross = before[0] * after[1] - before[1] * after[0]
+    norms = ca.sqrt((ca.dot(before, before) + _ROTATION_NORM_EPS_M2) * (ca.dot(after, after) + _ROTATION_NORM_EPS_M2))
+    closeness = ca.exp(-ca.dot(before, before) / (2.0 * config.rotation_range_m**2))
+    return config.rotation_reward * closeness * cross / norms

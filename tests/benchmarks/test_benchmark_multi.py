@@ -18,8 +18,19 @@ def test_multi_agent_benchmark_quick_writes_its_json(tmp_path):
     )
     assert completed.returncode == 0, completed.stderr
     report = json.loads(out.read_text())
-    assert [game["lambda"] for game in report["game"]] == [0.0, 2.5]
-    for game in report["game"]:
+    assert [game["lambda"] for game in report["game_closed_loop"]] == [0.0, 2.5]
+    for game in report["game_closed_loop"]:
         assert game["warm"]["count"] == 29 and 0 < game["warm"]["median_ms"] <= game["warm"]["p90_ms"]
+    # Both game solvers at 4 and 8 agents, on the same replayed states.
+    assert [(row["agents"], row["solver"]) for row in report["game"]] == [
+        (4, "ipopt"),
+        (4, "fatrop"),
+        (8, "ipopt"),
+        (8, "fatrop"),
+    ]
+    for row in report["game"]:
+        assert {"agents", "solver", "warm_median_ms", "warm_p90_ms", "fallbacks"} <= set(row)
+        assert 0 < row["warm_median_ms"] <= row["warm_p90_ms"] and row["fallbacks"] >= 0
+    assert [row["warm_solves"] for row in report["game"]] == [58, 58, 14, 14]
     assert [case["agents"] for case in report["control_cycle"]] == [2, 4, 8]
     assert "table_1" not in report and report["machine"]["cores"] >= 1

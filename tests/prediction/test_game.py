@@ -14,6 +14,7 @@ import pytest
 
 from pa_compare.families.swapping.scenario import make_swap_scenario
 from pa_compare.prediction.game import (
+    GAME_SOLVERS,
     GameConfig,
     GamePredictionModel,
     VariableLayout,
@@ -116,10 +117,11 @@ def swap_sym_model():
     return scenario, GamePredictionModel(GameConfig(), scenario.goal_positions, HORIZON, DT)
 
 
+@pytest.mark.parametrize("solver", GAME_SOLVERS)
 @pytest.mark.parametrize("name", ["swap-sym", "double-cross"])
-def test_every_player_is_at_a_kkt_point_and_the_separation_holds(name):
+def test_every_player_is_at_a_kkt_point_and_the_separation_holds(name, solver):
     scenario = make_swap_scenario(name)
-    model = GamePredictionModel(GameConfig(), scenario.goal_positions, HORIZON, DT)
+    model = GamePredictionModel(GameConfig(solver=solver), scenario.goal_positions, HORIZON, DT)
     state = scenario.initial_states(1)
     solution = model.solve(state)
     assert solution.status == "ok"
@@ -134,7 +136,7 @@ def test_every_player_is_at_a_kkt_point_and_the_separation_holds(name):
     for i, j in solution.pairs:
         gaps = np.linalg.norm(solution.means[i] - solution.means[j], axis=-1)
         assert np.min(gaps) >= GameConfig().separation_m - 1e-6
-    # The controls respect the box (up to IPOPT's bound relaxation of 1e-8 relative).
+    # The controls respect the box (up to the interior point's bound relaxation).
     assert np.all(solution.controls[..., 0] >= -1e-7) and np.all(solution.controls[..., 0] <= V_MAX + 1e-7)
     assert np.all(np.abs(solution.controls[..., 1]) <= OMEGA_MAX + 1e-7)
 
@@ -210,8 +212,11 @@ def test_the_symmetric_swap_is_broken_counter_clockwise_and_stays_symmetric(swap
         assert np.sum(turn) > 0.1
 
 
-def test_same_state_gives_the_same_bits(swap_sym_model):
+@pytest.mark.parametrize("solver", GAME_SOLVERS)
+def test_same_state_gives_the_same_bits(swap_sym_model, solver):
     scenario, model = swap_sym_model
+    if solver != model.config.solver:
+        model = GamePredictionModel(GameConfig(solver=solver), scenario.goal_positions, HORIZON, DT)
     state = scenario.initial_states(5)
     model.reset()
     first = model.solve(state)
@@ -260,12 +265,13 @@ def test_shifting_drops_the_first_step_of_every_block_and_repeats_the_last():
         np.testing.assert_array_equal(after[-1], before[-1])
 
 
-def test_a_failed_solve_returns_the_shifted_previous_solution_and_says_so():
+@pytest.mark.parametrize("solver", GAME_SOLVERS)
+def test_a_failed_solve_returns_the_shifted_previous_solution_and_says_so(solver):
     scenario = make_swap_scenario("swap-sym")
-    good = GamePredictionModel(GameConfig(), scenario.goal_positions, HORIZON, DT)
+    good = GamePredictionModel(GameConfig(solver=solver), scenario.goal_positions, HORIZON, DT)
     previous = good.solve(scenario.initial_states(0))
     capped = GamePredictionModel(
-        GameConfig(max_iterations=1, cold_start_restarts=0), scenario.goal_positions, HORIZON, DT
+        GameConfig(max_iterations=1, cold_start_restarts=0, solver=solver), scenario.goal_positions, HORIZON, DT
     )
     first = capped.solve(scenario.initial_states(0))
     assert first.status.startswith("solver failed") and "straight-line guess" in first.status
@@ -298,14 +304,15 @@ def test_bad_inputs_name_the_field():
     assert math.isfinite(GameConfig().slack_penalty)
 
 
-def test_models_in_two_threads_give_the_serial_results():
+@pytest.mark.parametrize("solver", GAME_SOLVERS)
+def test_models_in_two_threads_give_the_serial_results(solver):
     """A Dask worker may run episodes in several threads: each must get its own compiled solver."""
     import threading
 
     scenario = make_swap_scenario("swap-sym")
 
     def series(seed, out=None):
-        model = GamePredictionModel(GameConfig(), scenario.goal_positions, 20, 0.2)
+        model = GamePredictionModel(GameConfig(solver=solver), scenario.goal_positions, 20, 0.2)
         states, trajectory = scenario.initial_states(seed), []
         for _ in range(5):
             result = model.solve(states)
@@ -326,3 +333,44 @@ def test_models_in_two_threads_give_the_serial_results():
         for (status, states), (status_t, states_t) in zip(serial[seed], threaded[seed]):
             assert status == status_t
             np.testing.assert_array_equal(states, states_t)
+
+
+def test_both_solvers_return_the_same_equilibrium_and_the_same_prediction():
+    """The stage-wise fatrop formulation and the IPOPT reference reach the same local solution."""
+    scenario = make_swap_scenario("swap-unsym")
+    state = scenario.initial_states(3)
+    solutions = {}
+    for solver in GAME_SOLVERS:
+        model = GamePredictionModel(GameConfig(solver=solver), scenario.goal_positions, HORIZON, DT)
+        solutions[solver] = model.solve(state)
+        assert solutions[solver].status == "ok"
+        # and from a warm start one step later
+        warm = model.solve(solutions[solver].states[:, 1])
+        assert warm.status == "ok"
+        residuals = kkt_residuals(model, solutions[solver].states[:, 1], warm)
+        assert np.all(residuals["stationarity"] < 1e-5) and residuals["separation_violation"] < 1e-6
+    reference, fatrop = solutions["ipopt"], solutions["fatrop"]
+    np.testing.assert_allclose(fatrop.states, reference.states, atol=1e-3)
+    np.testing.assert_allclose(fatrop.controls, reference.controls, atol=1e-3)
+    np.testing.assert_allclose(
+        fatrop.constraint_multipliers,
+        reference.constraint_multipliers,
+        atol=1e-2 * np.max(np.abs(reference.constraint_multipliers)),
+    )
+
+
+def test_the_stagewise_layout_is_a_permutation_plus_the_previous_controls():
+    from pa_compare.prediction.game_stagewise import stagewise_layout
+
+    layout = VariableLayout(num_agents=3, horizon_steps=4, pairs=((0, 1), (0, 2), (1, 2)))
+    stages = stagewise_layout(layout)
+    used = np.concatenate((stages.reference_of_stagewise, stages.previous_controls.ravel()))
+    np.testing.assert_array_equal(np.sort(used), np.arange(stages.num_variables))
+    assert stages.nx == (0, 15, 15, 15, 9) and stages.nu == (9, 9, 9, 9, 0) and stages.ng == (3, 3, 3, 3, 0)
+    assert sum(stages.nx) + sum(stages.nu) == stages.num_variables
+    assert stages.num_constraints == sum(stages.nx) + sum(stages.ng)
+
+
+def test_an_unknown_solver_lists_the_valid_ones():
+    with pytest.raises(ValueError, match="solver: unknown game solver 'mumps'; valid: ipopt, fatrop"):
+        GameConfig(solver="mumps")
