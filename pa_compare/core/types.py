@@ -20,6 +20,28 @@ import numpy as np
 
 from pa_compare.core.validation import check_covariance, check_finite, check_weights
 
+#: Largest condition number (largest / smallest eigenvalue) of a prediction covariance. Past it the
+#: covariance is numerically singular: its inverse, and so every KL against it, is mostly rounding.
+MAX_COVARIANCE_CONDITION = 1e12
+
+
+def check_well_conditioned(name: str, covariances: np.ndarray) -> None:
+    """Raise naming the first ``(step, mode)`` whose ``(2, 2)`` covariance is numerically singular.
+
+    ``covariances`` ``(H, G, 2, 2)`` must already be symmetric positive definite (``check_covariance``).
+    """
+    if not covariances.size:
+        return
+    eigenvalues = np.linalg.eigvalsh(covariances)
+    singular = eigenvalues[..., 0] * MAX_COVARIANCE_CONDITION < eigenvalues[..., -1]
+    if np.any(singular):
+        step, mode = (int(i) for i in np.argwhere(singular)[0])
+        condition = eigenvalues[step, mode, -1] / eigenvalues[step, mode, 0]
+        raise ValueError(
+            f"{name}: covariance of step {step}, mode {mode} is numerically singular "
+            f"(condition number {condition:.3g} > {MAX_COVARIANCE_CONDITION:.0e})"
+        )
+
 
 @dataclass(frozen=True)
 class Prediction:
@@ -28,7 +50,11 @@ class Prediction:
     Attributes:
         weights: ``(H, G)`` mode weights per step; each row is non-negative and sums to 1.
         means: ``(H, G, 2)`` mode means in metres.
-        covariances: ``(H, G, 2, 2)`` mode covariances in m^2, symmetric positive definite.
+        covariances: ``(H, G, 2, 2)`` mode covariances in m^2, symmetric positive definite with a
+            condition number of at most ``MAX_COVARIANCE_CONDITION`` (a numerically singular one is rejected).
+
+    Construction rejects NaN or infinite means, weights and covariances, so a prediction that reaches a
+    planning problem is always usable; the closed loops turn the ``ValueError`` into a fault naming the step.
 
     A single Gaussian prediction is the case ``G = 1``. Step ``k`` (0-based row) predicts the
     position at time ``t + (k + 1) dt``.
@@ -53,6 +79,7 @@ class Prediction:
         if covariances.shape != (horizon, modes, 2, 2):
             raise ValueError(f"covariances: expected shape {(horizon, modes, 2, 2)}, got {covariances.shape}")
         check_covariance("covariances", covariances)
+        check_well_conditioned("covariances", covariances)
         # Accepted within a tolerance of summing to 1; renormalised so every KL sees exact weights.
         weights = weights / weights.sum(axis=-1, keepdims=True)
         for name, value in (("weights", weights), ("means", means), ("covariances", covariances)):
@@ -301,6 +328,11 @@ class RoadEpisodeLog:
         prediction_headings: ``(T, N, H)``; go_weights: ``(T, N)``; mode_means: ``(T, N, 2, H, 2)``.
         arrival_steps: ``(N,)`` first step whose progress passes the goal, -1 if never.
         deadlock_speed_mps, deadlock_time_s: the scenario's deadlock definition (``pa_compare.families.road.metrics``).
+        replayed_names: ``M`` names of the replayed (non-reactive, recorded) vehicles, e.g. CommonRoad obstacles;
+            replayed_sizes_m: ``(M, 2)`` their footprint length and width; replayed_static: ``(M,)``.
+        replayed_states: ``(T + 1, M, 5)`` their states, NaN while absent; replayed_present: ``(T + 1, M)``.
+        replayed_prediction_means: ``(T, M, H, 2)`` the prediction model's means of the dynamic ones (NaN
+            for static or absent ones). All empty (``M = 0``) for scenarios without replayed vehicles.
     """
 
     scenario: str
@@ -332,10 +364,20 @@ class RoadEpisodeLog:
     arrival_steps: np.ndarray
     deadlock_speed_mps: float
     deadlock_time_s: float
+    replayed_names: tuple[str, ...] = ()
+    replayed_sizes_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    replayed_static: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    replayed_states: np.ndarray | None = None
+    replayed_present: np.ndarray | None = None
+    replayed_prediction_means: np.ndarray | None = None
 
     @property
     def num_steps(self) -> int:
         return self.controls.shape[0]
+
+    @property
+    def num_replayed(self) -> int:
+        return len(self.replayed_names)
 
     @property
     def num_vehicles(self) -> int:

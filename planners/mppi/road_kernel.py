@@ -15,8 +15,11 @@ reaches within the lane next to it). So when the closest segment is at the windo
 moves on until it is not; along any rollout on the road this equals the global projection
 (``tests/core/test_roads.py``).
 
-Samples are split into the same fixed blocks as the unicycle kernel; which thread runs a block does
-not change the numbers.
+Layout, as in the unicycle kernel (``planners/mppi/kernel.py``): the samples are split into the same
+``NOISE_STREAMS`` fixed blocks (``prange`` over blocks), each block keeps its rollout state and scratch
+in arrays of its own (structure of arrays), and every loop over the block's samples is innermost.
+Which thread runs a block does not change the numbers. Each sample sees the arithmetic of the former
+samples-outermost scalar loop in the same order, so costs and states are bit-identical to it.
 """
 
 from __future__ import annotations

@@ -148,16 +148,31 @@ def test_variational_ignores_zero_weight_modes():
 
 
 def test_small_sigma_q_limit_is_the_negative_log_density_minus_entropy():
+    """As Sigma_q = s^2 I -> 0 the KL is ``-log p(x) - H(q)``, up to ``-0.5 s^2 tr(Hess log p(x)) + O(s^4)``.
+
+    Checked on the Monte Carlo estimate, which is unbiased: the tolerance is 5 standard errors of the
+    estimator (a false alarm has probability 5.7e-7; the seeds are fixed, so the test repeats), with the
+    standard error from an independent sample of the per-sample log ratio ``log q - log p``, plus the
+    size of the O(s^2) term (which also covers the O(s^4) rest): a bias above about 0.012 nats fails it.
+    """
     weights = np.array([0.6, 0.4])
     means = np.array([[0.0, 0.0], [1.5, -0.5]])
     covs = np.array([np.eye(2) * 0.5, [[0.4, 0.1], [0.1, 0.3]]])
     x = np.array([0.7, 0.2])
-    log_p = mixture_logpdf(weights, means, covs)(x)
+    log_p_of = mixture_logpdf(weights, means, covs)
+    log_p = log_p_of(x)
+    step = 1e-4  # central second differences of log p at x: the Laplacian
+    laplacian = sum((log_p_of(x + step * e) - 2 * log_p + log_p_of(x - step * e)) / step**2 for e in np.eye(2))
+    num_samples = 200_000
     for std in (1e-2, 1e-3):
         s_q = std**2 * np.eye(2)
-        entropy = stats.multivariate_normal(x, s_q).entropy()
-        got = mixture_kl(x, s_q, weights, means, covs, method="monte_carlo", num_samples=20_000, rng=0)
-        assert got == pytest.approx(-log_p - entropy, abs=10 * std)
+        q = stats.multivariate_normal(x, s_q)
+        got = mixture_kl(x, s_q, weights, means, covs, method="monte_carlo", num_samples=num_samples, rng=0)
+        draws = q.rvs(size=num_samples, random_state=1)
+        standard_error = np.std(q.logpdf(draws) - log_p_of(draws), ddof=1) / np.sqrt(num_samples)
+        second_order = -0.5 * std**2 * laplacian
+        expected = -log_p - q.entropy() + second_order
+        assert abs(got - expected) < 5 * standard_error + abs(second_order)
 
 
 @pytest.mark.parametrize(

@@ -10,6 +10,13 @@ Sequential predict-and-plan (docs/design.md, "The predictability term") for ``N`
 
 The episode lasts ``max_time_s``; a vehicle that passes its goal keeps driving along its extended
 path, so the distance travelled is comparable across runs (deadlocked vehicles travel less).
+
+Replayed vehicles (``RoadScenario.replayed``, e.g. CommonRoad obstacles) are non-reactive: each step they
+take their recorded state (``RoadScenario.replay_table``) instead of planning. The dynamic ones are part of
+the joint state the prediction model sees (rows ``N..N+D-1``, after the planned vehicles), so it predicts
+them and the planned vehicles alike; every planner sees them, and the static ones at their fixed place,
+through ``PredictedVehicles``. An absent one (outside its recorded span) is parked far away, where its
+collision term is exactly 0.
 """
 
 from __future__ import annotations
@@ -21,8 +28,8 @@ import numpy as np
 
 from pa_compare.core.dynamics import bicycle_step
 from pa_compare.core.types import Plan, RoadEpisodeLog
-from pa_compare.costs.road import PredictedVehicles, RoadPlanningProblem
-from pa_compare.families.road.scenario import RoadScenario
+from pa_compare.costs.road import Footprint, PredictedVehicles, RoadPlanningProblem
+from pa_compare.families.road.scenario import ABSENT_POSITION_M, RoadScenario
 from pa_compare.planning.interface import Planner
 from pa_compare.prediction.road import RoadPredictionModel, RoadPredictions, RuleBasedRoadPredictor
 
@@ -30,27 +37,84 @@ RoadStepCallback = Callable[[int, np.ndarray, RoadPredictions, Sequence[Plan]], 
 
 
 def make_road_predictor(scenario: RoadScenario) -> RuleBasedRoadPredictor:
-    """The scenario's shared rule-based prediction model."""
+    """The scenario's shared rule-based prediction model (over the planned and the dynamic replayed vehicles)."""
     return RuleBasedRoadPredictor(
-        scenario.references,
-        [vehicle.has_priority for vehicle in scenario.vehicles],
+        scenario.predicted_references,
+        scenario.predicted_priorities,
         scenario.vehicle.length_m,
         scenario.horizon_steps,
         scenario.dt_s,
         scenario.predictor,
-        scenario.goal_progress_m,
-        scenario.conflicts,
+        None,
+        scenario.predicted_conflicts,
     )
 
 
-def others_for(vehicle: int, predictions: RoadPredictions, scenario: RoadScenario) -> PredictedVehicles:
-    """The other vehicles' predicted footprints, as vehicle ``vehicle``'s collision term sees them."""
-    others = [j for j in range(scenario.num_vehicles) if j != vehicle]
+def circle_count(scenario: RoadScenario) -> int:
+    """Circles per vehicle in ``PredictedVehicles``: the planned footprint's count, or more so that the
+    longest replayed vehicle is covered by circles of the planned footprint's radius (one radius for all)."""
     footprint = scenario.footprint
-    circles = footprint.circles(predictions.means[others], predictions.headings[others])  # (O, H, C, 2)
+    slice_m = footprint.length_m / footprint.count
+    longest = max((other.length_m for other in scenario.replayed), default=0.0)
+    return max(footprint.count, int(np.ceil(longest / slice_m - 1e-9)))
+
+
+def _circles_of(length_m: float, width_m: float, count: int, slice_m: float, positions, headings) -> np.ndarray:
+    """``(..., count, 2)`` circles of a box: ``ceil(length / slice)`` along its axis, the rest parked far away."""
+    own = max(int(np.ceil(length_m / slice_m - 1e-9)), 1)
+    circles = Footprint(length_m, width_m, own).circles(positions, headings)
+    if own < count:
+        far = np.broadcast_to(np.array(ABSENT_POSITION_M) + [0.0, -1.0e5], circles.shape[:-2] + (count - own, 2))
+        circles = np.concatenate((circles, far), axis=-2)
+    return circles
+
+
+def others_for(
+    vehicle: int, predictions: RoadPredictions, scenario: RoadScenario, static_states: np.ndarray | None = None
+) -> PredictedVehicles:
+    """The other vehicles' predicted footprints, as vehicle ``vehicle``'s collision term sees them.
+
+    ``predictions`` holds every predicted vehicle (the planned ones, then the dynamic replayed ones);
+    the static replayed vehicles are added at ``static_states`` (``(S, 5)``, default: their recorded state),
+    with the prediction model's initial position variance.
+    """
+    footprint = scenario.footprint
+    count = circle_count(scenario)
+    if count == footprint.count and not scenario.replayed:  # planned vehicles only: as always
+        others = [j for j in range(scenario.num_vehicles) if j != vehicle]
+        circles = footprint.circles(predictions.means[others], predictions.headings[others])  # (O, H, C, 2)
+        return PredictedVehicles(
+            np.ascontiguousarray(circles.transpose(1, 0, 2, 3)),
+            np.ascontiguousarray(predictions.covariances[others].transpose(1, 0, 2, 3)),
+            footprint.radius_m,
+        )
+    slice_m = footprint.length_m / footprint.count
+    sizes = [(footprint.length_m, footprint.width_m)] * scenario.num_vehicles + [
+        (scenario.replayed[j].length_m, scenario.replayed[j].width_m) for j in scenario.predicted_replayed
+    ]
+    rows = [j for j in range(len(predictions.predictions)) if j != vehicle]
+    circles = [
+        _circles_of(*sizes[j], count, slice_m, predictions.means[j], predictions.headings[j]) for j in rows
+    ]  # each (H, C, 2)
+    covariances = [predictions.covariances[j] for j in rows]
+    horizon = predictions.headings.shape[1]
+    statics = [j for j, other in enumerate(scenario.replayed) if other.static]
+    if statics:
+        if static_states is None:
+            static_states = np.array([np.append(scenario.replayed[j].states[0], 0.0) for j in statics])
+        variance = scenario.predictor.across_std_m**2 * np.eye(2)
+        for row, j in enumerate(statics):
+            other = scenario.replayed[j]
+            fixed = _circles_of(
+                other.length_m, other.width_m, count, slice_m, static_states[row, :2], static_states[row, 2]
+            )
+            circles.append(np.broadcast_to(fixed, (horizon,) + fixed.shape))
+            covariances.append(np.broadcast_to(variance, (horizon, 2, 2)))
+    if not circles:
+        return PredictedVehicles.none(horizon, count)
     return PredictedVehicles(
-        np.ascontiguousarray(circles.transpose(1, 0, 2, 3)),
-        np.ascontiguousarray(predictions.covariances[others].transpose(1, 0, 2, 3)),
+        np.ascontiguousarray(np.stack(circles, axis=1)),
+        np.ascontiguousarray(np.stack(covariances, axis=1)),
         footprint.radius_m,
     )
 
@@ -83,6 +147,10 @@ def simulate_road(
         planner.reset()
     footprint = scenario.footprint
     steps, horizon = scenario.num_steps, scenario.horizon_steps
+    replay, present = scenario.replay_table(steps)
+    dynamic = list(scenario.predicted_replayed)
+    statics = [j for j, other in enumerate(scenario.replayed) if other.static]
+    replayed_means = np.full((steps, scenario.num_replayed, horizon, 2), np.nan)
     states, controls, plan_states, plan_costs, statuses, solve_times, prediction_times = (
         [joint.copy()],
         [],
@@ -95,7 +163,7 @@ def simulate_road(
     rollouts, rollout_weights, means, covariances, headings, go_weights, mode_means = [], [], [], [], [], [], []
     for step in range(steps):
         started = time.perf_counter()
-        predictions = model.predict(joint)
+        predictions = model.predict(np.concatenate((joint, replay[step, dynamic])) if dynamic else joint)
         prediction_times.append(time.perf_counter() - started)
         plans = [
             planners[i].plan(
@@ -103,7 +171,7 @@ def simulate_road(
                     joint[i],
                     scenario.references[i],
                     predictions.predictions[i],
-                    others_for(i, predictions, scenario),
+                    others_for(i, predictions, scenario, replay[step, statics]),
                     footprint,
                 )
             )
@@ -122,15 +190,19 @@ def simulate_road(
         padded_rollouts, padded_weights = _padded_rollouts(plans, scenario.horizon_steps)
         rollouts.append(padded_rollouts)
         rollout_weights.append(padded_weights)
-        means.append(predictions.means)
-        covariances.append(predictions.covariances)
-        headings.append(predictions.headings)
-        go_weights.append(predictions.go_weights)
-        mode_means.append(predictions.mode_means)
+        if dynamic:
+            replayed_means[step, dynamic] = np.where(
+                present[step, dynamic, None, None], predictions.means[count:], np.nan
+            )
+        means.append(predictions.means[:count])
+        covariances.append(predictions.covariances[:count])
+        headings.append(predictions.headings[:count])
+        go_weights.append(predictions.go_weights[:count])
+        mode_means.append(predictions.mode_means[:count])
     states_array = np.array(states)
     progress, lateral = _frenet(states_array, scenario)
-    passed = progress >= scenario.goal_progress_m
-    arrival = np.where(passed.any(axis=0), passed.argmax(axis=0), -1)
+    arrival = arrival_steps(scenario, progress, lateral)
+    replayed_states = np.where(present[..., None], replay, np.nan)
     # From the roads, not from the model: "who went first" means the same whatever model predicted.
     conflicts = scenario.conflicts
     return RoadEpisodeLog(
@@ -163,7 +235,29 @@ def simulate_road(
         arrival_steps=arrival,
         deadlock_speed_mps=scenario.deadlock_speed_mps,
         deadlock_time_s=scenario.deadlock_time_s,
+        replayed_names=tuple(other.name for other in scenario.replayed),
+        replayed_sizes_m=np.array([(other.length_m, other.width_m) for other in scenario.replayed]).reshape(-1, 2),
+        replayed_static=np.array([other.static for other in scenario.replayed], dtype=bool),
+        replayed_states=replayed_states,
+        replayed_present=present,
+        replayed_prediction_means=replayed_means,
     )
+
+
+def arrival_steps(scenario: RoadScenario, progress: np.ndarray, lateral: np.ndarray) -> np.ndarray:
+    """``(N,)`` each vehicle's arrival step (-1: never): the first state whose progress passes its goal, or,
+    for a goal with a time window (``VehicleSpec.goal_window_steps``), the first state inside the window
+    with its centre on its route (``|lateral|`` within the route's room at its progress)."""
+    passed = progress >= scenario.goal_progress_m
+    for i, vehicle in enumerate(scenario.vehicles):
+        if vehicle.goal_window_steps is None:
+            continue
+        first, last = vehicle.goal_window_steps
+        left, right = scenario.references[i].room_at(progress[:, i])
+        on_route = (lateral[:, i] <= left) & (-lateral[:, i] <= right)
+        steps = np.arange(len(progress))
+        passed[:, i] = on_route & (steps >= first) & (steps <= last)
+    return np.where(passed.any(axis=0), passed.argmax(axis=0), -1)
 
 
 def _frenet(states: np.ndarray, scenario: RoadScenario) -> tuple[np.ndarray, np.ndarray]:

@@ -2,8 +2,28 @@
 ``commonroad``: ``pip install -e '.[commonroad]'``). commonroad-io is imported inside the functions, so
 ``pa_compare`` imports without it.
 
-Files are CommonRoad 2020a XML, always: commonroad-io's writer defaults to protobuf, so the exporter asks
-for ``FileFormat.XML`` explicitly, and the loader reads XML only (a protobuf file is reported as "not XML").
+Files are CommonRoad XML: the exporter writes 2020a (commonroad-io's writer defaults to protobuf, so it asks
+for ``FileFormat.XML`` explicitly); the loader reads 2020a and 2018b XML only (a protobuf file is reported as
+"not XML"). 2020a files are checked against the XSD that commonroad-io ships; it ships none for 2018b, so a
+2018b file is checked by commonroad-io's reader alone.
+
+Two kinds of files
+------------------
+- Several planning problems: one planned vehicle each (the mapping below); obstacles are ignored.
+- One planning problem: a benchmark scenario, an ego among recorded obstacles. The ego is planned (mapping
+  below; its steps count from its initial time step). Every dynamic obstacle becomes a ``ReplayedVehicle``
+  (non-reactive: its recorded initial state and trajectory, ``(position, orientation, velocity)``, a missing
+  velocity read as 0; absent after its last state, as CommonRoad defines; states before the ego's initial
+  time step dropped; a trajectory whose time steps are not consecutive is refused), every static obstacle a
+  static one. Shapes: rectangles (an ``origin_x_shift`` moves the box centre) and circles (a box of the
+  diameter); other shapes are refused naming the obstacle. Obstacles are named ``obstacle_<id>`` and
+  predicted along the lanes holding their first state (each lane's first successor), or straight along
+  their heading off the lanes. The goal may lack a position (only time, velocity or orientation
+  intervals): the route then runs from the start's lanelet along each lanelet's first successor (file
+  order; up to ``ROUTE_ALONG_SUCCESSORS_M``), and the ego has arrived at the first step inside the goal's
+  time window at which it is on that route (``VehicleSpec.goal_window_steps``); velocity and orientation
+  intervals are not checked. An ego that cannot be placed (on no lanelet, its footprint overlapping an
+  obstacle at the first step) is refused naming the file and the planning problem.
 
 Mapping (pa-compare -> CommonRoad -> pa-compare)
 ------------------------------------------------
@@ -81,7 +101,7 @@ import numpy as np
 from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.roads import Lane, RoadError, RoadNetwork
 from pa_compare.costs.road import Footprint, ReferencePath, check_on_road
-from pa_compare.families.road.scenario import RoadScenario, VehicleSpec
+from pa_compare.families.road.scenario import ReplayedVehicle, RoadScenario, VehicleSpec
 
 DECIMALS = 6  # decimals of every number written
 GOAL_LENGTH_M = 2.0  # length of the goal rectangle along the route
@@ -141,7 +161,7 @@ def export_commonroad(scenario: RoadScenario, path: str | os.PathLike) -> Path:
 def load_commonroad(
     path: str | os.PathLike, *, default_priority: bool = True, **scenario_overrides: Any
 ) -> RoadScenario:
-    """Read a CommonRoad 2020a XML file (lanelets, planning problems) as a ``RoadScenario``.
+    """Read a CommonRoad 2020a or 2018b XML file (lanelets, planning problems, obstacles) as a ``RoadScenario``.
 
     Args:
         path: the ``.xml`` file.
@@ -299,19 +319,30 @@ def _from_commonroad(
     parameters = settings.get("vehicle", BicycleParameters())
     if not problems.planning_problem_dict:
         raise CommonRoadError(f"{source}: no planning problem (pa-compare needs one per vehicle)")
+    # One planning problem: a benchmark scenario (an ego among recorded obstacles); several: one per vehicle.
+    ego_mode = len(problems.planning_problem_dict) == 1
     vehicles, sign_kinds, last_goal_step = [], [], 0
+    start_step = 0
     for problem_id, problem in problems.planning_problem_dict.items():
         name = names.get(problem_id, f"vehicle_{problem_id}")
         element = f"{source}: planning problem {problem_id} (vehicle {name!r})"
         try:
-            vehicle, kind, goal_step = _vehicle_from(problem, network, name, element, parameters, signs)
+            if ego_mode:
+                start_step = int(problem.initial_state.time_step)
+            vehicle, kind, goal_step = _vehicle_from(
+                problem, network, name, element, parameters, signs, positionless=ego_mode, start_step=start_step
+            )
         except CommonRoadError:
             raise
         except _CONTENT_ERRORS as error:
             raise CommonRoadError(f"{element}: cannot use it: {type(error).__name__}: {error}") from error
         vehicles.append(vehicle)
         sign_kinds.append(kind)
-        last_goal_step = max(last_goal_step, goal_step)
+        last_goal_step = max(last_goal_step, goal_step - start_step)
+    replayed = ()
+    if ego_mode:
+        replayed = _obstacles_from(cr_scenario, network, source, start_step)
+        _check_ego_clear(vehicles[0], network, parameters, replayed, element)
     priorities = _priorities(sign_kinds, default_priority)
     vehicles = [dataclasses.replace(vehicle, has_priority=flag) for vehicle, flag in zip(vehicles, priorities)]
     dt_s = float(cr_scenario.dt)
@@ -321,7 +352,7 @@ def _from_commonroad(
             raise CommonRoadError(f"{source}: every goal time interval ends at step 0; pass max_time_s")
         arguments["max_time_s"] = round(last_goal_step * dt_s, 9)
     try:
-        return RoadScenario(network=network, vehicles=tuple(vehicles), **arguments)
+        return RoadScenario(network=network, vehicles=tuple(vehicles), replayed=replayed, **arguments)
     except RoadError as error:  # RoadScenario names the source (the file) and the vehicle already
         raise CommonRoadError(str(error)) from error
     except ValueError as error:
@@ -387,19 +418,43 @@ def _priorities(kinds: list[str | None], default: bool) -> list[bool]:
 
 
 def _vehicle_from(
-    problem, network: RoadNetwork, name: str, element: str, parameters: BicycleParameters, signs: dict[int, str]
+    problem,
+    network: RoadNetwork,
+    name: str,
+    element: str,
+    parameters: BicycleParameters,
+    signs: dict[int, str],
+    positionless: bool = False,
+    start_step: int = 0,
 ) -> tuple[VehicleSpec, str | None, int]:
-    """``(VehicleSpec with has_priority unset, first sign kind on the route, last goal time step)``."""
+    """``(VehicleSpec with has_priority unset, first sign kind on the route, last goal time step)``.
+
+    With ``positionless`` a goal without a position is taken (the route runs along successors from the
+    start, success is being on it inside the goal's time window, relative to ``start_step``)."""
     initial = problem.initial_state
     start = np.asarray(initial.position, dtype=float).reshape(-1)
     if start.shape != (2,) or not np.all(np.isfinite(start)):
         raise CommonRoadError(f"{element}: the initial position must be a point, got {initial.position!r}")
-    goal_state, goal_lanes = _goal_position(problem, element)
-    goal = np.array(goal_state.position.center.coords[0], dtype=float)
-    route = _find_route(network, start, float(initial.orientation), goal, goal_lanes, element)
-    reference = _reference_path(network, route, element)
-    # Progress is arc length on the reference path (the resampled centre line), as RoadScenario uses it.
-    start_progress, goal_progress = (float(s) for s in reference.path.project(np.stack((start, goal)))[0])
+    window = None
+    if positionless and not _has_goal_position(problem):
+        state = problem.goal.state_list[0]
+        route = _route_along_successors(network, _start_lanes(network, start, float(initial.orientation), element))
+        reference = _reference_path(network, route, element)
+        start_progress = float(reference.path.project(start)[0])
+        goal_progress = float(network.route_centre(route).length_m)
+        time_step = getattr(state, "time_step", None)
+        first = int(time_step.start) if hasattr(time_step, "start") else int(time_step) if time_step is not None else 0
+        last = _last_step(time_step) if time_step is not None else first
+        window = (max(first - start_step, 0), max(last - start_step, 0))
+        goal_step = last
+    else:
+        goal_state, goal_lanes = _goal_position(problem, element)
+        goal = np.array(goal_state.position.center.coords[0], dtype=float)
+        route = _find_route(network, start, float(initial.orientation), goal, goal_lanes, element)
+        reference = _reference_path(network, route, element)
+        # Progress is arc length on the reference path (the resampled centre line), as RoadScenario uses it.
+        start_progress, goal_progress = (float(s) for s in reference.path.project(np.stack((start, goal)))[0])
+        goal_step = _last_step(goal_state.time_step)
     if start_progress < 0.0:
         start_progress = 0.0  # a start just behind the route's first vertex: the path is continued there
     if not goal_progress > start_progress:
@@ -420,10 +475,147 @@ def _vehicle_from(
             start_speed_mps=speed,
             goal_progress_m=goal_progress,
             has_priority=False,
+            goal_window_steps=window,
         )
     except ValueError as error:
         raise CommonRoadError(f"{element}: {error}") from error
-    return vehicle, kind, _last_step(goal_state.time_step)
+    return vehicle, kind, goal_step
+
+
+def _has_goal_position(problem) -> bool:
+    return any(getattr(state, "position", None) is not None for state in problem.goal.state_list)
+
+
+def _start_lanes(network: RoadNetwork, start: np.ndarray, orientation: float, element: str) -> list[int]:
+    """The lanes holding ``start`` whose driving direction is within 90 degrees of ``orientation``."""
+    holding = [lane.lane_id for lane in network.lanes if lane.contains(start, margin_m=1e-3)]
+    if not holding:
+        raise CommonRoadError(
+            f"{element}: spawned off-road: the initial position ({start[0]:.2f}, {start[1]:.2f}) m is on no lanelet"
+        )
+    starts = [lane_id for lane_id in holding if _along(network.lane(lane_id), start, orientation)]
+    if not starts:
+        raise CommonRoadError(
+            f"{element}: the initial orientation {orientation:.3f} rad opposes the driving "
+            f"direction of every lanelet at the start ({sorted(holding)})"
+        )
+    return starts
+
+
+#: A route along successors (a goal without a position, an obstacle's predicted path) stops after this long.
+ROUTE_ALONG_SUCCESSORS_M = 500.0
+
+
+def _route_along_successors(network: RoadNetwork, starts: list[int]) -> tuple[int, ...]:
+    """From the first of ``starts``, each lane's first successor (file order) until none is left, the next
+    is already on the route, or the route is ``ROUTE_ALONG_SUCCESSORS_M`` long."""
+    route = [starts[0]]
+    length = network.lane(starts[0]).centre.length_m
+    while length < ROUTE_ALONG_SUCCESSORS_M:
+        successors = [i for i in network.lane(route[-1]).successors if i not in route and i in network.lane_ids]
+        if not successors:
+            break
+        route.append(successors[0])
+        length += network.lane(successors[0]).centre.length_m
+    return tuple(route)
+
+
+def _obstacles_from(cr_scenario, network: RoadNetwork, source: str, start_step: int) -> tuple[ReplayedVehicle, ...]:
+    """The file's dynamic and static obstacles as replayed vehicles (steps relative to ``start_step``)."""
+    replayed = []
+    for obstacle, static in [(o, False) for o in cr_scenario.dynamic_obstacles] + [
+        (o, True) for o in cr_scenario.static_obstacles
+    ]:
+        element = f"{source}: obstacle {obstacle.obstacle_id}"
+        try:
+            vehicle = _replayed_from(obstacle, static, network, element, start_step)
+        except CommonRoadError:
+            raise
+        except _CONTENT_ERRORS as error:
+            raise CommonRoadError(f"{element}: cannot use it: {type(error).__name__}: {error}") from error
+        if vehicle is not None:
+            replayed.append(vehicle)
+    return tuple(replayed)
+
+
+def _replayed_from(obstacle, static: bool, network: RoadNetwork, element: str, start_step: int):
+    """One obstacle as a ``ReplayedVehicle`` (``None`` if its recording ends before the episode starts)."""
+    shape = obstacle.obstacle_shape
+    if hasattr(shape, "length") and hasattr(shape, "width"):
+        length, width = float(shape.length), float(shape.width)
+    elif hasattr(shape, "radius"):
+        length = width = 2.0 * float(shape.radius)
+    else:
+        raise CommonRoadError(
+            f"{element}: its shape is a {type(shape).__name__}; pa-compare takes rectangles and circles"
+        )
+    states = [obstacle.initial_state]
+    prediction = getattr(obstacle, "prediction", None)
+    trajectory = getattr(prediction, "trajectory", None)
+    if not static and trajectory is not None:
+        states += [state for state in trajectory.state_list if state.time_step > obstacle.initial_state.time_step]
+    steps = np.array([int(state.time_step) for state in states])
+    if np.any(np.diff(steps) != 1):
+        raise CommonRoadError(f"{element}: its trajectory's time steps are not consecutive ({steps.tolist()})")
+    positions = np.array([np.asarray(state.position, dtype=float).reshape(2) for state in states])
+    yaws = np.array([float(state.orientation) for state in states])
+    # The footprint's centre: the recorded position is the shape's origin, ``origin_x_shift`` from the centre.
+    shift = float(getattr(shape, "origin_x_shift", 0.0) or 0.0)
+    positions = positions - shift * np.column_stack((np.cos(yaws), np.sin(yaws)))
+    speeds = np.array([float(getattr(state, "velocity", None) or 0.0) for state in states])
+    if static:
+        return ReplayedVehicle(
+            f"obstacle_{obstacle.obstacle_id}",
+            length,
+            width,
+            np.array([[*positions[0], yaws[0], 0.0]]),
+            static=True,
+            route=_obstacle_route(network, positions[0], yaws[0]),
+        )
+    keep = steps >= start_step
+    if not keep.any():
+        return None
+    table = np.column_stack((positions, yaws, speeds))[keep]
+    return ReplayedVehicle(
+        f"obstacle_{obstacle.obstacle_id}",
+        length,
+        width,
+        table,
+        first_step=int(steps[keep][0] - start_step),
+        route=_obstacle_route(network, table[0, :2], table[0, 2]),
+    )
+
+
+def _obstacle_route(network: RoadNetwork, position: np.ndarray, yaw: float) -> tuple[int, ...]:
+    """The route an obstacle is predicted along: from a lane holding it, along successors; ``()`` off the lanes."""
+    starts = [
+        lane.lane_id for lane in network.lanes if lane.contains(position, margin_m=1e-3) and _along(lane, position, yaw)
+    ]
+    return _route_along_successors(network, starts) if starts else ()
+
+
+def _check_ego_clear(
+    vehicle: VehicleSpec,
+    network: RoadNetwork,
+    parameters: BicycleParameters,
+    replayed: tuple[ReplayedVehicle, ...],
+    element: str,
+) -> None:
+    """Raise if the ego's start footprint overlaps an obstacle present at the first step."""
+    from pa_compare.families.road.scenario import box_overlap
+
+    reference = ReferencePath.from_route(network, vehicle.route, element)
+    position, heading = reference.path.pose_at(np.array(vehicle.start_progress_m))
+    corners = Footprint.of(parameters).corners(position, heading)
+    for other in replayed:
+        if not other.present(np.array(0)):
+            continue
+        x, y, yaw, _ = other.states[0]
+        if bool(box_overlap(corners, other.footprint.corners(np.array([x, y]), yaw))):
+            raise CommonRoadError(
+                f"{element}: the ego cannot be placed: its start overlaps {other.name} "
+                f"(at ({x:.2f}, {y:.2f}) m at the first step)"
+            )
 
 
 def _goal_position(problem, element: str):
@@ -537,7 +729,9 @@ def _read_names(document: bytes, path: Path) -> dict[int, str]:
         raise CommonRoadError(f"{path}: broken XML at line {error.lineno}: {error.msg}") from error
     if root.tag != "commonRoad":
         raise CommonRoadError(f"{path}: the root element is <{root.tag}>, not <commonRoad>: not a CommonRoad file")
-    _schema_errors(document, path)
+    if root.get("commonRoadVersion") != "2018b":
+        # commonroad-io ships the 2020a XSD only: a 2018b file is checked by its reader alone.
+        _schema_errors(document, path)
     # The schema lets boundaries of different lengths through; commonroad-io would assert without an id.
     for lanelet in root.iterfind("lanelet"):
         counts = [len(lanelet.findall(f"{side}/point")) for side in ("leftBound", "rightBound")]

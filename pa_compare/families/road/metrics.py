@@ -12,7 +12,10 @@ vehicle drives for the full ``max_time_s``).
 - ``planning_effort`` / ``planning_effort_aligned``: as for the other experiments (``pa_compare.families.single_agent.metrics``).
 - ``mean_acc`` (signed, as the paper reports it) and ``mean_abs_acc``: of the executed speed change (m/s^2).
 - ``mean_abs_yaw_rate`` (rad/s) and ``mean_abs_lat_acc`` (``v * yaw rate``, m/s^2).
-- ``collision``: two footprint boxes overlapped at some step (separating-axis test).
+- ``collision``: two footprint boxes overlapped at some step (separating-axis test): two planned
+  vehicles, or a planned vehicle and a replayed one (a recorded obstacle) present at that step
+  (replayed vehicles among themselves are the recording's business and are not scored).
+- ``min_gap_m``: the smallest centre-to-centre distance of such a pair over the steps both are present.
 - ``priority_first``: 1 if the vehicle with right of way passed the first conflict point first, 0 if
   the other one did, 0.5 for the same step, NaN if neither passed it or both have the same priority
   (only the first conflicting pair is scored). In the lane merge, 1 means the merging vehicle yielded.
@@ -90,13 +93,32 @@ def vehicle_corners(log: RoadEpisodeLog) -> np.ndarray:
     return footprint.corners(log.states[:, :, :2], log.states[:, :, 2])
 
 
+def replayed_corners(log: RoadEpisodeLog) -> np.ndarray:
+    """``(T + 1, M, 4, 2)`` footprint corners of every replayed vehicle (NaN while absent)."""
+    from pa_compare.costs.road import Footprint
+
+    corners = np.full((log.num_steps + 1, log.num_replayed, 4, 2), np.nan)
+    for j in range(log.num_replayed):
+        length, width = log.replayed_sizes_m[j]
+        states = log.replayed_states[:, j]
+        corners[:, j] = Footprint(float(length), float(width)).corners(states[:, :2], states[:, 2])
+    return corners
+
+
 def collision_steps(log: RoadEpisodeLog) -> np.ndarray:
-    """``(T + 1,)`` whether any two footprints overlap at each state."""
+    """``(T + 1,)`` whether any two footprints overlap at each state (pairs with a planned vehicle)."""
     corners = vehicle_corners(log)
     hit = np.zeros(log.num_steps + 1, dtype=bool)
     for i in range(log.num_vehicles):
         for j in range(i + 1, log.num_vehicles):
             hit |= box_overlap(corners[:, i], corners[:, j])
+    if log.num_replayed:
+        others = replayed_corners(log)
+        for j in range(log.num_replayed):
+            present = log.replayed_present[:, j]
+            safe = np.where(present[:, None, None], others[:, j], 0.0)  # no NaN into the test
+            for i in range(log.num_vehicles):
+                hit |= present & box_overlap(corners[:, i], safe)
     return hit
 
 
@@ -112,7 +134,12 @@ def min_gap_m(log: RoadEpisodeLog) -> float:
         for i in range(log.num_vehicles)
         for j in range(i + 1, log.num_vehicles)
     ]
-    return float(np.min(gaps))
+    for j in range(log.num_replayed):
+        present = log.replayed_present[:, j]
+        if present.any():
+            other = log.replayed_states[present, j, :2]
+            gaps.extend(np.linalg.norm(positions[present, i] - other, axis=-1) for i in range(log.num_vehicles))
+    return float(np.min(np.concatenate(gaps))) if gaps else float("inf")
 
 
 def deadlock_window_steps(log: RoadEpisodeLog) -> int:

@@ -19,8 +19,21 @@ problem is ambiguous and only the prediction model's convention can break the ti
 perturbs the starts (progress, lateral offset, heading, speed) with a seed (``initial_states``).
 
 A scenario is plain data (``RoadScenario``): a ``RoadNetwork`` of lanes and one ``VehicleSpec`` per
-vehicle (a route through the lanes, a start, a goal, a right-of-way flag). CommonRoad files map onto
-the same data (``pa_compare.families.road.commonroad``).
+planned vehicle (a route through the lanes, a start, a goal, a right-of-way flag), plus any number of
+``ReplayedVehicle``s: non-reactive vehicles that follow a recording (CommonRoad's dynamic and static
+obstacles). CommonRoad files map onto the same data (``pa_compare.families.road.commonroad``).
+
+Replayed vehicles
+-----------------
+A replayed vehicle has its own footprint box and one recorded state ``(x, y, yaw, v)`` per step over its
+recorded span ``first_step .. first_step + K - 1`` (a static one: one state, present at every step). Outside
+its span it is *absent* (CommonRoad: an obstacle whose trajectory has ended is no longer in the scene):
+``replay_table`` then parks it at ``ABSENT_POSITION_M`` (a point 10^6 m away, one per vehicle), so the
+predictor and the collision term, which take finite states, see it far beyond any interaction (its
+collision kernel value is exactly 0 in floating point), and the metrics skip it by its presence mask. The
+prediction model predicts the dynamic replayed vehicles like the planned ones (from the current state,
+along their ``route``, the lanes holding their first state, or a straight line along their heading when
+they start off the lanes); static ones are known exactly and not predicted.
 """
 
 from __future__ import annotations
@@ -33,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from pa_compare.core.dynamics import BicycleParameters
-from pa_compare.core.roads import Lane, RoadError, RoadNetwork
+from pa_compare.core.roads import Lane, Polyline, RoadError, RoadNetwork
 from pa_compare.core.validation import (
     check_finite,
     check_non_negative,
@@ -49,6 +62,8 @@ EXTRA_ROAD_SCENARIOS: tuple[str, ...] = ("t-junction-3",)
 DEFAULT_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
 LANE_WIDTH_M = 3.5
 _VEHICLE_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+#: Where an absent replayed vehicle is parked (m): vehicle ``j`` at ``(x + 100 j, y)``.
+ABSENT_POSITION_M: tuple[float, float] = (1.0e6, 1.0e6)
 
 
 @dataclass(frozen=True)
@@ -62,6 +77,11 @@ class VehicleSpec:
         start_speed_mps: its initial speed.
         goal_progress_m: it has arrived once its arc length passes this (m).
         has_priority: the right-of-way flag the prediction model's convention reads (main road).
+        goal_window_steps: ``None`` (the default): arrival is passing ``goal_progress_m``. Else
+            ``(first, last)`` episode steps: a goal without a position (CommonRoad goals with only time,
+            velocity or orientation intervals): it has arrived at the first step inside the window at
+            which it is on its route (its centre within the route's lane, ``|lateral| <= room``).
+            ``goal_progress_m`` is then the end of the route (the deadlock metric's "short of its goal").
     """
 
     name: str
@@ -70,6 +90,7 @@ class VehicleSpec:
     start_speed_mps: float
     goal_progress_m: float
     has_priority: bool
+    goal_window_steps: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         # The name becomes part of entity paths in recordings: checked here, before any run.
@@ -86,6 +107,71 @@ class VehicleSpec:
                 f"{self.name}.goal_progress_m: must exceed start_progress_m "
                 f"({self.start_progress_m}), got {self.goal_progress_m}"
             )
+        if self.goal_window_steps is not None:
+            first, last = (int(step) for step in self.goal_window_steps)
+            if not 0 <= first <= last:
+                raise ValueError(
+                    f"{self.name}.goal_window_steps: need 0 <= first <= last, got {self.goal_window_steps}"
+                )
+            object.__setattr__(self, "goal_window_steps", (first, last))
+
+
+@dataclass(frozen=True, eq=False)
+class ReplayedVehicle:
+    """A non-reactive vehicle that follows its recording (see the module docs, "Replayed vehicles").
+
+    Attributes:
+        name: unique among all vehicles of the scenario.
+        length_m, width_m: its footprint box, centred on the recorded position.
+        states: ``(K, 4)`` recorded ``(x, y, yaw, v)``, one per step from ``first_step``.
+        first_step: the episode step of ``states[0]`` (>= 0).
+        static: a static obstacle: one state, present at every step, not predicted.
+        route: lane ids the prediction model predicts it along (each a successor of the one before);
+            empty: a straight line along its first heading.
+        has_priority: its right-of-way flag for the prediction model (recorded traffic does not yield).
+    """
+
+    name: str
+    length_m: float
+    width_m: float
+    states: np.ndarray
+    first_step: int = 0
+    static: bool = False
+    route: tuple[int, ...] = ()
+    has_priority: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not _VEHICLE_NAME.match(self.name):
+            raise ValueError(f"name: vehicle name {self.name!r} must be letters, digits, '_' or '-'")
+        check_positive(f"{self.name}.length_m", self.length_m)
+        check_positive(f"{self.name}.width_m", self.width_m)
+        states = check_finite(f"{self.name}.states", np.array(self.states, dtype=float))
+        if states.ndim != 2 or states.shape[1] != 4 or len(states) < 1:
+            raise ValueError(f"{self.name}.states: expected shape (K >= 1, 4), got {states.shape}")
+        if self.static and len(states) != 1:
+            raise ValueError(f"{self.name}.states: a static vehicle has one state, got {len(states)}")
+        if int(self.first_step) < 0:
+            raise ValueError(f"{self.name}.first_step: must be >= 0, got {self.first_step}")
+        states.flags.writeable = False
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "first_step", int(self.first_step))
+        object.__setattr__(self, "route", tuple(int(i) for i in self.route))
+
+    @property
+    def last_step(self) -> int:
+        """The episode step of its last recorded state (a static vehicle: unbounded)."""
+        return math.inf if self.static else self.first_step + len(self.states) - 1  # type: ignore[return-value]
+
+    def present(self, steps: np.ndarray) -> np.ndarray:
+        """Whether it is in the scene at episode ``steps``."""
+        steps = np.asarray(steps)
+        if self.static:
+            return np.ones(steps.shape, dtype=bool)
+        return (steps >= self.first_step) & (steps <= self.last_step)
+
+    @property
+    def footprint(self) -> Footprint:
+        return Footprint(self.length_m, self.width_m)
 
 
 def _default_planner_options() -> dict[str, dict[str, Any]]:
@@ -108,7 +194,9 @@ class RoadScenario:
     Attributes:
         name: the scenario's name.
         network: the lanes.
-        vehicles: one ``VehicleSpec`` per vehicle (2 or more).
+        vehicles: one ``VehicleSpec`` per planned vehicle (1 or more).
+        replayed: the non-reactive vehicles replayed from a recording (``ReplayedVehicle``); planned plus
+            replayed vehicles are 2 or more.
         vehicle: the bicycle parameters of every vehicle.
         dt_s, horizon_steps: simulation and planning step, planning and prediction horizon.
         max_time_s: the episode ends after this long even if not every vehicle arrived.
@@ -126,6 +214,7 @@ class RoadScenario:
     name: str
     network: RoadNetwork
     vehicles: tuple[VehicleSpec, ...]
+    replayed: tuple[ReplayedVehicle, ...] = ()
     vehicle: BicycleParameters = BicycleParameters()
     dt_s: float = 0.1
     horizon_steps: int = 20
@@ -143,9 +232,15 @@ class RoadScenario:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "vehicles", tuple(self.vehicles))
-        if len(self.vehicles) < 2:
-            raise ValueError(f"vehicles: a road scenario needs at least two vehicles, got {len(self.vehicles)}")
-        names = [vehicle.name for vehicle in self.vehicles]
+        object.__setattr__(self, "replayed", tuple(self.replayed))
+        if len(self.vehicles) < 1:
+            raise ValueError("vehicles: a road scenario needs at least one planned vehicle, got 0")
+        if len(self.vehicles) + len(self.replayed) < 2:
+            raise ValueError(
+                f"vehicles: a road scenario needs at least two vehicles (planned or replayed), got "
+                f"{len(self.vehicles) + len(self.replayed)}"
+            )
+        names = [vehicle.name for vehicle in self.vehicles] + [other.name for other in self.replayed]
         if len(set(names)) != len(names):
             raise ValueError(f"vehicles: names must be unique, got {names}")
         check_positive("dt_s", self.dt_s)
@@ -160,6 +255,9 @@ class RoadScenario:
             ReferencePath.from_route(self.network, vehicle.route, self._element(vehicle)) for vehicle in self.vehicles
         )
         object.__setattr__(self, "_references", references)
+        object.__setattr__(
+            self, "_replayed_references", tuple(self._replayed_reference(other) for other in self.replayed)
+        )
         nominal = self.nominal_states()
         for index, vehicle in enumerate(self.vehicles):
             route_length = self.network.route_centre(vehicle.route).length_m
@@ -170,9 +268,28 @@ class RoadScenario:
                 )
             self._check_spawn(index, nominal[index])
         # A property of the roads, found once: the predictor and the "who went first" metric both use it.
-        object.__setattr__(
-            self, "_conflicts", find_conflicts(references, self.predictor.conflict_distance_m, self.goal_progress_m)
+        # Pairs are independent, so the planned-only pairs are those of the planned vehicles alone.
+        horizons = np.concatenate(
+            (self.goal_progress_m, [self._replayed_references[j].path.length_m for j in self.predicted_replayed])
         )
+        predicted = find_conflicts(self.predicted_references, self.predictor.conflict_distance_m, horizons)
+        object.__setattr__(self, "_predicted_conflicts", predicted)
+        count = self.num_vehicles
+        object.__setattr__(self, "_conflicts", tuple(c for c in predicted if c.second < count))
+
+    def _replayed_reference(self, other: ReplayedVehicle) -> ReferencePath:
+        """The path the prediction model predicts ``other`` along: its route, else straight along its heading."""
+        element = f"{self.source}: replayed vehicle {other.name!r}"
+        if other.route:
+            return ReferencePath.from_route(self.network, other.route, element)
+        x, y, yaw, _ = other.states[0]
+        spacing = 0.5
+        travelled = float(np.sum(np.linalg.norm(np.diff(other.states[:, :2], axis=0), axis=1)))
+        count = int(math.ceil((travelled + 60.0) / spacing)) + 1
+        distances = spacing * np.arange(count)
+        vertices = np.array([x, y]) + distances[:, None] * np.array([math.cos(yaw), math.sin(yaw)])
+        half = np.full(count, LANE_WIDTH_M / 2)
+        return ReferencePath(Polyline(vertices), half, half, spacing)
 
     def _element(self, vehicle: VehicleSpec) -> str:
         return f"{self.source}: vehicle {vehicle.name!r}"
@@ -192,8 +309,54 @@ class RoadScenario:
 
     @property
     def conflicts(self) -> tuple[Conflict, ...]:
-        """Every conflicting pair of reference paths (``pa_compare.prediction.road.find_conflicts``)."""
+        """Every conflicting pair of the planned vehicles' reference paths (``find_conflicts``)."""
         return self._conflicts  # type: ignore[attr-defined]
+
+    @property
+    def num_replayed(self) -> int:
+        return len(self.replayed)
+
+    @property
+    def predicted_replayed(self) -> tuple[int, ...]:
+        """Indices (into ``replayed``) of the replayed vehicles the prediction model predicts (the dynamic ones)."""
+        return tuple(j for j, other in enumerate(self.replayed) if not other.static)
+
+    @property
+    def replayed_references(self) -> tuple[ReferencePath, ...]:
+        """Each replayed vehicle's path for the prediction model."""
+        return self._replayed_references  # type: ignore[attr-defined]
+
+    @property
+    def predicted_references(self) -> tuple[ReferencePath, ...]:
+        """The reference paths of the predicted vehicles: the planned ones, then the dynamic replayed ones."""
+        return self.references + tuple(self.replayed_references[j] for j in self.predicted_replayed)
+
+    @property
+    def predicted_priorities(self) -> tuple[bool, ...]:
+        return tuple(vehicle.has_priority for vehicle in self.vehicles) + tuple(
+            self.replayed[j].has_priority for j in self.predicted_replayed
+        )
+
+    @property
+    def predicted_conflicts(self) -> tuple[Conflict, ...]:
+        """Every conflicting pair among the predicted vehicles (``predicted_references`` order)."""
+        return self._predicted_conflicts  # type: ignore[attr-defined]
+
+    def replay_table(self, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(T + 1, M, 5)`` bicycle states (steering 0) of the replayed vehicles at steps ``0..T`` (default
+        ``num_steps``) and ``(T + 1, M)`` their presence; an absent one is parked at ``ABSENT_POSITION_M``."""
+        steps = self.num_steps if steps is None else int(steps)
+        indices = np.arange(steps + 1)
+        table = np.zeros((steps + 1, self.num_replayed, 5))
+        present = np.zeros((steps + 1, self.num_replayed), dtype=bool)
+        for j, other in enumerate(self.replayed):
+            present[:, j] = other.present(indices)
+            table[:, j, 0] = ABSENT_POSITION_M[0] + 100.0 * j
+            table[:, j, 1] = ABSENT_POSITION_M[1]
+            rows = indices[present[:, j]]
+            recorded = other.states[np.zeros(len(rows), dtype=int) if other.static else rows - other.first_step]
+            table[rows, j, :4] = recorded
+        return table, present
 
     @property
     def footprint(self) -> Footprint:
@@ -251,6 +414,15 @@ class RoadScenario:
         check_finite(f"{vehicle.name}.start", state)
         corners = self.footprint.corners(state[:2], state[2])
         check_on_road(self.network, corners, self._element(vehicle) + context)
+        for other in self.replayed:
+            if not other.present(np.array(0)):
+                continue
+            x, y, yaw, _ = other.states[0]
+            if bool(box_overlap(corners, other.footprint.corners(np.array([x, y]), yaw))):
+                raise RoadError(
+                    f"{self._element(vehicle)}{context}: its start overlaps replayed vehicle {other.name!r} "
+                    f"at ({x:.2f}, {y:.2f}) m at step 0"
+                )
 
 
 # --- the built-in geometry -------------------------------------------------------------------------
@@ -377,3 +549,16 @@ def make_road_scenario(name: str, **overrides: Any) -> RoadScenario:
     if name not in _BUILDERS:
         raise KeyError(f"unknown road scenario {name!r}; valid: {', '.join(road_scenario_names())}")
     return _BUILDERS[name](**overrides)
+
+
+def box_overlap(corners_a: np.ndarray, corners_b: np.ndarray) -> np.ndarray:
+    """``(...)`` whether two ``(..., 4, 2)`` convex quadrilaterals overlap (separating-axis test)."""
+    separated = np.zeros(np.broadcast_shapes(corners_a.shape[:-2], corners_b.shape[:-2]), dtype=bool)
+    for corners in (corners_a, corners_b):
+        edges = np.roll(corners, -1, axis=-2) - corners
+        normals = np.stack((-edges[..., 1], edges[..., 0]), axis=-1)  # (..., 4, 2)
+        project_a = np.einsum("...ek,...ck->...ec", normals, corners_a)
+        project_b = np.einsum("...ek,...ck->...ec", normals, corners_b)
+        gap = (project_a.max(-1) < project_b.min(-1)) | (project_b.max(-1) < project_a.min(-1))
+        separated |= np.any(gap, axis=-1)
+    return ~separated

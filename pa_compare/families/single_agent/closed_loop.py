@@ -1,6 +1,12 @@
 """The closed loop: predict -> plan -> execute the first control -> observe -> record.
 
 The simulator never imports a planner: it takes anything with the ``Planner`` interface.
+
+Numerical faults (``pa_compare.families.plan_faults``): a plan with a NaN or infinite state or
+control is never executed; the step is a failed plan (status ``"failed: non-finite plan (...)"``,
+counted in ``planner_failures``), the agent executes its shifted previous plan (a zero control if
+there is none) and the planner is reset. An invalid prediction (NaN means, a singular covariance)
+fails the episode with a ``PredictionFault`` naming the step.
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ import numpy as np
 
 from pa_compare.core.dynamics import unicycle_step
 from pa_compare.core.types import EpisodeLog, Plan, PlanningProblem, Prediction
+from pa_compare.families.plan_faults import plan_is_finite, prediction_fault, replace_non_finite_plan
 from pa_compare.families.single_agent.scenario import SingleAgentScenario
 from pa_compare.planning.interface import Planner
 from pa_compare.prediction.observer import GoalObserver
@@ -41,8 +48,14 @@ def simulate_single_agent(
     beliefs = [observer.beliefs]
     reached = False
     for step in range(scenario.max_steps):
-        prediction = observer.predict(state[:2])
+        try:
+            prediction = observer.predict(state[:2])
+        except ValueError as error:  # Prediction rejects NaN means and singular covariances
+            raise prediction_fault(step, "the observer's prediction", error) from error
         plan = planner.plan(PlanningProblem(state=state, goal=goal, ego_prediction=prediction))
+        if not plan_is_finite(plan):
+            plan = replace_non_finite_plan(plan, state, plans[-1] if plans else None, scenario.dt_s)
+            planner.reset()  # its warm start holds the non-finite plan
         control = plan.controls[0]
         state = unicycle_step(state, control, scenario.dt_s)
         belief = observer.update(prediction, state[:2])

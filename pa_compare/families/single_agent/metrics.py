@@ -9,6 +9,12 @@ planner, whatever it optimised):
   perpendicular to the straight line start -> true goal (0 if it never leaves the distractor's side).
 - ``dragan_legibility_score``: Dragan & Srinivasa's ``int P(true | path to t) f(t) dt / int f(t) dt``
   with ``f(t) = T - t`` (early belief counts most), in [0, 1].
+
+NaN rules (docs/design.md, "Metrics"): a metric is NaN only when it is undefined for the episode, for
+the reason its docstring gives (goal or belief threshold never reached, fewer than two steps, no
+"away" side); a run whose episode raised is a ``failed`` row with every metric NaN and the error
+named. A planner's non-finite plan is never executed (``pa_compare.families.plan_faults``): it is
+counted in ``planner_failures`` and the executed states stay finite.
 """
 
 from __future__ import annotations
@@ -22,21 +28,21 @@ from pa_compare.families.shared_metrics import mean_abs_speed_change, plan_chang
 
 
 def planning_effort(log: EpisodeLog) -> float:
-    """Index-aligned planning effort (m^2), the paper's formula."""
+    """Index-aligned planning effort (m^2), the paper's formula; NaN for an episode of fewer than two steps."""
     if log.num_steps < 2:
         return float("nan")
     return float(np.mean(plan_changes(log.plan_states[..., :2])))
 
 
 def planning_effort_aligned(log: EpisodeLog) -> float:
-    """Time-aligned planning effort (m^2): zero for a plan that never changes."""
+    """Time-aligned planning effort (m^2): zero for a plan that never changes; NaN for fewer than two steps."""
     if log.num_steps < 2:
         return float("nan")
     return float(np.mean(plan_changes_aligned(log.plan_states[..., :2])))
 
 
 def mean_abs_acc(log: EpisodeLog) -> float:
-    """Mean |dv/dt| of the executed speeds (m/s^2)."""
+    """Mean |dv/dt| of the executed speeds (m/s^2); NaN for fewer than two steps."""
     return mean_abs_speed_change(log.controls[:, 0], log.dt_s)
 
 
@@ -51,7 +57,7 @@ def path_length_m(log: EpisodeLog) -> float:
 
 
 def time_to_goal_s(log: EpisodeLog) -> float:
-    """Time at which the true goal was reached (s); NaN if it was not."""
+    """Time at which the true goal was reached (s); NaN if it was not (``reached_goal`` is then 0)."""
     return float(log.times_s[-1]) if log.reached_goal else float("nan")
 
 
@@ -65,7 +71,8 @@ def final_belief_true_goal(log: EpisodeLog) -> float:
 
 
 def time_to_belief(log: EpisodeLog, threshold: float) -> float:
-    """First time (s) the observer's belief in the true goal reaches ``threshold``; NaN if never."""
+    """First time (s) the observer's belief in the true goal reaches ``threshold``; NaN if it never does
+    (the beliefs stay below ``threshold``, ``final_belief_true_goal`` included)."""
     above = np.nonzero(log.beliefs[:, log.true_goal_index] >= threshold)[0]
     return float(log.times_s[above[0]]) if above.size else float("nan")
 
@@ -129,7 +136,8 @@ def dragan_legibility_score(log: EpisodeLog) -> float:
 
 
 def planner_failures(log: EpisodeLog) -> int:
-    """Number of steps whose planner status was not ``ok``."""
+    """Number of steps whose planner status was not ``ok``, including non-finite plans that the closed
+    loop replaced (status ``"failed: non-finite plan (...)"``, ``pa_compare.families.plan_faults``)."""
     return sum(status != "ok" for status in log.plan_statuses)
 
 

@@ -10,6 +10,14 @@ Sequential predict-and-plan (docs/design.md, "The predictability term") for ``N`
 3. every agent executes the first control of its plan at the same time.
 
 The episode ends when every agent has arrived or after ``max_time_s``.
+
+Numerical faults (``pa_compare.families.plan_faults``): a game that does not converge returns a
+fallback solution and says so in its status (``pa_compare.prediction.game``; counted in
+``game_failures``); a game solution with NaN or infinite states, or an agent's invalid prediction,
+fails the episode with a ``PredictionFault`` naming the step. A plan with a NaN or infinite state or
+control is never executed: that agent-step is a failed plan (status ``"failed: non-finite plan
+(...)"``, counted in ``planner_failures``), the agent executes its shifted previous plan (a zero
+control if there is none) and its planner is reset.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ import numpy as np
 
 from pa_compare.core.dynamics import unicycle_step
 from pa_compare.core.types import MultiAgentEpisodeLog, Obstacles, Plan, PlanningProblem
+from pa_compare.families.plan_faults import plan_is_finite, prediction_fault, replace_non_finite_plan
 from pa_compare.families.swapping.scenario import SwapScenario
 from pa_compare.planning.interface import Planner
 from pa_compare.prediction.game import GamePredictionModel, GameSolution
@@ -81,22 +90,32 @@ def simulate_multi_agent(
     arrival = np.full(count, -1)
     arrival[np.linalg.norm(joint[:, :2] - goals, axis=-1) <= scenario.goal_tolerance_m] = 0
     states, controls, solutions, step_plans = [joint.copy()], [], [], []
+    previous_plans: list[Plan | None] = [None] * count
     for step in range(scenario.max_steps):
         parked = arrival >= 0
         solution = model.solve(joint)
+        if not np.all(np.isfinite(solution.states)):
+            error = ValueError(f"states: contains NaN or infinite values (game status: {solution.status})")
+            raise prediction_fault(step, "the game's solution", error)
         plans: list[Plan | None] = []
         control = np.zeros((count, 2))
         for agent in range(count):
             if parked[agent]:
                 plans.append(None)
                 continue
+            try:
+                ego_prediction = solution.prediction_of(agent)
+                obstacles = obstacles_for(agent, solution, joint, parked, scenario.planner_collision_radius_m)
+            except ValueError as error:  # Prediction and Obstacles reject NaN and singular covariances
+                raise prediction_fault(step, f"the game's prediction for agent {agent}", error) from error
             problem = PlanningProblem(
-                state=joint[agent],
-                goal=goals[agent],
-                ego_prediction=solution.prediction_of(agent),
-                obstacles=obstacles_for(agent, solution, joint, parked, scenario.planner_collision_radius_m),
+                state=joint[agent], goal=goals[agent], ego_prediction=ego_prediction, obstacles=obstacles
             )
             plan = planners[agent].plan(problem)
+            if not plan_is_finite(plan):
+                plan = replace_non_finite_plan(plan, joint[agent], previous_plans[agent], scenario.dt_s)
+                planners[agent].reset()  # its warm start holds the non-finite plan
+            previous_plans[agent] = plan
             plans.append(plan)
             control[agent] = plan.controls[0]
         joint = np.where(parked[:, None], joint, unicycle_step(joint, control, scenario.dt_s))

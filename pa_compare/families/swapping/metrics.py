@@ -3,6 +3,13 @@
 Per-agent metrics use only the agent's steps before it arrived (a parked agent neither plans nor
 moves) and are averaged over the agents; the pairwise ones look at every pair over the whole
 episode.
+
+NaN rules (docs/design.md, "Metrics"): a per-agent mean leaves out the agents whose value is
+undefined (fewer than two active steps to difference, none active) and is NaN only when no agent has
+a value; ``time_to_goal_s`` is NaN unless every agent arrived; ``ccw_pass_fraction`` when no pair
+passed; ``median_solve_time_ms`` when no agent planned. A run whose episode raised (e.g. a
+non-finite game solution, ``pa_compare.families.plan_faults.PredictionFault``) is a ``failed`` row
+with every metric NaN and the error named.
 """
 
 from __future__ import annotations
@@ -109,7 +116,7 @@ def multi_collision(log: MultiAgentEpisodeLog) -> bool:
 
 
 def multi_time_to_goal_s(log: MultiAgentEpisodeLog) -> float:
-    """When the last agent arrived (s); NaN unless every agent did."""
+    """When the last agent arrived (s); NaN unless every agent did (``reached_fraction < 1``)."""
     return float(log.times_s[np.max(log.arrival_steps)]) if np.all(log.reached_goal) else float("nan")
 
 
@@ -124,12 +131,13 @@ def multi_success(log: MultiAgentEpisodeLog) -> bool:
 
 
 def game_failures(log: MultiAgentEpisodeLog) -> int:
-    """Steps whose game solve did not converge (a fallback prediction was used)."""
+    """Steps whose game solve did not converge (a fallback prediction was used: the status says which)."""
     return sum(status != "ok" for status in log.game_statuses)
 
 
 def multi_planner_failures(log: MultiAgentEpisodeLog) -> int:
-    """Agent-steps whose planner status was neither ``ok`` nor ``parked``."""
+    """Agent-steps whose planner status was neither ``ok`` nor ``parked``, including non-finite plans that
+    the closed loop replaced (status ``"failed: non-finite plan (...)"``, ``pa_compare.families.plan_faults``)."""
     return sum(status not in ("ok", "parked") for row in log.plan_statuses for status in row)
 
 

@@ -8,6 +8,7 @@ for "does not collide"; the KL of the plan for the pull toward the ego predictio
 
 from dataclasses import replace
 
+import numba
 import numpy as np
 import pytest
 
@@ -28,7 +29,14 @@ from pa_compare.families.road.metrics import box_overlap
 from pa_compare.families.road.scenario import make_road_scenario
 from pa_compare.planning.interface import RoadPlannerSpec
 from pa_compare.planning.registry import make_planner
-from planners.mppi.road_kernel import RoadKernelInputs, road_rollout_costs
+from planners.mppi.planner import kernel_threads
+from planners.mppi.road_kernel import (
+    RoadKernelInputs,
+    _follow_on_path_block,
+    _segment_tables,
+    follow_on_path,
+    road_rollout_costs,
+)
 
 VEHICLE = BicycleParameters()
 FOOTPRINT = Footprint.of(VEHICLE)
@@ -336,3 +344,73 @@ def test_kernel_parity_holds_for_other_footprints_than_the_planners_vehicle(othe
     terms = road_cost_terms(states, controls, problem, EVERY_TERM)
     assert np.mean(terms["collision"] > 1e-3) > 0.3 and np.mean(terms["boundary"] > 0) > 0.3
     np.testing.assert_allclose(costs, sum(terms.values()), rtol=1e-9)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs at least two cores to compare thread counts")
+def test_the_thread_count_does_not_change_the_kernel_or_the_plan():
+    """The kernel's samples are split into fixed blocks: 1, 2 or all threads give the same numbers."""
+    rng = np.random.default_rng(8)
+    problem, _ = turning_problem(rng)
+    controls = sampled_controls(rng, 400)
+    planner = planner_for(EVERY_TERM)
+    outputs = []
+    for threads in (1, 2, numba.config.NUMBA_NUM_THREADS):
+        with kernel_threads(threads):
+            outputs.append(kernel_costs(planner, problem, controls))
+    for costs, states in outputs[1:]:
+        np.testing.assert_array_equal(costs, outputs[0][0])
+        np.testing.assert_array_equal(states, outputs[0][1])
+    plans = [planner_for(EVERY_TERM, seed=3, num_threads=threads).plan(problem) for threads in (1, 2, None)]
+    for plan in plans[1:]:
+        np.testing.assert_array_equal(plan.controls, plans[0].controls)
+        np.testing.assert_array_equal(plan.rollouts, plans[0].rollouts)
+
+
+@numba.njit
+def _block_projection(x, y, vertices, arc_lengths, window, segment):
+    s, d = np.empty(x.shape[0]), np.empty(x.shape[0])
+    segment = segment.copy()
+    segments = _segment_tables(vertices, arc_lengths)
+    _follow_on_path_block(
+        x.copy(),
+        y.copy(),
+        vertices,
+        arc_lengths,
+        segments,
+        window,
+        segment,
+        s,
+        d,
+        np.empty(x.shape[0]),
+        np.empty(x.shape[0]),
+    )
+    return s, d, segment
+
+
+@numba.njit
+def _one_by_one(x, y, vertices, arc_lengths, window, segment):
+    s, d, best = np.empty(x.shape[0]), np.empty(x.shape[0]), np.empty(x.shape[0], dtype=np.int64)
+    for m in range(x.shape[0]):
+        s[m], d[m], best[m] = follow_on_path(x[m], y[m], vertices, arc_lengths, segment[m], window)
+    return s, d, best
+
+
+def test_the_block_projection_equals_follow_on_path_bit_for_bit():
+    """The kernel's vectorised window search (with its fallback at the window's edges) against the scalar one,
+    from every segment of the turning path, for points on and off the road, ahead of and behind the segment."""
+    path = make_road_scenario("t-junction").references[1].path
+    vertices, arc = path.vertices, path.arc_lengths
+    rng = np.random.default_rng(9)
+    count = 4000
+    segment = rng.integers(0, vertices.shape[0] - 1, count)
+    along = arc[segment] + rng.uniform(-3.0, 6.0, count)
+    centre, yaw = path.pose_at(np.clip(along, 0.0, arc[-1]))
+    lateral = rng.normal(0.0, 3.0, count)
+    x, y = centre[:, 0] - lateral * np.sin(yaw), centre[:, 1] + lateral * np.cos(yaw)
+    window = 5
+    block = _block_projection(x, y, vertices, arc, window, segment)
+    scalar = _one_by_one(x, y, vertices, arc, window, segment)
+    for ours, theirs in zip(block, scalar):
+        np.testing.assert_array_equal(ours, theirs)
+    moved = np.abs(block[2] - segment)
+    assert np.any(moved > window) and np.any(block[2] < segment - 1)  # both fallbacks were exercised
