@@ -8,6 +8,8 @@
                                 [the same options as single-agent]
     pa-compare run t-junction|lane-merge|t-junction-3|table-2|FILE.xml [--lambdas 0,2.5,5] [--runs N] [...]
     pa-compare export t-junction|lane-merge|t-junction-3 FILE.xml      (CommonRoad XML)
+    pa-compare record-traffic intersection|t-junction|lane-merge [--scenes N] [--seed S] [--duration SECONDS]
+                                [--out DIR]      (SUMO human-driver scenes; the ``traffic`` extra)
 
 ``FILE.xml`` is a CommonRoad scenario (lanelets, planning problems), read with the ``commonroad``
 extra; settings CommonRoad has no place for (costs, predictor, planner) come from the defaults or
@@ -38,6 +40,7 @@ from pa_compare.core.kl import MIXTURE_KL_METHODS
 from pa_compare.experiment.config import ConfigError
 from pa_compare.experiment.request import RunRequest
 from pa_compare.families import FAMILIES, family_of
+from pa_compare.families.road.traffic import TRAFFIC_SCENARIOS
 from pa_compare.planning.registry import available_planners, check_planners_solve, planner_entry
 
 EXIT_USAGE = 2
@@ -97,6 +100,16 @@ def _whole_number(minimum: int) -> Callable[[str], int]:
 
 _positive_int = _whole_number(1)
 _non_negative_int = _whole_number(0)
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return value
 
 
 def _name_list(text: str) -> list[str]:
@@ -166,6 +179,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--fresh", action="store_true", help="delete DIR/results.csv first instead of resuming it")
     run.set_defaults(run_parser=run)  # so the checks across arguments report as ``pa-compare run``
+    traffic = commands.add_parser(
+        "record-traffic",
+        help="record SUMO human-driver traffic scenes as CommonRoad XML (the traffic extra)",
+        description="Record SUMO scenes: DIR/scene_III.xml (CommonRoad: one ego planning problem, the other "
+        "vehicles as dynamic obstacles) and DIR/scene_III.human.json (the ego's recorded trajectory).",
+    )
+    traffic.add_argument("scenario", choices=TRAFFIC_SCENARIOS, help="the SUMO network")
+    traffic.add_argument("--scenes", type=_positive_int, default=1, help="scenes to record, >= 1; scene i uses (S, i)")
+    traffic.add_argument("--seed", type=_non_negative_int, default=0, help="base seed, >= 0")
+    traffic.add_argument(
+        "--duration", type=_positive_seconds, default=60.0, help="simulated seconds per scene (default 60)"
+    )
+    traffic.add_argument("--out", type=Path, default=None, help="output folder (default recordings/traffic/SCENARIO)")
     return parser
 
 
@@ -179,6 +205,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _list(as_json=args.json)
     if args.command == "export":
         return _export(args)
+    if args.command == "record-traffic":
+        return _record_traffic(args)
     return _run(args)
 
 
@@ -307,6 +335,22 @@ def _export(args: argparse.Namespace) -> int:
         print(f"wrote {export_commonroad(make_road_scenario(args.scenario), args.path)}")
     except USAGE_ERRORS as error:
         return _usage_error(error)
+    return 0
+
+
+def _record_traffic(args: argparse.Namespace) -> int:
+    """``pa-compare record-traffic SCENARIO``: SUMO scenes as CommonRoad XML with the ego's human trajectory."""
+    from pa_compare.families.road.traffic import require_sumo
+    from pa_compare.families.road.traffic.export import record_scenes, sidecar_path
+
+    out = args.out if args.out is not None else Path("recordings") / "traffic" / args.scenario
+    try:
+        require_sumo()  # before any folder is made: without the extra the command only says what to install
+        written = record_scenes(args.scenario, args.scenes, args.seed, out, duration_s=args.duration)
+    except USAGE_ERRORS as error:
+        return _usage_error(error)
+    for path in written:
+        print(f"wrote {path} and {sidecar_path(path).name}")
     return 0
 
 

@@ -58,7 +58,7 @@ def test_a_tiny_sweep_writes_rows_summary_figure_and_recordings(tmp_path, capsys
     summary = (out / "summary.md").read_text()
     assert "## circle-2" in summary and "| mppi | 2.5 | 2 |" in summary and "Paper, Table 1" in summary
     assert (out / "paths.png").stat().st_size > 10_000
-    assert sorted(p.name for p in out.glob("*.rrd")) == ["circle-2_lambda_0.rrd", "circle-2_lambda_2p5.rrd"]
+    assert sorted(p.name for p in out.glob("*.rrd")) == ["circle-2.rrd"]
     assert len(list((out / "runs").glob("*.rrd"))) == 4
     assert "## circle-2" in capsys.readouterr().out
 

@@ -55,12 +55,7 @@ def test_a_tiny_road_sweep_writes_rows_summary_and_figure(tmp_path, capsys):
     assert "## t-junction" in summary and "## lane-merge" in summary and "Paper, Table 2" in summary
     assert "| Dlk (%) |" in summary
     assert (out / "paths.png").stat().st_size > 10_000
-    assert sorted(p.name for p in out.glob("*.rrd")) == [
-        "lane-merge_lambda_0.rrd",
-        "lane-merge_lambda_5.rrd",
-        "t-junction_lambda_0.rrd",
-        "t-junction_lambda_5.rrd",
-    ]
+    assert sorted(p.name for p in out.glob("*.rrd")) == ["lane-merge.rrd", "t-junction.rrd"]
     assert len(list((out / "runs").glob("*.rrd"))) == 4
     capsys.readouterr()
 

@@ -4,7 +4,8 @@ The runs go through the sweep runner (``pa_compare.experiment.sweep.run_sweep``:
 process pool, or on a Dask cluster; resumable, each finished row appended at once). An experiment
 supplies what differs (``ExperimentParts``): its episode, metric columns, summary table, figure and
 recorders. The first run of every (scenario, planner, lambda) is the chosen run for the figure and for
-that variant's ``.rrd``; ``record_all`` has every worker record each of its runs as well.
+its scenario's ``SCENARIO.rrd``, which holds every chosen (planner, lambda) variant of that scenario,
+each under its own entity prefix; ``record_all`` has every worker record each of its runs as well.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from pa_compare.core.naming import number_name, variant_path
+from pa_compare.core.naming import variant_path
 from pa_compare.experiment.progress import ProgressPrinter, ProgressReporter
 from pa_compare.experiment.results import read_results
 from pa_compare.experiment.settings import check_settings
@@ -45,9 +46,9 @@ class ExperimentParts:
         summary: ``(finished rows, title) -> summary.md text``.
         title: ``(finished rows, planned runs, sweep result) -> the summary's title``.
         headline: ``row -> the progress line's summary of one finished run``.
-        figure: ``(logs by run, path, title) -> path`` and its file name, or ``None``.
-        record_variant: ``(path, run, log, row) -> path``, one ``.rrd`` per chosen run, or ``None``.
-        variant_stem: ``run -> file stem`` of its variant's ``.rrd``.
+        figure: ``(logs by run, finished rows, path, title) -> path`` and its file name, or ``None``.
+        record_scenario: ``(path, [(run, log, row), ...]) -> path``: one ``SCENARIO.rrd`` per scenario
+            holding the chosen run of each of its variants, in the planned order; or ``None``.
         record_run: ``(runs_dir, run, metrics, log) -> path``, for ``record_all``, or ``None``.
     """
 
@@ -56,10 +57,9 @@ class ExperimentParts:
     summary: Callable[[Sequence[Row], str], str]
     title: Callable[[Sequence[Row], Sequence[Run], SweepResult], str]
     headline: Callable[[Row], str]
-    figure: Callable[[Mapping[Run, Any], Path, str], Path] | None = None
+    figure: Callable[[Mapping[Run, Any], Sequence[Row], Path, str], Path] | None = None
     figure_name: str = "paths.png"
-    record_variant: Callable[[Path, Run, Any, Row], Path] | None = None
-    variant_stem: Callable[[Run], str] | None = None
+    record_scenario: Callable[[Path, Sequence[tuple[Run, Any, Row]]], Path] | None = None
     record_run: Callable[[Path, Run, Mapping[str, object], Any], Path] | None = None
 
 
@@ -80,10 +80,21 @@ def variant_entity(run: Run) -> str:
     return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
 
 
-def variant_file_stem(run: Run) -> str:
-    """File name stem of a run's variant, e.g. ``swap-sym_lambda_2p5`` (the planner is added unless mppi)."""
-    planner_part = "" if run.planner == "mppi" else f"_{run.planner}"
-    return f"{run.scenario}{planner_part}_lambda_{number_name(run.predictability_weight)}"
+def scenario_variants(
+    logs: Mapping[Run, Any], rows: Sequence[Row], planned: Sequence[Run]
+) -> dict[str, list[tuple[Run, Any, Row]]]:
+    """The chosen runs grouped by scenario: ``scenario -> [(run, log, its results row), ...]``.
+
+    Scenarios and variants in the planned order (after an interrupt ``logs`` is in finishing order),
+    so the same sweep gives the same recording.
+    """
+    by_key = {(row["scenario"], row["planner"], row["lambda"], row["seed"]): row for row in rows}
+    position = {run: index for index, run in enumerate(planned)}
+    grouped: dict[str, list[tuple[Run, Any, Row]]] = {}
+    for run in sorted(logs, key=lambda run: position.get(run, len(position))):
+        row = by_key[run.scenario, run.planner, run.predictability_weight, run.seed]
+        grouped.setdefault(run.scenario, []).append((run, logs[run], row))
+    return grouped
 
 
 def scenario_for_run(run: Run, scenarios: Mapping[str, Any] | None, make_default: Callable[[str], Any]) -> Any:
@@ -111,8 +122,8 @@ def run_experiment(
 
     Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
     ``fresh``), ``settings.json`` (resuming with other settings is an error), ``summary.md`` (over every
-    ``ok`` row), the figure, unless ``record`` is false one ``.rrd`` per variant with its first run, and
-    with ``record_all`` one ``runs/*.rrd`` per run.
+    ``ok`` row), the figure, unless ``record`` is false one ``SCENARIO.rrd`` per scenario with the first
+    run of each of its variants, and with ``record_all`` one ``runs/*.rrd`` per run.
     """
     out_dir = Path(out_dir)
     files = {"results": out_dir / "results.csv"}
@@ -140,11 +151,8 @@ def run_experiment(
     # After an interrupt, draw what finished rather than simulate more.
     logs = dict(sweep.logs) if sweep.interrupted else kept_logs(parts.episode, sweep, planned)
     if logs and parts.figure is not None:
-        files["figure"] = parts.figure(logs, out_dir / parts.figure_name, title)
-    if logs and record and parts.record_variant is not None and parts.variant_stem is not None:
-        rows = {(row["scenario"], row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
-        for run, log in logs.items():
-            stem = parts.variant_stem(run)
-            row = rows[run.scenario, run.planner, run.predictability_weight, run.seed]
-            files[f"recording {stem}"] = parts.record_variant(out_dir / f"{stem}.rrd", run, log, row)
+        files["figure"] = parts.figure(logs, finished, out_dir / parts.figure_name, title)
+    if logs and record and parts.record_scenario is not None:
+        for scenario, variants in scenario_variants(logs, sweep.rows, planned).items():
+            files[f"recording {scenario}"] = parts.record_scenario(out_dir / f"{scenario}.rrd", variants)
     return ExperimentOutcome(summary_text, files, sweep.interrupted, finished)

@@ -7,7 +7,7 @@ pickle into spawn and Dask workers.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -64,12 +64,19 @@ def recorded_road_metrics(metrics: Mapping[str, object]) -> dict[str, float]:
 
 def record_road_log(path: Path, run: Run, log: RoadEpisodeLog, metrics: Mapping[str, object]) -> Path:
     """Write one run's episode to ``path`` (``.rrd``) under its variant; the file's stem is the recording id."""
+    return record_road_logs(path, [(run, log, metrics)])
+
+
+def record_road_logs(path: Path, variants: Sequence[tuple[Run, RoadEpisodeLog, Mapping[str, object]]]) -> Path:
+    """Write ``(run, log, metrics)`` episodes to one ``.rrd`` at ``path``, each under its variant
+    (``scenario/planner/lambda_L``), in the given order; the file's stem is the recording id."""
     # Imported here: rerun is loaded only by processes that record.
     from pa_compare.families.road.recorder import RoadRecorder
 
     path = Path(path)
     recorder = RoadRecorder(recording_id=path.stem)
-    recorder.log_road_episode(variant_entity(run), log, recorded_road_metrics(metrics))
+    for run, log, metrics in variants:
+        recorder.log_road_episode(variant_entity(run), log, recorded_road_metrics(metrics))
     return recorder.save(path)
 
 

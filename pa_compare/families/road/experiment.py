@@ -2,8 +2,10 @@
 
 ``summary.md`` holds, per scenario, the paper's Table 2 layout (one row per metric, one column per
 lambda: deadlock %, distance, PE, signed acceleration, yaw rate, and the columns the paper does not
-have: absolute and lateral acceleration, collisions, who went first), the full per-variant table,
-and the paper's own numbers (docs/design.md, "The paper's numbers") for reference.
+have: absolute and lateral acceleration, collisions, who went first), one block per planner, next to
+the paper's own numbers (docs/design.md, "The paper's numbers"), then the full per-variant table and
+the paper's Table 2 for reference. The recording is one ``SCENARIO.rrd`` per scenario with every
+(planner, lambda) variant.
 """
 
 from __future__ import annotations
@@ -19,13 +21,18 @@ from pa_compare.experiment.results import markdown_table, summarise, summary_cel
 from pa_compare.experiment.runner import (
     ExperimentOutcome,
     ExperimentParts,
+    Row,
     run_experiment,
     sweep_title,
-    variant_file_stem,
 )
 from pa_compare.experiment.settings import settings_of
 from pa_compare.experiment.sweep import Run, plan_runs
-from pa_compare.families.road.episode import make_vehicle_planners, record_road_log, record_road_run, run_road_episode
+from pa_compare.families.road.episode import (
+    make_vehicle_planners,
+    record_road_logs,
+    record_road_run,
+    run_road_episode,
+)
 from pa_compare.families.road.metrics import ROAD_METRICS, describe_priority_first
 from pa_compare.families.road.scenario import RoadScenario, make_road_scenario
 from pa_compare.planning.interface import ProblemKind
@@ -68,6 +75,9 @@ PAPER_TABLE_2: dict[str, dict[str, tuple[tuple[float, float | None], ...]]] = {
     },
 }
 PAPER_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
+
+#: The figure's headline metric: (column, label, scale).
+HEADLINE_METRIC: tuple[str, str, float] = ("deadlock", "deadlock rate (%)", 100.0)
 
 
 def plan_road_runs(
@@ -112,7 +122,8 @@ def run_road_experiment(
     progress: ProgressReporter | None = None,
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the road scenarios and write every output into ``out_dir``
-    (``pa_compare.experiment.runner.run_experiment`` lists the files; the figure is ``paths.png``)."""
+    (``pa_compare.experiment.runner.run_experiment`` lists the files; the figure is ``paths.png``, the
+    recordings one ``SCENARIO.rrd`` per scenario)."""
     if not isinstance(scenarios, Mapping):
         scenarios = {name: make_road_scenario(name) for name in scenarios}
     planned = plan_road_runs(scenarios, planners, lambdas, runs, seed)
@@ -123,8 +134,7 @@ def run_road_experiment(
         title=sweep_title("Road scenarios", seed),
         headline=headline,
         figure=_figure,
-        record_variant=record_road_log,
-        variant_stem=variant_file_stem,
+        record_scenario=record_road_logs,
         record_run=record_road_run,
     )
     settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
@@ -142,17 +152,28 @@ def run_road_experiment(
     )
 
 
-def _figure(logs: Mapping[Run, RoadEpisodeLog], path: Path, title: str) -> Path:
+def _figure(logs: Mapping[Run, RoadEpisodeLog], rows: Sequence[Row], path: Path, title: str) -> Path:
     from pa_compare.families.road.figure import road_figure
 
+    metric, label, scale = HEADLINE_METRIC
+    headline = {
+        (entry["scenario"], entry["planner"], entry["lambda"]): entry[metric] for entry in summarise(rows, [metric])
+    }
     return road_figure(
-        {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()}, path, title
+        {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()},
+        path,
+        title,
+        headline=headline,
+        headline_label=label,
+        headline_scale=scale,
     )
 
 
 def table_2_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
-    """``summary.md``: per scenario the paper-layout table, then every variant's row, then the paper's Table 2."""
+    """``summary.md``: per scenario the paper-layout table (one block per planner, then the paper's),
+    then every variant's row, then the paper's Table 2."""
     summary = summarise(rows, list(ROAD_METRICS))
+    planners = list(dict.fromkeys(str(row["planner"]) for row in rows))  # in run order
     parts = [
         f"# {title}\n",
         "mean +- std over runs (percentages: share of runs). Deadlock: every vehicle short of its goal slower",
@@ -161,16 +182,37 @@ def table_2_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
     ]
     for scenario in dict.fromkeys(row["scenario"] for row in rows):
         entries = [entry for entry in summary if entry["scenario"] == scenario]
-        parts.append(f"## {scenario}\n\n{_paper_layout(entries)}")
+        parts.append(f"## {scenario}\n")
+        for planner in planners:
+            planner_entries = [entry for entry in entries if entry["planner"] == planner]
+            if not planner_entries:
+                continue
+            if len(planners) > 1:
+                parts.append(f"### {scenario}, {planner}\n")
+            parts.append(_paper_layout(planner_entries))
+        if scenario in PAPER_TABLE_2:
+            parts.append(f"### {scenario}, the paper's numbers (its MPPI planner)\n\n{_paper_block(str(scenario))}")
         parts.append(markdown_table(entries, {name: label for name, (label, _) in TABLE_2_ROWS.items()}))
     parts.append("## Paper, Table 2 (for reference; trends, not digits, are expected to match)\n")
     parts.append("| scenario | metric | " + " | ".join(f"lambda={value:g}" for value in PAPER_LAMBDAS) + " |")
     parts.append("|---|---|" + "---|" * len(PAPER_LAMBDAS))
     for scenario, metrics in PAPER_TABLE_2.items():
         for metric, values in metrics.items():
-            cells = " | ".join(f"{mean:g}" if std is None else f"{mean:g} +- {std:g}" for mean, std in values)
-            parts.append(f"| {scenario} | {metric} | {cells} |")
+            parts.append(f"| {scenario} | {metric} | {_paper_cells(values)} |")
     return "\n".join(parts) + "\n"
+
+
+def _paper_cells(values: Sequence[tuple[float, float | None]]) -> str:
+    return " | ".join(f"{mean:g}" if std is None else f"{mean:g} +- {std:g}" for mean, std in values)
+
+
+def _paper_block(scenario: str) -> str:
+    """The paper's Table 2 for one scenario in the layout of ``_paper_layout``: a row per metric."""
+    header = ["paper metric", *(f"paper lambda={value:g}" for value in PAPER_LAMBDAS)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for metric, values in PAPER_TABLE_2[scenario].items():
+        lines.append(f"| {metric} | {_paper_cells(values)} |")
+    return "\n".join(lines) + "\n"
 
 
 def _paper_layout(entries: Sequence[Mapping[str, object]]) -> str:

@@ -1,5 +1,8 @@
-"""The road figure: per (scenario, lambda), the lanes, each vehicle's path with footprints every
-second, and below it every vehicle's speed over time (a deadlock is both speeds at zero)."""
+"""The road figure: per (scenario, planner, lambda), the lanes, each vehicle's path with footprints
+every second, and below it every vehicle's speed over time (a deadlock is both speeds at zero).
+
+Rows are (scenario, planner), columns lambda values. With several planners a last column compares
+them: the headline metric (the deadlock rate) per planner against lambda, one panel per scenario."""
 
 from __future__ import annotations
 
@@ -16,33 +19,43 @@ from matplotlib.patches import Polygon  # noqa: E402
 from pa_compare.core.roads import Polyline  # noqa: E402
 from pa_compare.core.types import RoadEpisodeLog  # noqa: E402
 from pa_compare.families.road.metrics import deadlock, describe_priority_first, priority_first, vehicle_corners  # noqa: E402
-from pa_compare.recording.figures import save_figure  # noqa: E402
+from pa_compare.recording.figures import draw_headline, save_figure  # noqa: E402
 
 FOOTPRINT_EVERY_S = 1.0
 FRAME_MARGIN_M = 12.0
 
 
-def road_figure(logs: Mapping[tuple[str, str, float], RoadEpisodeLog], path: Path, title: str = "") -> Path:
-    """Draw ``logs`` keyed by (scenario, planner, lambda) and save a PNG."""
+def road_figure(
+    logs: Mapping[tuple[str, str, float], RoadEpisodeLog],
+    path: Path,
+    title: str = "",
+    headline: Mapping[tuple[str, str, float], tuple[float, float, int]] | None = None,
+    headline_label: str = "deadlock rate (%)",
+    headline_scale: float = 100.0,
+) -> Path:
+    """Draw ``logs`` keyed by (scenario, planner, lambda) and save a PNG.
+
+    Args:
+        headline: (scenario, planner, lambda) -> (mean, std, count) of the headline metric over the
+            runs; drawn against lambda per planner in a last column when ``logs`` has several planners.
+        headline_label, headline_scale: its name and unit, and the factor to that unit (100: percent).
+    """
     if not logs:
         raise ValueError("logs: nothing to draw")
     scenarios = list(dict.fromkeys(key[0] for key in logs))
-    columns = list(dict.fromkeys(key[1:] for key in logs))
-    figure, axes = plt.subplots(
-        2 * len(scenarios),
-        len(columns),
-        figsize=(5.0 * len(columns), 6.4 * len(scenarios)),
-        squeeze=False,
-        gridspec_kw={"height_ratios": [2.2, 1.0] * len(scenarios)},
-    )
-    for row, scenario in enumerate(scenarios):
-        for column, (planner, value) in enumerate(columns):
-            top, bottom = axes[2 * row, column], axes[2 * row + 1, column]
+    planners = list(dict.fromkeys(key[1] for key in logs))
+    lambdas = list(dict.fromkeys(key[2] for key in logs))
+    rows = [(scenario, planner) for scenario in scenarios for planner in planners]
+    compare = len(planners) > 1 and headline is not None
+    columns = len(lambdas) + int(compare)
+    figure = plt.figure(figsize=(5.0 * columns, 6.4 * len(rows)))
+    grid = figure.add_gridspec(2 * len(rows), columns, height_ratios=[2.2, 1.0] * len(rows))
+    for row, (scenario, planner) in enumerate(rows):
+        for column, value in enumerate(lambdas):
             log = logs.get((scenario, planner, value))
             if log is None:
-                top.set_visible(False)
-                bottom.set_visible(False)
                 continue
+            top, bottom = figure.add_subplot(grid[2 * row, column]), figure.add_subplot(grid[2 * row + 1, column])
             _draw_scene(top, log)
             who = describe_priority_first(priority_first(log))
             top.set_title(
@@ -50,6 +63,12 @@ def road_figure(logs: Mapping[tuple[str, str, float], RoadEpisodeLog], path: Pat
                 fontsize=9,
             )
             _draw_speeds(bottom, log)
+    if compare:
+        for index, scenario in enumerate(scenarios):
+            first = 2 * index * len(planners)
+            axis = figure.add_subplot(grid[first : first + 2 * len(planners), -1])
+            draw_headline(axis, headline, scenario, planners, headline_label, scale=headline_scale)
+        title = f"{title}\nlast column: {headline_label} per planner against lambda (mean +- std over runs)"
     return save_figure(figure, path, title)
 
 

@@ -103,9 +103,10 @@ class RoadRecorder(SavingRecorder):
 
     Example::
 
-        recorder = RoadRecorder("t-junction_lambda_2p5")
-        recorder.log_road_episode("t-junction/mppi/lambda_2p5", log, metrics)
-        recorder.save("recordings/road/t-junction_lambda_2p5.rrd")
+        recorder = RoadRecorder("t-junction")
+        recorder.log_road_episode("t-junction/mppi/lambda_0", log_0, metrics_0)
+        recorder.log_road_episode("t-junction/mppi/lambda_2p5", log_2p5, metrics_2p5)
+        recorder.save("recordings/t-junction/t-junction.rrd")
     """
 
     def __init__(self, recording_id: str, config: RoadRecordingConfig | None = None) -> None:

@@ -7,11 +7,11 @@ from functools import partial
 from pathlib import Path
 
 from pa_compare.core.types import EpisodeLog
-from pa_compare.experiment.progress import ProgressPrinter
-from pa_compare.experiment.results import markdown_table, read_results, summarise
-from pa_compare.experiment.runner import ExperimentOutcome
-from pa_compare.experiment.settings import check_settings, settings_of
-from pa_compare.experiment.sweep import Run, kept_logs, plan_runs, run_sweep
+from pa_compare.experiment.progress import ProgressReporter
+from pa_compare.experiment.results import markdown_table, summarise
+from pa_compare.experiment.runner import ExperimentOutcome, ExperimentParts, Row, run_experiment, sweep_title
+from pa_compare.experiment.settings import settings_of
+from pa_compare.experiment.sweep import Run, SweepResult, plan_runs
 from pa_compare.families.single_agent.episode import (
     METRIC_COLUMNS,
     SCENARIO_NAME,
@@ -65,11 +65,14 @@ def run_single_agent_experiment(
     dask_address: str | None = None,
     record_all: bool = False,
     fresh: bool = False,
+    progress: ProgressReporter | None = None,
 ) -> ExperimentOutcome:
-    """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``.
+    """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``
+    (``pa_compare.experiment.runner.run_experiment``).
 
     Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
-    ``fresh``), ``settings.json`` (the scenario settings; resuming with others is an error), ``summary.md`` (every ``ok`` row of ``results.csv``, earlier invocations included),
+    ``fresh``), ``settings.json`` (the scenario settings; resuming with others is an error),
+    ``summary.md`` (every ``ok`` row of ``results.csv``, earlier invocations included),
     ``single-agent.png`` (first run of every variant), unless ``record`` is false ``single-agent.rrd``
     (first run of every variant, side by side), and with ``record_all`` one ``runs/*.rrd`` per run,
     written by the worker that ran it.
@@ -77,9 +80,9 @@ def run_single_agent_experiment(
     Args:
         workers, dask_address: where the runs execute (``pa_compare.experiment.sweep.run_sweep``).
         fresh: delete an existing ``results.csv`` first instead of resuming it.
+        progress: the progress display (default: one line per run on stderr).
     """
-    out_dir = Path(out_dir)
-    runs_to_do = plan_runs(SCENARIO_NAME, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_SINGLE)
+    planned = plan_runs(SCENARIO_NAME, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_SINGLE)
     # Options for a planner that is not installed are a typo, not something to ignore.
     check_planners_solve(
         scenario.planner_options, ProblemKind.UNICYCLE_SINGLE, "planner_options of the single-agent task"
@@ -89,45 +92,41 @@ def run_single_agent_experiment(
         # planner refuses a KL method without a closed form, e.g. monte_carlo, only for lambda > 0).
         weight = max(lambdas, default=0.0) if uses_predictability_weight(name) else 0.0
         make_planner(name, scenario.planner_spec(weight, seed), **scenario.planner_options.get(name, {}))
-    files = {"results": out_dir / "results.csv"}
-    if fresh:
-        files["results"].unlink(missing_ok=True)
-    # Resuming under other settings would mix two experiments in one table.
-    check_settings(out_dir / "settings.json", settings_of(scenario), files["results"].exists())
-    episode = partial(single_agent_episode, scenario)
-    sweep = run_sweep(
-        episode,
-        runs_to_do,
-        files["results"],
-        METRIC_COLUMNS,
+    base_title = sweep_title(SCENARIO_NAME, seed)
+
+    def title(finished: Sequence[Row], runs_planned: Sequence[Run], sweep: SweepResult) -> str:
+        return f"{base_title(finished, runs_planned, sweep)}, KL {scenario.cost.kl_method}"
+
+    parts = ExperimentParts(
+        episode=partial(single_agent_episode, scenario),
+        metric_columns=METRIC_COLUMNS,
+        summary=summary_markdown,
+        title=title,
+        headline=_headline,
+        figure=_figure,
+        figure_name=f"{SCENARIO_NAME}.png",
+        record_scenario=_record,
+        record_run=record_single_agent_run,
+    )
+    # Resuming under other settings would mix two experiments in one table (run_experiment checks).
+    return run_experiment(
+        parts,
+        planned,
+        settings_of(scenario),
+        out_dir,
+        record,
+        record_all=record_all,
         workers=workers,
         dask_address=dask_address,
-        progress=ProgressPrinter(describe=_headline),
-        record_run=partial(record_single_agent_run, out_dir / "runs") if record_all else None,
+        fresh=fresh,
+        progress=progress,
     )
-    if record_all:
-        files["runs"] = out_dir / "runs"
-    finished = read_results(files["results"], ok_only=True)
-    title = (
-        f"{SCENARIO_NAME}: {len(finished)} finished runs in results.csv ({len(runs_to_do)} planned now, "
-        f"{sweep.failed} failed), base seed {seed}, KL {scenario.cost.kl_method}"
-    )
-    summary = markdown_table(summarise(finished, list(SINGLE_AGENT_METRICS)), SUMMARY_COLUMNS)
-    summary_text = f"# {title}\n\nmean +- std over runs\n\n{summary}"
-    files["summary"] = out_dir / "summary.md"
-    files["summary"].write_text(summary_text)
-    # After an interrupt, draw what finished rather than simulate more.
-    logs = dict(sweep.logs) if sweep.interrupted else kept_logs(episode, sweep, runs_to_do)
-    if logs:
-        labelled = {variant_label(run.planner, run.predictability_weight): log for run, log in logs.items()}
-        planner_of = {variant_label(run.planner, run.predictability_weight): run.planner for run in logs}
-        files["figure"] = single_agent_figure(
-            labelled, out_dir / f"{SCENARIO_NAME}.png", title=title, groups=planner_of
-        )
-        if record:
-            rows = {(row["planner"], row["lambda"], row["seed"]): row for row in sweep.rows}
-            files["recording"] = _record(logs, rows, out_dir / f"{SCENARIO_NAME}.rrd")
-    return ExperimentOutcome(summary_text, files, sweep.interrupted, finished)
+
+
+def summary_markdown(rows: Sequence[Row], title: str) -> str:
+    """``summary.md``: mean +- std per (planner, lambda) over every finished run."""
+    summary = markdown_table(summarise(rows, list(SINGLE_AGENT_METRICS)), SUMMARY_COLUMNS)
+    return f"# {title}\n\nmean +- std over runs\n\n{summary}"
 
 
 def _headline(row: Mapping[str, object]) -> str:
@@ -136,15 +135,21 @@ def _headline(row: Mapping[str, object]) -> str:
     return f"{outcome}, final belief {row['final_belief_true_goal']:.2f}"
 
 
-def _record(logs: Mapping[Run, EpisodeLog], rows: Mapping[tuple, Mapping[str, object]], path: Path) -> Path:
+def _figure(logs: Mapping[Run, EpisodeLog], rows: Sequence[Row], path: Path, title: str) -> Path:
+    """``single-agent.png``: the kept run of every variant, grouped by planner."""
+    labelled = {variant_label(run.planner, run.predictability_weight): log for run, log in logs.items()}
+    planner_of = {variant_label(run.planner, run.predictability_weight): run.planner for run in logs}
+    return single_agent_figure(labelled, path, title=title, groups=planner_of)
+
+
+def _record(path: Path, variants: Sequence[tuple[Run, EpisodeLog, Row]]) -> Path:
     """One .rrd with the kept run of every variant under its own entity prefix."""
     # Imported here: rerun is only loaded when a recording is asked for.
     from pa_compare.core.naming import check_variant, variant_path
     from pa_compare.families.single_agent.recorder import EpisodeRecorder
 
     recorder = EpisodeRecorder(recording_id=SCENARIO_NAME)
-    for run, log in logs.items():
-        row = rows[run.planner, run.predictability_weight, run.seed]
+    for run, log, row in variants:
         # A planner that ignores lambda is recorded under its name alone, e.g. ``legibility``.
         entity = (
             variant_path(run.planner, run.predictability_weight)

@@ -3,8 +3,9 @@
 The runs go through the sweep runner (``pa_compare.experiment.sweep.run_sweep``: in this process, on a local
 process pool, or on a Dask cluster; resumable, each finished row appended at once). ``summary.md``
 holds mean +- std per (scenario, lambda) in the paper's Table 1 layout, next to the paper's own
-numbers (docs/design.md, "The paper's numbers"). The first run of every (scenario, lambda) is the chosen run for the figure
-and for that variant's ``.rrd``; ``record_all`` has every worker record each of its runs as well.
+numbers (docs/design.md, "The paper's numbers"), one block per planner. The first run of every (scenario,
+planner, lambda) is the chosen run for the figure and for its scenario's ``SCENARIO.rrd`` (every variant
+of the scenario in one file); ``record_all`` has every worker record each of its runs as well.
 """
 
 from __future__ import annotations
@@ -16,14 +17,14 @@ from pathlib import Path
 from pa_compare.core.types import MultiAgentEpisodeLog
 from pa_compare.core.validation import check_integer
 from pa_compare.experiment.progress import ProgressReporter
-from pa_compare.experiment.results import markdown_table, summarise
+from pa_compare.experiment.results import markdown_table, summarise, summary_cell
 from pa_compare.experiment.runner import (
     ExperimentOutcome,
     ExperimentParts,
+    Row,
     run_experiment,
     sweep_title,
     variant_entity,
-    variant_file_stem,
 )
 from pa_compare.experiment.settings import settings_of
 from pa_compare.experiment.sweep import Run, plan_runs
@@ -72,6 +73,16 @@ PAPER_TABLE_1: dict[str, dict[str, tuple[tuple[float, float], ...]]] = {
 }
 PAPER_LAMBDAS: tuple[float, ...] = (0.0, 2.5, 5.0)
 
+#: The paper's Table 1 metrics -> (our column, label).
+TABLE_1_LAYOUT: dict[str, tuple[str, str]] = {
+    "PE": ("planning_effort", "PE (m^2)"),
+    "Acc": ("mean_abs_acc", "Acc (m/s^2)"),
+    "Ang": ("mean_abs_ang_vel", "Ang (rad/s)"),
+}
+
+#: The figure's headline metric: (column, label).
+HEADLINE_METRIC: tuple[str, str] = ("planning_effort", "PE (m^2)")
+
 
 def plan_multi_agent_runs(
     scenarios: Mapping[str, SwapScenario], planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int
@@ -118,9 +129,11 @@ def run_multi_agent_experiment(
 
     Files: ``results.csv`` (a row per run, appended as each finishes; resumed if it exists unless
     ``fresh``), ``settings.json`` (the scenarios' settings; resuming with others is an error),
-    ``summary.md`` (Table 1 layout over every ``ok`` row, with the paper's numbers), ``paths.png``
-    (first run of every (scenario, lambda)), unless ``record`` is false ``SCENARIO_lambda_L.rrd`` per
-    (scenario, lambda) with its first run, and with ``record_all`` one ``runs/*.rrd`` per run.
+    ``summary.md`` (Table 1 layout over every ``ok`` row, one block per planner, with the paper's
+    numbers), ``paths.png`` (first run of every (scenario, planner, lambda); with several planners also
+    PE per planner against lambda), unless ``record`` is false one ``SCENARIO.rrd`` per scenario with
+    the first run of each of its (planner, lambda) variants, and with ``record_all`` one
+    ``runs/*.rrd`` per run.
 
     Args:
         scenarios: the scenarios by name, or names of default scenarios (``make_swap_scenario``).
@@ -138,8 +151,7 @@ def run_multi_agent_experiment(
         title=sweep_title("Swapping tasks", seed),
         headline=headline,
         figure=_figure,
-        record_variant=_record,
-        variant_stem=variant_file_stem,
+        record_scenario=_record,
         record_run=record_multi_agent_run,
     )
     settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
@@ -157,25 +169,34 @@ def run_multi_agent_experiment(
     )
 
 
-def _figure(logs: Mapping[Run, MultiAgentEpisodeLog], path: Path, title: str) -> Path:
+def _figure(logs: Mapping[Run, MultiAgentEpisodeLog], rows: Sequence[Row], path: Path, title: str) -> Path:
     from pa_compare.families.swapping.figure import paths_figure
 
     keyed = {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()}
-    return paths_figure(keyed, path, title)
+    metric, label = HEADLINE_METRIC
+    headline = {
+        (entry["scenario"], entry["planner"], entry["lambda"]): entry[metric] for entry in summarise(rows, [metric])
+    }
+    return paths_figure(keyed, path, title, headline=headline, headline_label=label)
 
 
-def _record(path: Path, run: Run, log: MultiAgentEpisodeLog, row: Mapping[str, object]) -> Path:
+def _record(path: Path, variants: Sequence[tuple[Run, MultiAgentEpisodeLog, Row]]) -> Path:
+    """One scenario's ``.rrd``: the kept run of each (planner, lambda) variant under ``scenario/planner/lambda_L``."""
     # Imported here: rerun is only loaded when a recording is asked for.
     from pa_compare.families.swapping.recorder import MultiAgentRecorder
 
     recorder = MultiAgentRecorder(recording_id=path.stem)
-    recorder.log_multi_agent_episode(variant_entity(run), log, recorded_metrics(row))
+    for run, log, row in variants:
+        recorder.log_multi_agent_episode(variant_entity(run), log, recorded_metrics(row))
     return recorder.save(path)
 
 
 def table_1_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
-    """``summary.md``: per scenario, mean +- std per lambda, then the paper's Table 1 for reference."""
+    """``summary.md``: per scenario the paper-layout table (PE, Acc, Ang against lambda, one block per
+    planner next to the paper's), every variant's row (one table per planner when several ran), then
+    the paper's Table 1 for reference."""
     summary = summarise(rows, list(MULTI_AGENT_METRICS))
+    planners = list(dict.fromkeys(str(row["planner"]) for row in rows))  # in run order
     parts = [
         f"# {title}\n",
         "mean +- std over runs; PE is the paper's index-aligned formula, PE aligned the",
@@ -183,7 +204,14 @@ def table_1_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
     ]
     for scenario in dict.fromkeys(row["scenario"] for row in rows):  # in run order, like the paper's table
         entries = [entry for entry in summary if entry["scenario"] == scenario]
-        parts.append(f"## {scenario}\n\n{markdown_table(entries, TABLE_1_COLUMNS)}")
+        parts.append(f"## {scenario}\n\n{table_1_layout(str(scenario), entries, planners)}")
+        if len(planners) == 1:
+            parts.append(markdown_table(entries, TABLE_1_COLUMNS))
+            continue
+        for planner in planners:
+            planner_entries = [entry for entry in entries if entry["planner"] == planner]
+            if planner_entries:
+                parts.append(f"### {scenario}, {planner}\n\n{markdown_table(planner_entries, TABLE_1_COLUMNS)}")
     parts.append("## Paper, Table 1 (for reference; trends, not digits, are expected to match)\n")
     parts.append("| task | metric | " + " | ".join(f"lambda={value:g}" for value in PAPER_LAMBDAS) + " |")
     parts.append("|---|---|" + "---|" * len(PAPER_LAMBDAS))
@@ -192,6 +220,35 @@ def table_1_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:
             cells = " | ".join(f"{mean:.3f} +- {std:.3f}" for mean, std in values)
             parts.append(f"| {task} | {metric} | {cells} |")
     return "\n".join(parts) + "\n"
+
+
+def table_1_layout(scenario: str, entries: Sequence[Mapping[str, object]], planners: Sequence[str]) -> str:
+    """The paper's Table 1 for one scenario: one block of rows (PE, Acc, Ang) per planner, the paper's
+    block first (where the paper has the task), one column per lambda of either."""
+    paper = PAPER_TABLE_1.get(scenario)
+    lambdas = sorted({float(entry["lambda"]) for entry in entries} | (set(PAPER_LAMBDAS) if paper else set()))
+    header = ["planner", "metric", *(f"lambda={value:g}" for value in lambdas)]
+    lines = [
+        "Paper layout: mean +- std per planner and lambda" + (", the paper's own numbers first:\n" if paper else ":\n"),
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    if paper:
+        for metric, (_, label) in TABLE_1_LAYOUT.items():
+            values = dict(zip(PAPER_LAMBDAS, paper[metric]))
+            cells = [f"{values[v][0]:.3f} +- {values[v][1]:.3f}" if v in values else "-" for v in lambdas]
+            lines.append("| " + " | ".join(["paper", label, *cells]) + " |")
+    for planner in planners:
+        by_lambda = {float(entry["lambda"]): entry for entry in entries if entry["planner"] == planner}
+        if not by_lambda:
+            continue
+        for column, label in TABLE_1_LAYOUT.values():
+            cells = [
+                summary_cell(by_lambda[v][column], int(by_lambda[v]["runs"])) if v in by_lambda else "-"
+                for v in lambdas
+            ]
+            lines.append("| " + " | ".join([planner, label, *cells]) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def headline(row: Mapping[str, object]) -> str:

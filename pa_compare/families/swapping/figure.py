@@ -1,7 +1,9 @@
-"""The multi-agent figure: executed paths of every agent, one panel per (scenario, lambda).
+"""The multi-agent figure: executed paths of every agent, one panel per (scenario, planner, lambda).
 
-Rows are scenarios, columns lambda values. Each agent has its own colour; circles mark the starts,
-stars the goals, crosses a collision. The panel title carries the headline numbers of that run.
+Rows are (scenario, planner), columns lambda values. Each agent has its own colour; circles mark the
+starts, stars the goals, crosses a collision. The panel title carries the headline numbers of that
+run. With several planners a last column compares them: the headline metric (PE) per planner against
+lambda, mean +- std over runs, one panel per scenario.
 """
 
 from __future__ import annotations
@@ -17,25 +19,39 @@ import numpy as np  # noqa: E402
 
 from pa_compare.core.types import MultiAgentEpisodeLog  # noqa: E402
 from pa_compare.families.swapping.metrics import ccw_pass_fraction, min_separation_m, pair_distances  # noqa: E402
-from pa_compare.recording.figures import save_figure  # noqa: E402
+from pa_compare.recording.figures import draw_headline, save_figure  # noqa: E402
 
 
-def paths_figure(logs: Mapping[tuple[str, str, float], MultiAgentEpisodeLog], path: Path, title: str = "") -> Path:
-    """Draw ``logs`` keyed by (scenario, planner, lambda) and save a PNG."""
+def paths_figure(
+    logs: Mapping[tuple[str, str, float], MultiAgentEpisodeLog],
+    path: Path,
+    title: str = "",
+    headline: Mapping[tuple[str, str, float], tuple[float, float, int]] | None = None,
+    headline_label: str = "PE (m^2)",
+) -> Path:
+    """Draw ``logs`` keyed by (scenario, planner, lambda) and save a PNG.
+
+    Args:
+        headline: (scenario, planner, lambda) -> (mean, std, count) of the headline metric over the
+            runs; drawn against lambda per planner in a last column when ``logs`` has several planners.
+        headline_label: the headline metric's name and unit, e.g. ``PE (m^2)``.
+    """
     if not logs:
         raise ValueError("logs: nothing to draw")
     scenarios = list(dict.fromkeys(key[0] for key in logs))
-    columns = list(dict.fromkeys(key[1:] for key in logs))
-    figure, axes = plt.subplots(
-        len(scenarios), len(columns), figsize=(4.2 * len(columns), 4.2 * len(scenarios)), squeeze=False
-    )
-    for row, scenario in enumerate(scenarios):
-        for column, (planner, value) in enumerate(columns):
-            axis = axes[row, column]
+    planners = list(dict.fromkeys(key[1] for key in logs))
+    lambdas = list(dict.fromkeys(key[2] for key in logs))
+    rows = [(scenario, planner) for scenario in scenarios for planner in planners]
+    compare = len(planners) > 1 and headline is not None
+    columns = len(lambdas) + int(compare)
+    figure = plt.figure(figsize=(4.2 * columns, 4.2 * len(rows)))
+    grid = figure.add_gridspec(len(rows), columns)
+    for row, (scenario, planner) in enumerate(rows):
+        for column, value in enumerate(lambdas):
             log = logs.get((scenario, planner, value))
             if log is None:
-                axis.set_visible(False)
                 continue
+            axis = figure.add_subplot(grid[row, column])
             _draw_paths(axis, log)
             passes = ccw_pass_fraction(log)
             side = "-" if np.isnan(passes) else f"{passes:.0%} CCW"
@@ -43,6 +59,12 @@ def paths_figure(logs: Mapping[tuple[str, str, float], MultiAgentEpisodeLog], pa
                 f"{scenario}, {planner} lambda={value:g}\nmin sep {min_separation_m(log):.2f} m, passes {side}",
                 fontsize=9,
             )
+    if compare:
+        for index, scenario in enumerate(scenarios):
+            first = index * len(planners)
+            axis = figure.add_subplot(grid[first : first + len(planners), -1])
+            draw_headline(axis, headline, scenario, planners, headline_label)
+        title = f"{title}\nlast column: {headline_label} per planner against lambda (mean +- std over runs)"
     return save_figure(figure, path, title)
 
 

@@ -19,6 +19,7 @@ from pa_compare.recording.drawing import (
     VARIANT_COLOURS,
     best_rollouts,
     covariance_ellipse_points,
+    vehicle_colours,
     weight_colours,
 )
 from pa_compare.recording.stream import (
@@ -60,13 +61,32 @@ def predicted_pair_turns(game_states: np.ndarray) -> np.ndarray:
 
 
 class MultiAgentRecorder(SavingRecorder):
-    """One ``.rrd`` holding multi-agent episodes, one entity prefix per variant.
+    """One ``.rrd`` holding multi-agent episodes, one entity prefix per variant: one 2-D view per
+    variant side by side, and time-series views shared by every variant.
+
+    Entity layout of one variant ``V`` (e.g. ``swap-sym/mppi/lambda_2p5``, see ``variant_entity``)::
+
+        V/scene                                   origin of V's 2-D view (screen frame, y down)
+        V/scene/world                             static Transform3D(scale=[1, -1, 1]): world, y up, m
+        V/scene/world/goals                       static: every agent's goal
+        V/scene/world/agents/<i>/{executed,body,heading}     steps 0..T
+        V/scene/world/agents/<i>/{plan,rollouts}             steps 0..T-1
+        V/scene/world/game/<i>/{mean,ellipses}    the game's prediction of agent i   steps 0..T-1
+        V/scene/world/passing                     links between close pairs, CCW/CW  steps 0..T-1
+        V/metrics/min_separation_m                minimum pair distance              steps 0..T
+        V/metrics/game_iterations                 game solver iterations             steps 0..T-1
+        V/metrics/speed/<i>                       agent i's executed v               steps 0..T-1
+        V/summary                                 static markdown: final metrics, passing sides
+
+    In the scenes every agent keeps its colour; in the shared plots each variant has its own colour
+    (one-line series) or its own shade of the agent colours (speeds), and its name in the legend.
 
     Example::
 
-        recorder = MultiAgentRecorder("swap-sym_lambda_2p5")
-        recorder.log_multi_agent_episode("swap-sym/mppi/lambda_2p5", log, metrics)
-        recorder.save("recordings/swap/swap-sym_lambda_2p5.rrd")
+        recorder = MultiAgentRecorder("swap-sym")
+        recorder.log_multi_agent_episode("swap-sym/mppi/lambda_0", log_0, metrics_0)
+        recorder.log_multi_agent_episode("swap-sym/mppi/lambda_2p5", log_2p5, metrics_2p5)
+        recorder.save("recordings/swap-sym/swap-sym.rrd")
     """
 
     def __init__(self, recording_id: str, config: RecordingConfig | None = None) -> None:
@@ -103,10 +123,19 @@ class MultiAgentRecorder(SavingRecorder):
             ),
             static=True,
         )
+        # Shared plots: the variant's own shade of the agent colours, and its name in the legend.
+        series_colours = vehicle_colours(log.num_agents, len(self._variants))
         for agent in range(log.num_agents):
             stream.log(
                 f"{variant}/metrics/speed/{agent}",
-                rr.SeriesLines(colors=colours[agent], widths=2.0, names=f"agent {agent}"),
+                rr.SeriesLines(colors=series_colours[agent], widths=2.0, names=f"{variant} agent {agent}"),
+                static=True,
+            )
+        variant_colour = VARIANT_COLOURS[len(self._variants) % len(VARIANT_COLOURS)]
+        for name in ("min_separation_m", "game_iterations"):
+            stream.log(
+                f"{variant}/metrics/{name}",
+                rr.SeriesLines(colors=variant_colour, widths=2.0, names=variant),
                 static=True,
             )
         _log_multi_steps(stream, world, log, colours, self.config)

@@ -24,7 +24,15 @@ from pa_compare.core.roads import Polyline  # noqa: E402
 from pa_compare.costs.road import Footprint  # noqa: E402
 from pa_compare.experiment.runner import variant_entity  # noqa: E402
 from pa_compare.experiment.sweep import Run  # noqa: E402
-from pa_compare.families.road.episode import record_road_log, record_road_run, recorded_road_metrics, run_road_episode  # noqa: E402
+from pa_compare.families.road.episode import (
+    record_road_log,
+    record_road_logs,
+    record_road_run,
+    recorded_road_metrics,
+    run_road_episode,
+)  # noqa: E402
+from pa_compare.families.road.experiment import run_road_experiment  # noqa: E402
+from pa_compare.families.road.figure import road_figure  # noqa: E402
 from pa_compare.families.road.metrics import ROAD_WALL_CLOCK_METRICS  # noqa: E402
 from pa_compare.families.road.recorder import ROAD_SERIES, RoadRecorder, RoadRecordingConfig, road_view_bounds  # noqa: E402
 from pa_compare.families.road.scenario import make_road_scenario  # noqa: E402
@@ -442,3 +450,42 @@ def test_bad_names_a_variant_twice_and_logging_after_save_are_errors(tmp_path, e
         recorder.log_road_episode("t-junction/mppi/lambda_5", log, {})
     with pytest.raises(ValueError, match="no variant"):
         RoadRecorder("empty").blueprint()
+
+
+# --- one recording per scenario, from the experiment, and the planner-comparison figure --------
+
+
+def test_the_experiment_writes_one_recording_per_scenario_with_every_variant(tmp_path):
+    outcome = run_road_experiment({SCENARIO: _short_scenario()}, list(LAMBDAS), runs=1, seed=0, out_dir=tmp_path)
+    assert sorted(p.name for p in tmp_path.glob("*.rrd")) == [f"{SCENARIO}.rrd"]
+    path = outcome.files[f"recording {SCENARIO}"]
+    paths = {str(chunk.entity_path) for chunk in rr_chunk.RrdReader(path).stream().to_chunks()}
+    for name in ("0", "2p5"):
+        variant = f"{SCENARIO}/mppi/lambda_{name}"
+        assert f"/{variant}/scene/world/road/boundaries" in paths and f"/{variant}/summary" in paths
+        assert any(p.startswith(f"/{variant}/metrics/speed_mps/") for p in paths)
+    result = subprocess.run([str(_rerun_cli()), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_the_scenario_file_of_the_same_episodes_is_the_same(tmp_path, episodes):
+    variants = [(run, log, metrics) for run, metrics, log in episodes.values()]
+    first = record_road_logs(tmp_path / "a" / f"{SCENARIO}.rrd", variants)
+    second = record_road_logs(tmp_path / "b" / f"{SCENARIO}.rrd", variants)
+    result = subprocess.run(
+        [str(_rerun_cli()), "rrd", "compare", str(first), str(second)], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    paths = {str(chunk.entity_path) for chunk in rr_chunk.RrdReader(first).stream().to_chunks()}
+    assert all(f"/{variant}/summary" in paths for variant in episodes)
+
+
+def test_the_figure_compares_planners_with_a_deadlock_rate_column(tmp_path, episodes):
+    logs = {
+        (SCENARIO, planner, run.predictability_weight): log
+        for planner in ("mppi", "other")
+        for run, _, log in episodes.values()
+    }
+    headline = {(SCENARIO, "mppi", 0.0): (0.5, 0.5, 2), (SCENARIO, "other", 0.0): (1.0, 0.0, 2)}
+    path = road_figure(logs, tmp_path / "paths.png", "two planners", headline=headline)
+    assert path.stat().st_size > 10_000

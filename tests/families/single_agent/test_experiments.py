@@ -25,9 +25,10 @@ def entity_paths(path):
 
 def test_the_recording_holds_every_variant_and_the_files_are_listed(tmp_path):
     outcome = run(tmp_path)
-    assert set(outcome.files) == {"results", "summary", "figure", "recording"}
+    assert set(outcome.files) == {"results", "summary", "figure", "recording single-agent"}
+    assert outcome.files["recording single-agent"] == tmp_path / "single-agent.rrd"
     assert all(path.exists() for path in outcome.files.values())
-    paths = entity_paths(outcome.files["recording"])
+    paths = entity_paths(outcome.files["recording single-agent"])
     for variant in ("mppi/lambda_0", "mppi/lambda_2p5"):
         assert f"/{variant}/scene/world/plan" in paths
         assert f"/{variant}/belief/B" in paths
@@ -42,7 +43,13 @@ def rerun_cli():
 def test_the_same_configuration_gives_the_same_recording(tmp_path):
     first, second = run(tmp_path / "a"), run(tmp_path / "b")
     result = subprocess.run(
-        [rerun_cli(), "rrd", "compare", str(first.files["recording"]), str(second.files["recording"])],
+        [
+            rerun_cli(),
+            "rrd",
+            "compare",
+            str(first.files["recording single-agent"]),
+            str(second.files["recording single-agent"]),
+        ],
         capture_output=True,
         text=True,
         timeout=120,
@@ -70,7 +77,7 @@ def test_one_table_and_one_recording_compare_every_planner_and_lambda(tmp_path):
         row["median_solve_time_ms"] > 0 and row["p90_solve_time_ms"] >= row["median_solve_time_ms"] for row in rows
     )
     assert all(row["planner_failures"] == 0 for row in rows)
-    paths = entity_paths(outcome.files["recording"])
+    paths = entity_paths(outcome.files["recording single-agent"])
     for planner in planners:
         for variant in (f"{planner}/lambda_0", f"{planner}/lambda_2p5"):
             assert f"/{variant}/scene/world/plan" in paths
