@@ -55,10 +55,12 @@ The identical problem
 
 The JAX peer
     The same step as ours, written as a JAX user would (``JaxMPPI``): one ``jax.jit``-compiled
-    function draws ``jax.random.normal`` float32 noise (threefry, a fresh key split per call),
-    clips, costs every sample with ``jax.vmap`` of a per-sample ``lax.scan`` rollout over the
-    horizon (the same unicycle and the same running cost as ours: pseudo-Huber goal distance,
-    control effort and the weighted KL as per-step quadratic coefficients), keeps ours' sample 0
+    function draws ``jax.random.normal`` float32 noise (threefry, JAX's default and here its fastest
+    CPU generator; a fresh key split per call), clips, costs every sample with a ``lax.scan`` rollout
+    over the horizon carrying all samples' states, samples on the last axis (faster here than
+    ``jax.vmap`` of a per-sample scan; the same unicycle and the same running cost as ours:
+    pseudo-Huber goal distance, control effort and the weighted KL as per-step quadratic
+    coefficients), keeps ours' sample 0
     (the nominal) and sample 1 (the zero action), weights by ``softmax(-J / temperature)`` (non-finite
     costs get weight 0), takes the weighted mean and shifts it by one step, repeating the last
     control. No perturbation cost, as ours. It runs in float32 on one thread: ``XLA_FLAGS`` gets
@@ -337,8 +339,11 @@ class JaxMPPI:
         low, high = f32(BOUNDS.low), f32(BOUNDS.high)
         goal_weight, delta = np.float32(COST.goal_weight), np.float32(COST.goal_smoothing_m)
 
-        def sequence_cost(state: jax.Array, controls: jax.Array) -> jax.Array:
-            """Cost of one ``(H, 2)`` sequence: a ``lax.scan`` rollout over the horizon."""
+        def rollout_costs(state: jax.Array, controls: jax.Array) -> jax.Array:
+            """Costs ``(M,)`` of ``(H, 2, M)`` sequences: a ``lax.scan`` over the horizon whose carry is
+            every sample's state (samples on the last axis, so each step is contiguous vector work;
+            ``jax.vmap`` of a per-sample scan over ``(M, H, 2)`` took 11.3 ms instead of 8.3 ms here
+            at 4000 x 30)."""
 
             def advance(carry, step_inputs):
                 x, y, heading, cost = carry
@@ -349,32 +354,36 @@ class JaxMPPI:
                 y = y + speed * jnp.sin(heading) * DT_S
                 heading = heading + turn_rate * DT_S
                 distance = jnp.sqrt((x - goal[0]) ** 2 + (y - goal[1]) ** 2 + delta * delta) - delta
-                dx, dy = x - mode_means[:, 0], y - mode_means[:, 1]
-                a, b, c = coefficients
-                kl = offset + jnp.sum(a * dx * dx + b * dx * dy + c * dy * dy)
+                dx, dy = x - mode_means[:, 0, None], y - mode_means[:, 1, None]  # (G, M)
+                a, b, c = (coefficient[:, None] for coefficient in coefficients)
+                kl = offset + jnp.sum(a * dx * dx + b * dx * dy + c * dy * dy, axis=0)
                 return (x, y, heading, cost + goal_weight * distance + kl), None
 
-            start = (state[0], state[1], state[2], jnp.zeros((), jnp.float32))
+            count = controls.shape[2]
+            start = tuple(jnp.full(count, state[i]) for i in range(3)) + (jnp.zeros(count, jnp.float32),)
             (_, _, _, cost), _ = jax.lax.scan(advance, start, (controls, means, quadratic, constant))
             return cost
 
-        batch_cost = jax.vmap(sequence_cost, in_axes=(None, 0))  # (M, H, 2) -> (M,)
+        lower, upper = low[None, :, None], high[None, :, None]
 
         def step(nominal: jax.Array, key: jax.Array, state: jax.Array):
             key, subkey = jax.random.split(key)
-            noise = jax.random.normal(subkey, (num_samples - 2, horizon_steps, 2), jnp.float32) @ chol.T
+            z = jax.random.normal(subkey, (horizon_steps, 2, num_samples - 2), jnp.float32)
+            noise = jnp.einsum("ij,kjm->kim", chol, z)
             # Sample 0 is the nominal, sample 1 the zero action, as in ours.
-            samples = jnp.concatenate((nominal[None], jnp.zeros((1, horizon_steps, 2), jnp.float32), nominal + noise))
-            samples = jnp.clip(samples, low, high)
-            costs = batch_cost(state, samples)
+            column = nominal[:, :, None]
+            samples = jnp.concatenate((column, jnp.zeros_like(column), column + noise), axis=2)  # (H, 2, M)
+            samples = jnp.clip(samples, lower, upper)
+            costs = rollout_costs(state, samples)
             costs = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
             weights = jax.nn.softmax(-(costs - jnp.min(costs)) / TEMPERATURE)
-            plan = jnp.tensordot(weights, samples, axes=1)
+            plan = samples @ weights
             warm_start = jnp.concatenate((plan[1:], plan[-1:]))
             return plan, warm_start, key
 
         self._step = jax.jit(step)
-        self.batch_cost = jax.jit(batch_cost)
+        # (M, H, 2) sequences -> (M,) costs, for the parity check.
+        self.batch_cost = jax.jit(lambda state, controls: rollout_costs(state, jnp.transpose(controls, (1, 2, 0))))
         self.state = f32(problem.state)
         self._key = jax.random.key(SEED)
         self._warm_start = jnp.clip(jnp.zeros((horizon_steps, 2), jnp.float32), low, high)

@@ -382,6 +382,7 @@ _LOW32 = np.uint64(0xFFFFFFFF)
 _MANTISSA = np.uint64(0x000FFFFFFFFFFFFF)
 _ONE_BITS = np.uint64(0x3FF0000000000000)
 _TWO52_BITS = np.uint64(0x4330000000000000)  # the float 2^52
+_HALF_STEP = np.uint64(1 << 21)  # half of the 2^-30 grid step, as a mantissa bit
 _LN2 = math.log(2.0)
 _SQRT2 = math.sqrt(2.0)
 
@@ -491,7 +492,8 @@ def philox_normal_pair(sample, step, iteration_low, iteration_high, k0, k1):
     # u uniform on (0, 1]: 2 - [1, 2) from 52 random bits.
     u = 2.0 - _float_from_bits((((r0 << np.uint64(32)) | r1) >> np.uint64(12)) | _ONE_BITS)
     radius = math.sqrt(-2.0 * _log_unit(u))
-    fraction = (_small_to_float(r2 & np.uint64(0x3FFFFFFF)) + 0.5) * (1.0 / 1073741824.0)  # (0, 1)
+    # (x + 1/2) 2^-30 for the low 30 bits x of r2, built from the bits (exact under fast-math).
+    fraction = _float_from_bits(_ONE_BITS | ((r2 & np.uint64(0x3FFFFFFF)) << np.uint64(22)) | _HALF_STEP) - 1.0
     c, s = _cos_sin_quarter((fraction - 0.5) * (0.5 * math.pi))
     # Rotate by quadrant * pi / 2 (the top 2 bits of r2); the angle is then uniform on the circle.
     odd = (r2 & np.uint64(0x40000000)) != np.uint64(0)
@@ -559,7 +561,7 @@ def sample_controls_philox(nominal, noise_chol, key, iteration, low, high, contr
             _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, fastmath=_FAST_MATH, error_model="numpy")
 def philox_normals(key, iteration, num_samples, horizon_steps, out):
     """The raw ``z`` the planner's counter-based noise uses: ``out`` ``(H, 2, M)`` (for tests)."""
     k0, k1 = np.uint64(key[0]), np.uint64(key[1])

@@ -20,12 +20,30 @@ def test_mppi_step_benchmark_writes_its_json(tmp_path):
     report = json.loads(out.read_text())
     assert [(case["samples"], case["horizon"]) for case in report["cases"]] == [(800, 20), (4000, 30)]
     for case in report["cases"]:
-        assert set(case) >= {"samples", "horizon", "ours_ms", "pytorch_mppi_ms", "ratio"}
-        assert case["ours_ms"] > 0
-        if case["pytorch_mppi_ms"] is None:  # the [bench] extra is not installed
-            assert case["ratio"] is None
-        else:
-            assert case["ratio"] == case["pytorch_mppi_ms"] / case["ours_ms"]
+        assert set(case) >= {
+            "samples",
+            "horizon",
+            "ours_ms",
+            "ours_philox_ms",
+            "pytorch_mppi_ms",
+            "ratio",
+            "jax_ms",
+            "jax_ratio",
+            "philox_ratio",
+            "philox_jax_ratio",
+        }
+        assert case["ours_ms"] > 0 and case["ours_philox_ms"] > 0
+        # Every ratio is peer / ours, and both sides are in the record (null without the [bench] extra).
+        for peer, ratio, ours in (
+            ("pytorch_mppi_ms", "ratio", "ours_ms"),
+            ("jax_ms", "jax_ratio", "ours_ms"),
+            ("pytorch_mppi_ms", "philox_ratio", "ours_philox_ms"),
+            ("jax_ms", "philox_jax_ratio", "ours_philox_ms"),
+        ):
+            if case[peer] is None:
+                assert case[ratio] is None
+            else:
+                assert case[ratio] == case[peer] / case[ours]
     assert report["machine"]["cores"] >= 1
 
 
@@ -103,6 +121,15 @@ def test_road_mppi_step_benchmark_quick_writes_its_json(tmp_path):
         assert 0 < case["warm_median_ms"] <= case["warm_p90_ms"] <= case["warm_max_ms"]
         assert 0 < case["kernel_median_ms"] and case["cold_ms"] > 0
         assert case["meets_target"] == (case["warm_median_ms"] <= case["target_ms"])
+        # Both sides of the ratio to the unicycle 800 x 20 step timed in the same process.
+        assert case["unicycle_800x20_ms"] == report["unicycle_800x20_ms"] > 0
+        assert case["unicycle_ratio"] == case["warm_median_ms"] / case["unicycle_800x20_ms"]
+    unicycle = report["unicycle"]
+    assert (unicycle["samples"], unicycle["horizon"], unicycle["calls"] > 0) == (800, 20, True)
+    target = next(case for case in report["cases"] if (case["others"], case["lambda"]) == (2, 5.0))
+    assert unicycle["road_warm_median_ms"] == target["warm_median_ms"]
+    assert unicycle["ratio"] == target["unicycle_ratio"]
+    assert unicycle["meets_ratio_target"] == (unicycle["ratio"] <= unicycle["ratio_target"] == 1.5)
     assert [entry["vehicles"] for entry in report["predictor"]] == [2, 3]
     assert all(0 < entry["median_ms"] <= entry["max_ms"] for entry in report["predictor"])
     assert report["machine"]["cores"] >= 1 and "load_average_end" in report["machine"]

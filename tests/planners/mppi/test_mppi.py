@@ -304,3 +304,14 @@ def test_many_iterations_converge_to_the_known_optimum_of_a_straight_run():
     )
     assert plan.total_cost <= 1.005 * total_cost(optimal)
     assert np.mean(plan.controls[:10, 0]) > 1.5
+
+
+def test_logged_rollouts_are_bit_identical_to_unicycle_rollout():
+    from planners.mppi.kernel import logged_rollouts
+
+    controls = np.ascontiguousarray(active_controls(64).transpose(1, 2, 0))  # (H, 2, M)
+    order = np.array([5, 0, 63, 17])
+    state = np.array([0.3, -0.2, 0.7])
+    states = np.empty((4, 21, 3))
+    logged_rollouts(state, controls, order, 0.2, states)
+    np.testing.assert_array_equal(states, unicycle_rollout(state, controls[:, :, order].transpose(2, 0, 1), 0.2))
