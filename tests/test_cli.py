@@ -58,7 +58,7 @@ def test_run_writes_table_summary_and_figure(tmp_path, capsys):
     with (tmp_path / "results.csv").open() as handle:
         header = next(csv.reader(handle))
     assert header == list(result_columns(SINGLE_AGENT_METRICS))
-    assert header[:6] == ["scenario", "planner", "lambda", "seed", "run_index", "status"]
+    assert header[:7] == ["scenario", "planner", "lambda", "predictability", "seed", "run_index", "status"]
     assert [(row["lambda"], row["seed"]) for row in rows] == [(0.0, 5.0), (0.0, 6.0), (40.0, 5.0), (40.0, 6.0)]
     assert [row["reached_goal"] for row in rows] == [1.0, 1.0, 0.0, 0.0]
     summary = (tmp_path / "summary.md").read_text()

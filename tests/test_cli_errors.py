@@ -102,7 +102,7 @@ CASES = {
     ),
     "empty dask address": (["run", "single-agent", "--dask", " "], ["--dask", "tcp://HOST:8786"]),
     "no command": ([], ["a command is required: list, run or export"]),
-    "unknown command": (["frobnicate"], ["COMMAND", "'frobnicate'", "'list', 'export', 'run'"]),
+    "unknown command": (["frobnicate"], ["COMMAND", "'frobnicate'", "'list'", "'export'", "'run'"]),
     "unknown option": (["run", "single-agent", "--bogus"], ["unrecognized arguments: --bogus"]),
     "no scenario": (["run"], ["required: scenario"]),
     "unknown scenario": (["run", "no-such-scenario"], ["no-such-scenario", "valid scenarios: single-agent"]),

@@ -18,13 +18,15 @@ hot path's twin of ``road_cost_terms``; ``tests/planners/mppi/test_road_mppi.py`
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from pa_compare.compiled import projection as compiled_projection
 from pa_compare.core.dynamics import BicycleParameters
-from pa_compare.core.kl import gaussian_kl_quadratic_form
+from pa_compare.core.kl import _inverse_and_logdet, gaussian_kl_quadratic_form
 from pa_compare.core.roads import Polyline, RoadError, RoadNetwork
 from pa_compare.core.types import Prediction
 from pa_compare.core.validation import (
@@ -263,14 +265,65 @@ class CollisionTables:
 
     @classmethod
     def build(cls, others: PredictedVehicles, ego_radius_m: float, config: RoadCostConfig) -> CollisionTables:
-        length = config.collision_length_fraction * (ego_radius_m + others.radius_m)
-        total = others.covariances + config.planned_covariance + length**2 * np.eye(2)
-        return cls(np.linalg.inv(total), length**2 / np.sqrt(np.linalg.det(total)))
+        length_sq, planned, kernel = _collision_constants(config, ego_radius_m, others.radius_m)
+        total = others.covariances + planned + kernel
+        return cls(np.linalg.inv(total), length_sq / np.sqrt(np.linalg.det(total)))
 
 
 def predictability_step_weights(config: RoadCostConfig, horizon_steps: int) -> np.ndarray:
     """``(H,)`` ``lambda gamma^k`` for ``k = 1..H``."""
     return config.predictability_weight * config.discount ** np.arange(1, horizon_steps + 1)
+
+
+# What the tables need besides the predictions: a function of the (frozen, hashable) config and a few
+# numbers, so built once per value and shared read-only by every planning step (a step then builds only
+# what its predictions change). The cached arrays hold the very numbers the plain expressions give.
+
+
+def _frozen(value: np.ndarray) -> np.ndarray:
+    value.flags.writeable = False
+    return value
+
+
+@functools.lru_cache(maxsize=64)
+def _collision_constants(
+    config: RoadCostConfig, ego_radius_m: float, other_radius_m: float
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """``l^2``, ``Sigma_q`` and ``l^2 I`` of the contact kernel (``l`` = fraction x the two radii)."""
+    length = config.collision_length_fraction * (ego_radius_m + other_radius_m)
+    return length**2, _frozen(config.planned_covariance), _frozen(length**2 * np.eye(2))
+
+
+@functools.lru_cache(maxsize=64)
+def _kl_constants(config: RoadCostConfig, horizon_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(H, 2, 2)`` ``Sigma_q`` broadcast as ``gaussian_kl_quadratic_form`` broadcasts it, its ``(H,)``
+    log-determinants there, and the ``(H,)`` step weights ``lambda gamma^k``."""
+    planned = np.broadcast_to(np.asarray(config.planned_covariance, float), (horizon_steps, 2, 2))
+    _, logdet = _inverse_and_logdet(planned)
+    return planned, _frozen(logdet), _frozen(predictability_step_weights(config, horizon_steps))
+
+
+@functools.lru_cache(maxsize=64)
+def _kl_off(horizon_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The KL tables of a term that is off: zero weights, means and offsets, identity precisions."""
+    return (
+        _frozen(np.zeros(horizon_steps)),
+        _frozen(np.zeros((horizon_steps, 2))),
+        _frozen(np.broadcast_to(np.eye(2), (horizon_steps, 2, 2)).copy()),
+        _frozen(np.zeros(horizon_steps)),
+    )
+
+
+def _kl_quadratic_form(config: RoadCostConfig, cov_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``gaussian_kl_quadratic_form(config.planned_covariance, cov_p)`` for ``(H, 2, 2)`` ``cov_p``, to the
+    bit: the same operations on the same operands, with the planned covariance's half cached."""
+    planned, logdet_q, _ = _kl_constants(config, cov_p.shape[0])
+    cov_p = np.asarray(cov_p, float)
+    if cov_p.shape != planned.shape:
+        return gaussian_kl_quadratic_form(config.planned_covariance, cov_p)
+    precision, logdet_p = _inverse_and_logdet(cov_p)
+    trace_term = np.einsum("...ij,...ji->...", precision, planned)
+    return precision, 0.5 * (trace_term - 2 + logdet_p - logdet_q)
 
 
 @dataclass(frozen=True)
@@ -299,24 +352,16 @@ class RoadCostTables:
         collision = CollisionTables.build(others, problem.footprint.radius_m, config)
         prediction = problem.ego_prediction
         if prediction is None or config.predictability_weight == 0:
-            return cls(
-                collision,
-                np.zeros(horizon_steps),
-                np.zeros((horizon_steps, 2)),
-                np.broadcast_to(np.eye(2), (horizon_steps, 2, 2)).copy(),
-                np.zeros(horizon_steps),
-            )
+            return cls(collision, *_kl_off(horizon_steps))
         if prediction.num_modes != 1 or prediction.horizon_steps < horizon_steps:
             raise ValueError(
                 f"ego_prediction: expected one Gaussian over >= {horizon_steps} steps, got "
                 f"{prediction.num_modes} modes over {prediction.horizon_steps}"
             )
-        precisions, offsets = gaussian_kl_quadratic_form(
-            config.planned_covariance, prediction.covariances[:horizon_steps, 0]
-        )
+        precisions, offsets = _kl_quadratic_form(config, prediction.covariances[:horizon_steps, 0])
         return cls(
             collision,
-            predictability_step_weights(config, horizon_steps),
+            _kl_constants(config, horizon_steps)[2],
             prediction.means[:horizon_steps, 0],
             precisions,
             offsets,
@@ -353,7 +398,7 @@ def road_cost_terms(
     if tables is None:
         tables = RoadCostTables.build(problem, config, horizon)
     positions = states[..., :, :2]
-    s, d = problem.reference.path.project(positions)  # (..., H + 1)
+    s, d = frenet(problem.reference.path, positions)  # (..., H + 1)
     room_left, room_right = problem.reference.room_at(s[..., 1:])
     half_width = problem.footprint.width_m / 2
     lateral = d[..., 1:]
@@ -379,6 +424,14 @@ def road_cost_terms(
         step_kls = tables.kl_offsets + 0.5 * np.einsum("...i,...ij,...j->...", diff, tables.kl_precisions, diff)
         terms["predictability"] = np.sum(tables.kl_step_weights * step_kls, axis=-1)
     return terms
+
+
+def frenet(path: Polyline, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``path.project(points)``, to the bit: compiled for finite points (a plan's 21 states in a few
+    microseconds instead of numpy's ``(N, segments)`` temporaries), numpy's own otherwise."""
+    if np.all(np.isfinite(points)):
+        return compiled_projection.project(points, path.vertices, path.arc_lengths)
+    return path.project(points)
 
 
 def collision_overlaps(states: np.ndarray, problem: RoadPlanningProblem, tables: CollisionTables) -> np.ndarray:

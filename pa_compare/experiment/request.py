@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pa_compare.costs.predictability_modes import PredictabilityMode, check_mode_kind, mode_parameter
+
 
 @dataclass(frozen=True)
 class RunRequest:
@@ -23,6 +25,11 @@ class RunRequest:
         record, record_all: write the per-scenario ``.rrd``; also one ``.rrd`` per run.
         workers, dask_address: where the runs execute.
         fresh: delete an existing ``results.csv`` first instead of resuming it.
+        predictability: the predictability modes to run (``fixed``, ``adaptive``, ``lexicographic``;
+            ``pa_compare.costs.predictability_modes``): fixed runs every lambda, the others once each.
+        predictability_rho: adaptive's rho (None: ``DEFAULT_RHO``); only with the adaptive mode.
+        predictability_slack: lexicographic's slack in (0, 1] (None: ``DEFAULT_SLACK``); only with
+            the lexicographic mode.
     """
 
     scenario: str
@@ -38,6 +45,34 @@ class RunRequest:
     workers: int = 1
     dask_address: str | None = None
     fresh: bool = False
+    predictability: Sequence[str] = ("fixed",)
+    predictability_rho: float | None = None
+    predictability_slack: float | None = None
+
+    def __post_init__(self) -> None:
+        self.predictability_modes()  # raises naming the bad setting
+
+    def predictability_modes(self) -> tuple[PredictabilityMode, ...]:
+        """The requested modes with their parameters; ``ValueError`` naming the setting if bad."""
+        kinds = tuple(self.predictability)
+        if not kinds:
+            raise ValueError("predictability: name at least one mode (fixed, adaptive, lexicographic)")
+        for kind in kinds:
+            check_mode_kind(kind)
+        if len(set(kinds)) != len(kinds):
+            raise ValueError(f"predictability: a mode is listed twice in {', '.join(kinds)}")
+        if self.predictability_rho is not None and "adaptive" not in kinds:
+            raise ValueError("predictability_rho: only the adaptive mode has a rho; add adaptive to --predictability")
+        if self.predictability_slack is not None and "lexicographic" not in kinds:
+            raise ValueError(
+                "predictability_slack: only the lexicographic mode has a slack; add lexicographic to --predictability"
+            )
+        return tuple(
+            PredictabilityMode.for_run(kind, mode_parameter(kind, self.predictability_rho, self.predictability_slack))
+            if kind != "fixed"
+            else PredictabilityMode()
+            for kind in kinds
+        )
 
     def sweep_options(self, default_lambdas: Sequence[float], default_out: str | None = None) -> dict[str, Any]:
         """Keyword arguments of the families' ``run_*_experiment`` functions."""
@@ -54,4 +89,5 @@ class RunRequest:
             "workers": self.workers,
             "dask_address": self.dask_address,
             "fresh": self.fresh,
+            "modes": self.predictability_modes(),
         }

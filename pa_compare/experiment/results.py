@@ -15,13 +15,15 @@ from pathlib import Path
 import numpy as np
 
 #: Columns that identify a run, then its outcome; the metrics sit between them in a results table.
-KEY_COLUMNS: tuple[str, ...] = ("scenario", "planner", "lambda", "seed", "run_index")
+#: ``predictability`` (issue 13) is the mode; tables written before it have no such column and
+#: cannot be resumed (``--fresh``).
+KEY_COLUMNS: tuple[str, ...] = ("scenario", "planner", "lambda", "predictability", "seed", "run_index")
 STATUS_COLUMN = "status"
 ERROR_COLUMN = "error"
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
 #: Columns read back as text; ``seed`` and ``run_index`` as integers; every other column as a float.
-TEXT_COLUMNS: frozenset[str] = frozenset({"scenario", "planner", STATUS_COLUMN, ERROR_COLUMN})
+TEXT_COLUMNS: frozenset[str] = frozenset({"scenario", "planner", "predictability", STATUS_COLUMN, ERROR_COLUMN})
 INTEGER_COLUMNS: frozenset[str] = frozenset({"seed", "run_index"})
 
 
@@ -66,15 +68,23 @@ def read_results(path: Path, ok_only: bool = False) -> list[dict[str, object]]:
     return rows
 
 
+def variant_planner(row: Mapping[str, object]) -> str:
+    """A row's planner as summaries show it: ``mppi``, or ``mppi-adaptive`` for a non-fixed mode
+    (``pa_compare.experiment.sweep.Run.variant_planner``)."""
+    mode = str(row.get("predictability", "fixed") or "fixed")
+    return str(row["planner"]) if mode == "fixed" else f"{row['planner']}-{mode}"
+
+
 def summarise(rows: Iterable[Mapping[str, object]], metrics: Sequence[str]) -> list[dict[str, object]]:
-    """Mean, std and count of every metric per (scenario, planner, lambda), NaNs left out.
+    """Mean, std and count of every metric per (scenario, planner, lambda), NaNs left out; a non-fixed
+    predictability mode is its own planner (``variant_planner``), its lambda its parameter.
 
     Returns one dict per group, ordered by scenario, planner and lambda, with keys ``scenario``,
     ``planner``, ``lambda``, ``runs`` and, per metric, ``(mean, std, count)`` tuples.
     """
     groups: dict[tuple, list[Mapping[str, object]]] = defaultdict(list)
     for row in rows:
-        groups[(row["scenario"], row["planner"], float(row["lambda"]))].append(row)
+        groups[(row["scenario"], variant_planner(row), float(row["lambda"]))].append(row)
     summary = []
     for (scenario, planner, lambda_value), members in sorted(groups.items()):
         entry: dict[str, object] = {

@@ -77,7 +77,7 @@ def sweep_title(label: str, seed: int) -> Callable[[Sequence[Row], Sequence[Run]
 
 def variant_entity(run: Run) -> str:
     """The entity prefix of a run's variant in a recording, e.g. ``t-junction/mppi/lambda_2p5``."""
-    return f"{run.scenario}/{variant_path(run.planner, run.predictability_weight)}"
+    return f"{run.scenario}/{variant_path(run.variant_planner, run.predictability_weight)}"
 
 
 def scenario_variants(
@@ -88,11 +88,14 @@ def scenario_variants(
     Scenarios and variants in the planned order (after an interrupt ``logs`` is in finishing order),
     so the same sweep gives the same recording.
     """
-    by_key = {(row["scenario"], row["planner"], row["lambda"], row["seed"]): row for row in rows}
+    by_key = {
+        (row["scenario"], row["planner"], row["lambda"], row["seed"], row.get("predictability", "fixed")): row
+        for row in rows
+    }
     position = {run: index for index, run in enumerate(planned)}
     grouped: dict[str, list[tuple[Run, Any, Row]]] = {}
     for run in sorted(logs, key=lambda run: position.get(run, len(position))):
-        row = by_key[run.scenario, run.planner, run.predictability_weight, run.seed]
+        row = by_key[run.scenario, run.planner, run.predictability_weight, run.seed, run.predictability]
         grouped.setdefault(run.scenario, []).append((run, logs[run], row))
     return grouped
 

@@ -8,7 +8,7 @@ function is any picklable callable ``episode(run) -> (metrics, log)``.
 - Executors: ``workers=1`` runs in this process (easy to debug); ``workers > 1`` uses a process pool
   with the ``spawn`` start method; ``dask_address`` uses a Dask ``distributed`` cluster, connected to
   (with a short timeout) before any run starts.
-- Resumption: a run whose key ``(scenario, planner, lambda, seed)`` already has an ``ok`` row in the
+- Resumption: a run whose key ``(scenario, planner, lambda, seed, predictability)`` already has an ``ok`` row in the
   table is skipped; ``failed`` rows are kept as a record and their runs are retried.
 - Failures: an exception in the episode becomes a ``failed`` row with the error message and NaN
   metrics, and the sweep goes on.
@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pa_compare.core.validation import check_integer, check_non_negative
+from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode, check_mode_kind, check_slack
 from pa_compare.experiment.executors import make_executor
 from pa_compare.experiment.progress import ProgressReporter, SweepProgress, estimate_time_left_s
 from pa_compare.experiment.results import ERROR_COLUMN, STATUS_COLUMN, STATUS_FAILED, STATUS_OK, result_columns
@@ -36,7 +37,7 @@ from pa_compare.experiment.results_store import ResultsStore
 from pa_compare.planning.interface import ProblemKind
 from pa_compare.planning.registry import check_planners_solve, uses_predictability_weight
 
-RunKey = tuple[str, str, float, int]
+RunKey = tuple[str, str, float, int, str]
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,9 @@ class Run:
         predictability_weight: lambda, the weight of the KL term (>= 0).
         seed: the run's random seed.
         run_index: which repetition of its (scenario, planner, lambda) variant this is, from 0.
+        predictability: the predictability mode (``pa_compare.costs.predictability_modes``):
+            ``fixed`` (default; ``predictability_weight`` is lambda), ``adaptive``
+            (``predictability_weight`` is rho) or ``lexicographic`` (``predictability_weight`` is the slack).
     """
 
     scenario: str
@@ -56,6 +60,7 @@ class Run:
     predictability_weight: float
     seed: int
     run_index: int
+    predictability: str = "fixed"
 
     def __post_init__(self) -> None:
         if not self.scenario:
@@ -65,10 +70,24 @@ class Run:
         check_non_negative("predictability_weight", self.predictability_weight)
         check_integer("seed", self.seed, minimum=-(2**63))
         check_integer("run_index", self.run_index, minimum=0)
+        check_mode_kind(self.predictability)
+        if self.predictability == "lexicographic":
+            check_slack(self.predictability_weight)
+
+    @property
+    def mode(self) -> PredictabilityMode:
+        """The run's ``PredictabilityMode`` (its parameter is ``predictability_weight``)."""
+        return PredictabilityMode.for_run(self.predictability, self.predictability_weight)
+
+    @property
+    def variant_planner(self) -> str:
+        """The planner's name in labels, recordings and summaries: ``mppi``, or ``mppi-adaptive``
+        for a non-fixed mode."""
+        return self.planner if self.predictability == "fixed" else f"{self.planner}-{self.predictability}"
 
     def key(self) -> RunKey:
         """What identifies a finished run in a results table (used to skip it on resume)."""
-        return (self.scenario, self.planner, float(self.predictability_weight), int(self.seed))
+        return (self.scenario, self.planner, float(self.predictability_weight), int(self.seed), self.predictability)
 
     def key_row(self) -> dict[str, object]:
         """The key columns of this run's results row."""
@@ -76,6 +95,7 @@ class Run:
             "scenario": self.scenario,
             "planner": self.planner,
             "lambda": float(self.predictability_weight),
+            "predictability": self.predictability,
             "seed": int(self.seed),
             "run_index": int(self.run_index),
         }
@@ -94,12 +114,21 @@ def first_run_of_variant(run: Run) -> bool:
 
 
 def plan_runs(
-    scenario: str, planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int, kind: ProblemKind
+    scenario: str,
+    planners: Sequence[str],
+    lambdas: Sequence[float],
+    runs: int,
+    seed: int,
+    kind: ProblemKind,
+    modes: Sequence[PredictabilityMode] = (FIXED,),
 ) -> list[Run]:
-    """Every (planner, lambda, run) combination of one scenario; run ``i`` uses seed ``seed + i``.
+    """Every (planner, lambda, mode, run) combination of one scenario; run ``i`` uses seed ``seed + i``.
 
     Every planner must solve ``kind``, the scenario's problem (else ``UnsupportedPlannerError``, naming
-    those that do). Planners that do not read lambda (``uses_predictability_weight``) get one lambda, 0.
+    those that do). Planners that do not read lambda (``uses_predictability_weight``) get one lambda, 0,
+    and only the fixed mode. The fixed mode runs every lambda; a non-fixed mode runs once per planner
+    and run, at its own parameter (adaptive: rho, lexicographic: the slack), which fills the
+    ``lambda`` column.
     """
     check_planners_solve(planners, kind, f"scenario {scenario!r}")
     if runs < 1:
@@ -107,16 +136,25 @@ def plan_runs(
     for value in lambdas:
         if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"lambdas: every predictability weight must be finite and >= 0, got {value}")
-    planned = [
-        Run(scenario, planner, float(value), seed + index, index)
-        for planner in planners
-        # A planner that ignores lambda (e.g. legibility) runs once, at lambda = 0.
-        for value in (lambdas if uses_predictability_weight(planner) else (0.0,))
-        for index in range(runs)
-    ]
+    planned = []
+    for planner in planners:
+        reads_lambda = uses_predictability_weight(planner)
+        for mode in modes:
+            if mode.is_fixed:
+                # A planner that ignores lambda (e.g. legibility) runs once, at lambda = 0.
+                values = lambdas if reads_lambda else (0.0,)
+            elif not reads_lambda:
+                continue
+            else:
+                values = (mode.parameter,)
+            planned += [
+                Run(scenario, planner, float(value), seed + index, index, mode.kind)
+                for value in values
+                for index in range(runs)
+            ]
     keys = [run.key() for run in planned]
     if len(set(keys)) != len(keys):
-        raise ValueError("planners, lambdas: a planner or a lambda is listed twice")
+        raise ValueError("planners, lambdas, predictability: a planner, a lambda or a mode is listed twice")
     return planned
 
 
@@ -217,7 +255,7 @@ def run_sweep(
     """
     keys = [run.key() for run in runs]
     if len(set(keys)) != len(keys):
-        raise ValueError("runs: two planned runs have the same (scenario, planner, lambda, seed)")
+        raise ValueError("runs: two planned runs have the same (scenario, planner, lambda, seed, predictability)")
     columns = result_columns(metric_columns)
     result = SweepResult()
     with ResultsStore(results_path, columns) as store:
@@ -268,7 +306,13 @@ def run_sweep(
 
 
 def _row_key(row: Mapping[str, object]) -> RunKey:
-    return (str(row["scenario"]), str(row["planner"]), float(row["lambda"]), int(row["seed"]))
+    return (
+        str(row["scenario"]),
+        str(row["planner"]),
+        float(row["lambda"]),
+        int(row["seed"]),
+        str(row.get("predictability", "fixed")),
+    )
 
 
 def _row(outcome: RunOutcome, metric_columns: Sequence[str]) -> dict[str, object]:

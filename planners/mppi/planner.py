@@ -34,6 +34,13 @@ from pa_compare.core.dynamics import ControlBounds
 from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan, PlanningProblem
 from pa_compare.core.validation import check_covariance, check_integer, check_positive, check_positive_int
+from pa_compare.costs.predictability_modes import (
+    FIXED,
+    PredictabilityMode,
+    adaptive_lambda,
+    conflict_closeness,
+    lexicographic_weights,
+)
 from pa_compare.costs.terms import UNICYCLE_TERMS, weights_of
 from pa_compare.costs.unicycle import (
     CostConfig,
@@ -50,6 +57,7 @@ from planners.mppi.kernel import (
     UnicycleCostInputs,
     importance_update,
     logged_rollouts,
+    rollout_costs,
     rollout_positions,
     sample_and_cost,
     sample_and_cost_philox,
@@ -100,6 +108,13 @@ class MPPIConfig:
             sample); the same N(0, I) distribution, several times cheaper per number, but other
             numbers, so every sampled plan and closed-loop result differs from ``numpy``'s. Both are
             deterministic for a seed and independent of ``num_threads``.
+        predictability: how the predictability term is weighted (``pa_compare.costs.predictability_modes``):
+            ``fixed`` (default, the paper's ``lambda`` = ``cost.predictability_weight``, the code path
+            of before issue 13, bit-identical), ``adaptive`` (lambda_t from the samples' spreads and
+            the closeness of the other agents) or ``lexicographic`` (the most predictable samples
+            among those within a slack of the best task cost). The non-fixed modes cost every sample
+            twice with the same kernel (task terms, then the KL alone), about 1.6x the step time;
+            ``cost.predictability_weight`` is then not read (rho and slack live in the mode).
     """
 
     num_samples: int = 800
@@ -118,8 +133,11 @@ class MPPIConfig:
     control_smoothing_window: int = 0
     control_smoothing_order: int = 2
     noise: str = "numpy"
+    predictability: PredictabilityMode = FIXED
 
     def __post_init__(self) -> None:
+        if not isinstance(self.predictability, PredictabilityMode):
+            raise ValueError(f"predictability: expected a PredictabilityMode, got {self.predictability!r}")
         if check_positive_int("num_samples", self.num_samples) < 2:
             raise ValueError("num_samples: must be >= 2 (the nominal and the zero-action sample)")
         check_positive_int("horizon_steps", self.horizon_steps)
@@ -215,6 +233,13 @@ class MPPIPlanner(MPPIWarmStart):
             self._backend = "numba" if self.cost.kl_method in KL_CODES else "numpy"
         if self._backend == "numba" and self.cost.kl_method not in KL_CODES:
             raise ValueError(f"backend: the numba kernel has no {self.cost.kl_method!r} KL; use backend 'numpy'")
+        self._mode = self.config.predictability
+        #: the predictability weight of the last plan (adaptive: lambda_t; lexicographic: nan).
+        self.predictability_lambda = float(self.cost.predictability_weight)
+        if not self._mode.is_fixed:
+            # The KL with lambda = 1 (``K = sum_k gamma^k KL_k``), costed apart from the task.
+            self._mode_cost = replace(self.cost, predictability_weight=1.0)
+            self._kl_costs = np.empty(self.config.num_samples)
         self.reset()
 
     def plan(self, problem: PlanningProblem) -> Plan:
@@ -224,12 +249,17 @@ class MPPIPlanner(MPPIWarmStart):
         tables = self._predictability_tables(problem)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         kernel_state = read_only(problem.state)
-        kernel_inputs = self._kernel_cost_inputs(problem, tables)
+        if self._mode.is_fixed:
+            kernel_inputs = self._kernel_cost_inputs(problem, tables)
+            iterate = self._iterate
+        else:
+            kernel_inputs = self._mode_cost_inputs(problem, tables)
+            iterate = self._iterate_mode
         failures = 0
         last = None  # the last iteration that produced an update
         with kernel_threads(config.num_threads):
             for _ in range(iterations):
-                iteration = self._iterate(problem, tables, kernel_state, kernel_inputs)
+                iteration = iterate(problem, tables, kernel_state, kernel_inputs)
                 if iteration is None:
                     failures += 1
                 else:
@@ -243,7 +273,10 @@ class MPPIPlanner(MPPIWarmStart):
         planned_controls = self._nominal.copy()
         planned_states = unicycle_rollout(problem.state, planned_controls, config.dt_s)
         rollouts, rollout_weights = self._best_rollouts(problem, final_samples)
-        breakdown = evaluate_cost_terms(planned_states, planned_controls, problem, self.cost, tables=tables)
+        if self._mode.is_fixed:
+            breakdown = evaluate_cost_terms(planned_states, planned_controls, problem, self.cost, tables=tables)
+        else:
+            breakdown = self._mode_breakdown(planned_states, planned_controls, problem, tables)
         # Warm start for the next step: drop the executed control, repeat the last one.
         self._nominal = shift_one_step(self._nominal)
         self._first_step = False
@@ -259,9 +292,67 @@ class MPPIPlanner(MPPIWarmStart):
         )
 
     def _predictability_tables(self, problem: PlanningProblem) -> PredictabilityTables:
+        if not self._mode.is_fixed:
+            if problem.ego_prediction is None:
+                return PredictabilityTables.disabled(self.config.horizon_steps)
+            return PredictabilityTables.build(problem.ego_prediction, self._mode_cost, self.config.horizon_steps)
         if problem.ego_prediction is None or self.cost.predictability_weight == 0:
             return PredictabilityTables.disabled(self.config.horizon_steps)
         return PredictabilityTables.build(problem.ego_prediction, self.cost, self.config.horizon_steps)
+
+    # --- the non-fixed predictability modes (pa_compare.costs.predictability_modes) -----------------
+
+    def _mode_cost_inputs(self, problem: PlanningProblem, tables: PredictabilityTables):
+        """``(task inputs, KL inputs, closeness)``: the kernel inputs of the task terms alone (KL
+        off) and of the KL alone (every other weight 0, step weights ``gamma^k``), and how close the
+        nominal plan comes to the other agents' predicted discs."""
+        horizon = self.config.horizon_steps
+        full = self._kernel_cost_inputs(problem, tables)
+        task = full._replace(kl_step_weights=read_only(np.zeros(horizon)))
+        centres, radii = self._no_obstacles
+        kl_only = full._replace(
+            goal_weight=0.0,
+            control_effort_weights=read_only(np.zeros(2)),
+            collision_weight=0.0,
+            obstacle_centres=centres,
+            obstacle_radii=radii,
+        )
+        closeness = 0.0
+        if problem.obstacles is not None and self._mode.kind == "adaptive":
+            nominal_positions = unicycle_rollout(problem.state, self._nominal, self.config.dt_s)[1:, :2]
+            closeness = conflict_closeness(nominal_positions, problem.obstacles.centres, problem.obstacles.radii)
+        return task, kl_only, closeness
+
+    def _iterate_mode(self, problem, tables, kernel_state, inputs) -> _Iteration | None:
+        """One iteration of a non-fixed mode: the same samples as ``_iterate``, the task cost ``J``
+        and the KL ``K`` apart, then the mode's weights."""
+        task_inputs, kl_inputs, closeness = inputs
+        self._iterate(problem, tables, kernel_state, task_inputs, cost=self._mode_cost, split=True)
+        if self._backend == "numba":
+            rollout_costs(kernel_state, self._controls, kl_inputs, self._kl_costs)
+        task, kl = self._costs, self._kl_costs
+        config = self.config
+        if self._mode.kind == "adaptive":
+            weight = adaptive_lambda(self._mode, task, kl, closeness)
+            self.predictability_lambda = weight
+            costs = task + weight * kl if weight > 0 else task.copy()
+            nominal, ess = importance_step(config, costs, self._controls, self._weights)
+        else:
+            self.predictability_lambda = float("nan")
+            self._weights[...] = lexicographic_weights(self._mode, task, kl, softmax_temperature(config, task))
+            nominal, ess = weighted_step(config, self._weights, self._controls)
+        if nominal is None:
+            return None
+        self._nominal = nominal
+        return _Iteration(self._controls, self._weights, ess)
+
+    def _mode_breakdown(self, states, controls, problem, tables) -> dict[str, np.ndarray]:
+        """The plan's cost terms, the predictability term with the weight the mode used
+        (adaptive: the last lambda_t; lexicographic: 1)."""
+        weight = self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
+        terms = evaluate_cost_terms(states, controls, problem, self._mode_cost, tables=tables)
+        terms["predictability"] = terms["predictability"] * weight
+        return terms
 
     def _kernel_cost_inputs(self, problem: PlanningProblem, tables: PredictabilityTables) -> UnicycleCostInputs:
         """The kernels' ``UnicycleCostInputs`` for one planning call (the one place they are built).
@@ -298,7 +389,11 @@ class MPPIPlanner(MPPIWarmStart):
         tables: PredictabilityTables,
         kernel_state: np.ndarray,
         kernel_inputs: UnicycleCostInputs,
+        cost: CostConfig | None = None,
+        split: bool = False,
     ) -> _Iteration | None:
+        """One iteration; ``split`` (the non-fixed modes) only samples and costs: ``_costs`` gets the
+        task cost and, on the numpy backend, ``_kl_costs`` the KL (``cost`` has lambda = 1)."""
         philox = self.config.noise == "philox"
         if philox:
             iteration = self._noise_iteration
@@ -351,11 +446,15 @@ class MPPIPlanner(MPPIWarmStart):
                 unicycle_rollout(problem.state, controls, self.config.dt_s),
                 controls,
                 problem,
-                self.cost,
+                self.cost if cost is None else cost,
                 rng=self._generators[0],
                 tables=tables,
             )
+            if split:
+                self._kl_costs[...] = terms.pop("predictability")
             self._costs[...] = total_cost(terms)
+        if split:
+            return None
         nominal, ess = importance_step(self.config, self._costs, self._controls, self._weights)
         if nominal is None:
             return None
@@ -424,6 +523,21 @@ def importance_step(
             )
         )
     return nominal, ess
+
+
+def weighted_step(config: MPPIConfig, weights: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """``importance_step`` for weights computed elsewhere (the lexicographic mode): the weighted
+    mean of ``controls`` ``(H, 2, M)``, smoothed and clipped as configured, and the effective sample
+    size; ``(None, 0)`` when every weight is 0."""
+    squares = float(np.dot(weights, weights))
+    if squares == 0.0:
+        return None, 0.0
+    nominal = np.einsum("hcm,m->hc", controls, weights)
+    if config.control_smoothing_window:
+        nominal = savgol_filter(
+            nominal, config.control_smoothing_window, config.control_smoothing_order, axis=0, mode="interp"
+        )
+    return config.bounds.clip(nominal), 1.0 / squares
 
 
 def read_only(values) -> np.ndarray:

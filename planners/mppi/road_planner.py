@@ -20,7 +20,13 @@ from pa_compare.compiled.rollouts import bicycle_rollout
 from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan
-from pa_compare.costs.road import RoadCostConfig, RoadCostTables, RoadPlanningProblem, road_cost_terms
+from pa_compare.costs.road import (
+    ReferencePath,
+    RoadCostConfig,
+    RoadCostTables,
+    RoadPlanningProblem,
+    road_cost_terms,
+)
 from pa_compare.costs.terms import ROAD_TERMS, weights_of
 from pa_compare.planning.interface import RoadPlannerSpec
 from planners.mppi.kernel import sample_controls
@@ -57,6 +63,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         self._weights = np.empty(samples)
         self._states = np.empty((samples, horizon, 5))
         self._parameters = read_only(vehicle.as_array())
+        self._path_inputs: tuple[tuple[Any, ...], dict[str, Any]] | None = None  # see _constant_inputs
         self.reset()
 
     def plan(self, problem: RoadPlanningProblem) -> Plan:
@@ -115,27 +122,17 @@ class RoadMPPIPlanner(MPPIWarmStart):
         if tables is None:
             tables = RoadCostTables.build(problem, self.cost, config.horizon_steps)
         horizon = config.horizon_steps
-        reference = problem.reference
-        vertices, arc = reference.path.vertices, reference.path.arc_lengths
-        segment, progress = locate_on_path(vertices, arc, float(problem.state[0]), float(problem.state[1]))
-        # The declared weights under their config names.
-        weights = {name: float(value) for name, value in weights_of(self.cost, ROAD_TERMS).items()}
-        # lambda reaches the kernel folded into the per-step table lambda gamma^k.
-        del weights["predictability_weight"]
+        constant = self._constant_inputs(problem.reference)
+        segment, progress = locate_on_path(
+            constant["vertices"], constant["arc_lengths"], float(problem.state[0]), float(problem.state[1])
+        )
         frozen = read_only
-        window = search_window(self.vehicle.max_speed_mps, config.dt_s, reference.spacing_m)
         return RoadKernelInputs(
             state=frozen(problem.state),
             dt_s=config.dt_s,
             parameters=self._parameters,
-            vertices=frozen(vertices),
-            arc_lengths=frozen(arc),
-            room_left=frozen(reference.room_left_m),
-            room_right=frozen(reference.room_right_m),
             start_segment=segment,
             start_progress=progress,
-            window=window,
-            target_speed_mps=float(self.cost.target_speed_mps),
             # The problem's footprint, not the planner's vehicle: a caller may plan for another box.
             half_width_m=float(problem.footprint.width_m / 2),
             circle_offsets=frozen(problem.footprint.offsets_m),
@@ -146,8 +143,34 @@ class RoadMPPIPlanner(MPPIWarmStart):
             kl_means=frozen(tables.kl_means),
             kl_precisions=frozen(tables.kl_precisions),
             kl_offsets=frozen(tables.kl_offsets),
-            **weights,
+            **constant,
         )
+
+    def _constant_inputs(self, reference: ReferencePath) -> dict[str, Any]:
+        """The kernel inputs that change with neither the state nor the predictions: the path's arrays,
+        the search window and the weights. Built when the reference path or the cost config changes (the
+        closed loop plans one vehicle's whole episode on one path), so a step builds only the rest."""
+        key = (reference, self.cost, self.vehicle, self.config)
+        cached = self._path_inputs
+        if cached is not None and all(held is current for held, current in zip(cached[0], key)):
+            return cached[1]
+        path = reference.path
+        # The declared weights under their config names.
+        weights = {name: float(value) for name, value in weights_of(self.cost, ROAD_TERMS).items()}
+        # lambda reaches the kernel folded into the per-step table lambda gamma^k.
+        del weights["predictability_weight"]
+        fields = {
+            "vertices": read_only(path.vertices),
+            "arc_lengths": read_only(path.arc_lengths),
+            "room_left": read_only(reference.room_left_m),
+            "room_right": read_only(reference.room_right_m),
+            "window": search_window(self.vehicle.max_speed_mps, self.config.dt_s, reference.spacing_m),
+            "target_speed_mps": float(self.cost.target_speed_mps),
+            **weights,
+        }
+        # The key's objects are kept, so their identities cannot be reused while cached.
+        self._path_inputs = (key, fields)
+        return fields
 
     def _best_rollouts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         count = min(self.config.num_logged_rollouts, self.config.num_samples)

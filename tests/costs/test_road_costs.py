@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy.special import roots_hermitenorm
 
-from pa_compare.core.roads import Lane, RoadNetwork
+from pa_compare.core.kl import gaussian_kl_quadratic_form
+from pa_compare.core.roads import Lane, Polyline, RoadNetwork
 from pa_compare.core.types import Prediction
 from pa_compare.costs.road import (
     ROAD_COST_TERMS,
@@ -22,8 +23,11 @@ from pa_compare.costs.road import (
     PredictedVehicles,
     ReferencePath,
     RoadCostConfig,
+    RoadCostTables,
     RoadPlanningProblem,
     collision_overlaps,
+    frenet,
+    predictability_step_weights,
     road_cost_terms,
 )
 
@@ -303,3 +307,69 @@ def test_footprint_circles_cover_the_box_and_corners_go_counter_clockwise():
 def test_bad_input_raises_naming_the_field(build, field):
     with pytest.raises(ValueError, match=field):
         build()
+
+
+def _bent_polyline(rng: np.random.Generator, segments: int) -> Polyline:
+    headings = np.cumsum(rng.uniform(-0.6, 0.6, size=segments))
+    steps = rng.uniform(0.05, 1.2, size=(segments, 1)) * np.stack((np.cos(headings), np.sin(headings)), axis=1)
+    return Polyline(np.vstack(([0.0, 0.0], np.cumsum(steps, axis=0))))
+
+
+@pytest.mark.parametrize("segments", [1, 2, 3, 17, 18, 40, 250])
+def test_the_evaluators_pruned_compiled_projection_is_the_numpy_projection_to_the_bit(segments):
+    """``frenet`` (blocks of segments pruned by bounding circles, compiled) against ``Polyline.project``:
+    near and far points, the vertices and the segments' midpoints (ties), inside bends, past both ends."""
+    rng = np.random.default_rng(segments)
+    for _ in range(4):
+        path = _bent_polyline(rng, segments)
+        vertices = path.vertices
+        low, high = vertices.min(axis=0) - 20.0, vertices.max(axis=0) + 20.0
+        points = np.vstack(
+            (
+                rng.uniform(low, high, size=(2000, 2)),
+                rng.uniform(low - 1e3, high + 1e3, size=(200, 2)),
+                vertices,
+                vertices + rng.normal(0.0, 0.01, vertices.shape),
+                (vertices[:-1] + vertices[1:]) / 2,
+            )
+        )
+        points = points[: len(points) // 3 * 3].reshape(-1, 3, 2)  # a batch shape
+        s, d = path.project(points)
+        s_fast, d_fast = frenet(path, points)
+        np.testing.assert_array_equal(s_fast, s)
+        np.testing.assert_array_equal(d_fast, d)
+    # Non-finite points fall back to the numpy projection itself.
+    odd = np.array([[np.nan, 0.0], [1.0, 2.0]])
+    for fast, slow in zip(frenet(path, odd), path.project(odd)):
+        np.testing.assert_array_equal(fast, slow)
+
+
+def test_tables_with_the_cached_constants_equal_the_plain_expressions_to_the_bit():
+    """``RoadCostTables.build`` reuses per-config constants across steps: same numbers as building them anew."""
+    rng = np.random.default_rng(5)
+    horizon, config = 12, RoadCostConfig(predictability_weight=5.0, discount=0.8, planned_position_std_m=0.3)
+    states = states_along_x(np.linspace(0.0, 11.0, horizon + 1), 0.2, 6.0)
+    for _ in range(3):
+        factors = rng.normal(size=(horizon + 3, 1, 2, 2))
+        covariances = factors @ np.swapaxes(factors, -1, -2) + 0.05 * np.eye(2)
+        prediction = Prediction(np.ones((horizon + 3, 1)), rng.normal(size=(horizon + 3, 1, 2)), covariances)
+        other_factors = rng.normal(size=(horizon, 2, 2, 2))
+        others = PredictedVehicles(
+            rng.normal(size=(horizon, 2, 3, 2)),
+            other_factors @ np.swapaxes(other_factors, -1, -2) + 0.1 * np.eye(2),
+            1.2,
+        )
+        problem = problem_with(states, prediction, others)
+        tables = RoadCostTables.build(problem, config, horizon)
+        precisions, offsets = gaussian_kl_quadratic_form(config.planned_covariance, covariances[:horizon, 0])
+        length = config.collision_length_fraction * (FOOTPRINT.radius_m + 1.2)
+        total = others.covariances + config.planned_covariance + length**2 * np.eye(2)
+        np.testing.assert_array_equal(tables.kl_precisions, precisions)
+        np.testing.assert_array_equal(tables.kl_offsets, offsets)
+        np.testing.assert_array_equal(tables.kl_step_weights, predictability_step_weights(config, horizon))
+        np.testing.assert_array_equal(tables.collision.inverses, np.linalg.inv(total))
+        np.testing.assert_array_equal(tables.collision.scales, length**2 / np.sqrt(np.linalg.det(total)))
+    off = RoadCostTables.build(problem_with(states), config, horizon)
+    np.testing.assert_array_equal(off.kl_step_weights, np.zeros(horizon))
+    np.testing.assert_array_equal(off.kl_precisions, np.broadcast_to(np.eye(2), (horizon, 2, 2)))
+    assert not off.kl_precisions.flags.writeable  # shared between steps: read-only

@@ -53,6 +53,7 @@ def expected_row(run, status="ok", error=""):
         "scenario": run.scenario,
         "planner": run.planner,
         "lambda": run.predictability_weight,
+        "predictability": run.predictability,
         "seed": run.seed,
         "run_index": run.run_index,
         "status": status,

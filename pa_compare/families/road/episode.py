@@ -20,9 +20,15 @@ from pa_compare.planning.interface import RoadPlannerSpec
 from pa_compare.planning.registry import make_planner
 
 
-def make_vehicle_planners(scenario: RoadScenario, planner: str, predictability_weight: float, run_seed: int) -> list:
-    """One road planner per vehicle, each seeded from the run's seed."""
-    cost = replace(scenario.cost, predictability_weight=predictability_weight)
+def make_vehicle_planners(
+    scenario: RoadScenario, planner: str, predictability_weight: float, run_seed: int, predictability: str = "fixed"
+) -> list:
+    """One road planner per vehicle, each seeded from the run's seed; ``predictability`` the mode
+    (``predictability_weight`` is then its parameter, rho or slack)."""
+    from pa_compare.costs.predictability_modes import mode_cost_weight, mode_planner_options
+
+    cost = replace(scenario.cost, predictability_weight=mode_cost_weight(predictability, predictability_weight))
+    options = mode_planner_options(scenario.planner_options.get(planner, {}), predictability, predictability_weight)
     return [
         make_planner(
             planner,
@@ -33,7 +39,7 @@ def make_vehicle_planners(scenario: RoadScenario, planner: str, predictability_w
                 dt_s=scenario.dt_s,
                 seed=scenario.planner_seed(run_seed, index),
             ),
-            **scenario.planner_options.get(planner, {}),
+            **options,
         )
         for index in range(scenario.num_vehicles)
     ]
@@ -46,7 +52,7 @@ def run_road_episode(
     from pa_compare.families.road.metrics import road_metrics
 
     scenario = scenario_for_run(run, scenarios, make_road_scenario)
-    planners = make_vehicle_planners(scenario, run.planner, run.predictability_weight, run.seed)
+    planners = make_vehicle_planners(scenario, run.planner, run.predictability_weight, run.seed, run.predictability)
     log = simulate_road(scenario, planners, scenario.initial_states(run.seed))
     return road_metrics(log), log
 
@@ -87,5 +93,5 @@ def record_road_run(runs_dir: Path, run: Run, metrics: Mapping[str, object], log
     """
     from pa_compare.core.naming import run_recording_path
 
-    path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
+    path = run_recording_path(runs_dir, run.scenario, run.variant_planner, run.predictability_weight, run.seed)
     return record_road_log(path, run, log, metrics)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from pa_compare.core.types import RoadEpisodeLog
 from pa_compare.core.validation import check_integer
+from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode
 from pa_compare.experiment.progress import ProgressReporter
 from pa_compare.experiment.results import markdown_table, summarise, summary_cell
 from pa_compare.experiment.runner import (
@@ -36,7 +37,7 @@ from pa_compare.families.road.episode import (
 from pa_compare.families.road.metrics import ROAD_METRICS, describe_priority_first
 from pa_compare.families.road.scenario import RoadScenario, make_road_scenario
 from pa_compare.planning.interface import ProblemKind
-from pa_compare.planning.registry import check_planners_solve
+from pa_compare.planning.registry import check_planners_solve, uses_predictability_weight
 
 METRIC_COLUMNS: tuple[str, ...] = tuple(ROAD_METRICS)
 
@@ -81,7 +82,12 @@ HEADLINE_METRIC: tuple[str, str, float] = ("deadlock", "deadlock rate (%)", 100.
 
 
 def plan_road_runs(
-    scenarios: Mapping[str, RoadScenario], planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int
+    scenarios: Mapping[str, RoadScenario],
+    planners: Sequence[str],
+    lambdas: Sequence[float],
+    runs: int,
+    seed: int,
+    modes: Sequence[PredictabilityMode] = (FIXED,),
 ) -> list[Run]:
     """Every (scenario, planner, lambda, run); run ``i`` uses seed ``seed + i``.
 
@@ -95,12 +101,15 @@ def plan_road_runs(
                 f"name: the scenario run as {key!r} is named {scenario.name!r}; names cannot be overridden"
             )
     planned = [
-        run for name in scenarios for run in plan_runs(name, planners, lambdas, runs, seed, ProblemKind.BICYCLE_ROAD)
+        run
+        for name in scenarios
+        for run in plan_runs(name, planners, lambdas, runs, seed, ProblemKind.BICYCLE_ROAD, modes)
     ]
     for scenario in scenarios.values():
         check_planners_solve(scenario.planner_options, ProblemKind.BICYCLE_ROAD, "planner_options of a road scenario")
         for planner in planners:
-            make_vehicle_planners(scenario, planner, 0.0, seed)
+            for mode in modes if uses_predictability_weight(planner) else (FIXED,):  # unsupported modes fail here
+                make_vehicle_planners(scenario, planner, mode.parameter, seed, mode.kind)
         for index in range(runs):
             scenario.initial_states(seed + index)
     return planned
@@ -120,13 +129,14 @@ def run_road_experiment(
     dask_address: str | None = None,
     fresh: bool = False,
     progress: ProgressReporter | None = None,
+    modes: Sequence[PredictabilityMode] = (FIXED,),
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the road scenarios and write every output into ``out_dir``
     (``pa_compare.experiment.runner.run_experiment`` lists the files; the figure is ``paths.png``, the
     recordings one ``SCENARIO.rrd`` per scenario)."""
     if not isinstance(scenarios, Mapping):
         scenarios = {name: make_road_scenario(name) for name in scenarios}
-    planned = plan_road_runs(scenarios, planners, lambdas, runs, seed)
+    planned = plan_road_runs(scenarios, planners, lambdas, runs, seed, modes)
     parts = ExperimentParts(
         episode=partial(run_road_episode, scenarios=dict(scenarios)),
         metric_columns=METRIC_COLUMNS,
@@ -160,7 +170,7 @@ def _figure(logs: Mapping[Run, RoadEpisodeLog], rows: Sequence[Row], path: Path,
         (entry["scenario"], entry["planner"], entry["lambda"]): entry[metric] for entry in summarise(rows, [metric])
     }
     return road_figure(
-        {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()},
+        {(run.scenario, run.variant_planner, run.predictability_weight): log for run, log in logs.items()},
         path,
         title,
         headline=headline,

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pa_compare.core.types import EpisodeLog
+from pa_compare.costs.predictability_modes import mode_cost_weight, mode_planner_options
 from pa_compare.experiment.sweep import Run
 from pa_compare.families.single_agent.closed_loop import simulate_single_agent
 from pa_compare.families.single_agent.metrics import SINGLE_AGENT_METRICS, WALL_CLOCK_METRICS, single_agent_metrics
@@ -21,8 +22,11 @@ METRIC_COLUMNS: tuple[str, ...] = tuple(SINGLE_AGENT_METRICS)
 
 def single_agent_episode(scenario: SingleAgentScenario, run: Run) -> tuple[dict[str, object], EpisodeLog]:
     """Simulate one run; returns its metrics (``METRIC_COLUMNS``) and its log."""
-    options = scenario.planner_options.get(run.planner, {})
-    planner = make_planner(run.planner, scenario.planner_spec(run.predictability_weight, run.seed), **options)
+    options = mode_planner_options(
+        scenario.planner_options.get(run.planner, {}), run.predictability, run.predictability_weight
+    )
+    weight = mode_cost_weight(run.predictability, run.predictability_weight)
+    planner = make_planner(run.planner, scenario.planner_spec(weight, run.seed), **options)
     log = simulate_single_agent(scenario, planner)
     return dict(single_agent_metrics(log)), log
 
@@ -41,9 +45,9 @@ def record_single_agent_run(runs_dir: Path, run: Run, metrics: dict[str, object]
     from pa_compare.core.naming import run_recording_path, variant_path
     from pa_compare.families.single_agent.recorder import EpisodeRecorder
 
-    path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
+    path = run_recording_path(runs_dir, run.scenario, run.variant_planner, run.predictability_weight, run.seed)
     recorder = EpisodeRecorder(recording_id=path.stem)
     recorder.log_single_agent_episode(
-        variant_path(run.planner, run.predictability_weight), log, recorded_metrics(metrics)
+        variant_path(run.variant_planner, run.predictability_weight), log, recorded_metrics(metrics)
     )
     return recorder.save(path)

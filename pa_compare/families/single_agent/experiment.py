@@ -7,6 +7,7 @@ from functools import partial
 from pathlib import Path
 
 from pa_compare.core.types import EpisodeLog
+from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode, mode_planner_options
 from pa_compare.experiment.progress import ProgressReporter
 from pa_compare.experiment.results import markdown_table, summarise
 from pa_compare.experiment.runner import ExperimentOutcome, ExperimentParts, Row, run_experiment, sweep_title
@@ -44,11 +45,16 @@ SUMMARY_COLUMNS: dict[str, str] = {
 }
 
 
-def variant_label(planner: str, predictability_weight: float) -> str:
+def variant_label(planner: str, predictability_weight: float, predictability: str = "fixed") -> str:
     """A human label for a (planner, lambda) variant, e.g. ``mppi lambda=2.5``, or the planner's
-    name alone for a planner that ignores lambda (``legibility``)."""
+    name alone for a planner that ignores lambda (``legibility``); a non-fixed mode names its
+    parameter (``mppi adaptive rho=0.5``, ``mppi lexicographic slack=0.2``)."""
     if not uses_predictability_weight(planner):
         return planner
+    if predictability == "adaptive":
+        return f"{planner} adaptive rho={predictability_weight:g}"
+    if predictability == "lexicographic":
+        return f"{planner} lexicographic slack={predictability_weight:g}"
     return f"{planner} lambda={predictability_weight:g}"
 
 
@@ -66,6 +72,7 @@ def run_single_agent_experiment(
     record_all: bool = False,
     fresh: bool = False,
     progress: ProgressReporter | None = None,
+    modes: Sequence[PredictabilityMode] = (FIXED,),
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``
     (``pa_compare.experiment.runner.run_experiment``).
@@ -82,7 +89,7 @@ def run_single_agent_experiment(
         fresh: delete an existing ``results.csv`` first instead of resuming it.
         progress: the progress display (default: one line per run on stderr).
     """
-    planned = plan_runs(SCENARIO_NAME, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_SINGLE)
+    planned = plan_runs(SCENARIO_NAME, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_SINGLE, modes)
     # Options for a planner that is not installed are a typo, not something to ignore.
     check_planners_solve(
         scenario.planner_options, ProblemKind.UNICYCLE_SINGLE, "planner_options of the single-agent task"
@@ -92,6 +99,10 @@ def run_single_agent_experiment(
         # planner refuses a KL method without a closed form, e.g. monte_carlo, only for lambda > 0).
         weight = max(lambdas, default=0.0) if uses_predictability_weight(name) else 0.0
         make_planner(name, scenario.planner_spec(weight, seed), **scenario.planner_options.get(name, {}))
+        for mode in modes if uses_predictability_weight(name) else ():
+            if not mode.is_fixed:  # a planner without the mode refuses it here
+                options = mode_planner_options(scenario.planner_options.get(name, {}), mode.kind, mode.parameter)
+                make_planner(name, scenario.planner_spec(1.0, seed), **options)
     base_title = sweep_title(SCENARIO_NAME, seed)
 
     def title(finished: Sequence[Row], runs_planned: Sequence[Run], sweep: SweepResult) -> str:
@@ -137,8 +148,12 @@ def _headline(row: Mapping[str, object]) -> str:
 
 def _figure(logs: Mapping[Run, EpisodeLog], rows: Sequence[Row], path: Path, title: str) -> Path:
     """``single-agent.png``: the kept run of every variant, grouped by planner."""
-    labelled = {variant_label(run.planner, run.predictability_weight): log for run, log in logs.items()}
-    planner_of = {variant_label(run.planner, run.predictability_weight): run.planner for run in logs}
+    labelled = {
+        variant_label(run.planner, run.predictability_weight, run.predictability): log for run, log in logs.items()
+    }
+    planner_of = {
+        variant_label(run.planner, run.predictability_weight, run.predictability): run.planner for run in logs
+    }
     return single_agent_figure(labelled, path, title=title, groups=planner_of)
 
 
@@ -152,7 +167,7 @@ def _record(path: Path, variants: Sequence[tuple[Run, EpisodeLog, Row]]) -> Path
     for run, log, row in variants:
         # A planner that ignores lambda is recorded under its name alone, e.g. ``legibility``.
         entity = (
-            variant_path(run.planner, run.predictability_weight)
+            variant_path(run.variant_planner, run.predictability_weight)
             if uses_predictability_weight(run.planner)
             else check_variant(run.planner)
         )

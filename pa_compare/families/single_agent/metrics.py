@@ -24,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 
 from pa_compare.core.types import EpisodeLog
+from pa_compare.costs.predictability_modes import mixture_prediction_kl
 from pa_compare.families.shared_metrics import mean_abs_speed_change, plan_changes, plan_changes_aligned
 
 
@@ -135,6 +136,22 @@ def dragan_legibility_score(log: EpisodeLog) -> float:
     return float(np.trapezoid(weighted, times) / np.trapezoid(weights, times))
 
 
+def mean_prediction_kl(log: EpisodeLog) -> float:
+    """Predictability itself (issue 13): the mean over the episode of ``KL(N(x_{t+1}, (0.1 m)^2 I) ||
+    P_{t,1})``, the executed next position against the observer's one-step prediction of it made at
+    step ``t`` (its belief-weighted mixture; variational mixture KL)."""
+    if log.num_steps < 1:
+        return float("nan")
+    steps = log.num_steps
+    kls = mixture_prediction_kl(
+        log.states[1 : steps + 1, :2],
+        log.prediction_weights[:steps, 0],
+        log.prediction_means[:steps, 0],
+        log.prediction_covariances[:steps, 0],
+    )
+    return float(np.mean(kls))
+
+
 def planner_failures(log: EpisodeLog) -> int:
     """Number of steps whose planner status was not ``ok``, including non-finite plans that the closed
     loop replaced (status ``"failed: non-finite plan (...)"``, ``pa_compare.families.plan_faults``)."""
@@ -171,6 +188,7 @@ SINGLE_AGENT_METRICS: dict[str, Callable[[EpisodeLog], float]] = {
     "planner_failures": planner_failures,
     "median_solve_time_ms": median_solve_time_ms,
     "p90_solve_time_ms": p90_solve_time_ms,
+    "mean_prediction_kl": mean_prediction_kl,
 }
 
 

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from pa_compare.core.types import MultiAgentEpisodeLog
+from pa_compare.costs.predictability_modes import mode_cost_weight, mode_planner_options
 from pa_compare.costs.unicycle import CostConfig
 from pa_compare.experiment.runner import scenario_for_run, variant_entity
 from pa_compare.experiment.sweep import Run
@@ -48,13 +49,15 @@ def planner_spec(scenario: SwapScenario, predictability_weight: float, seed: int
     )
 
 
-def make_agent_planners(scenario: SwapScenario, planner: str, predictability_weight: float, run_seed: int) -> list:
-    """One planner per agent, each with its own seed derived from the run's seed."""
-    options = scenario.planner_options.get(planner, {})
+def make_agent_planners(
+    scenario: SwapScenario, planner: str, predictability_weight: float, run_seed: int, predictability: str = "fixed"
+) -> list:
+    """One planner per agent, each with its own seed derived from the run's seed; ``predictability``
+    the mode (``predictability_weight`` is then its parameter, rho or slack)."""
+    options = mode_planner_options(scenario.planner_options.get(planner, {}), predictability, predictability_weight)
+    weight = mode_cost_weight(predictability, predictability_weight)
     return [
-        make_planner(
-            planner, planner_spec(scenario, predictability_weight, scenario.planner_seed(run_seed, agent)), **options
-        )
+        make_planner(planner, planner_spec(scenario, weight, scenario.planner_seed(run_seed, agent)), **options)
         for agent in range(scenario.num_agents)
     ]
 
@@ -70,7 +73,7 @@ def run_multi_agent_episode(
             it, or ``None``, uses the default scenario of that name.
     """
     scenario = scenario_for_run(run, scenarios, make_swap_scenario)
-    planners = make_agent_planners(scenario, run.planner, run.predictability_weight, run.seed)
+    planners = make_agent_planners(scenario, run.planner, run.predictability_weight, run.seed, run.predictability)
     log = simulate_multi_agent(scenario, planners, scenario.initial_states(run.seed))
     return multi_agent_metrics(log), log
 
@@ -86,7 +89,7 @@ def record_multi_agent_run(runs_dir: Path, run: Run, metrics: Mapping[str, objec
     from pa_compare.core.naming import run_recording_path
     from pa_compare.families.swapping.recorder import MultiAgentRecorder
 
-    path = run_recording_path(runs_dir, run.scenario, run.planner, run.predictability_weight, run.seed)
+    path = run_recording_path(runs_dir, run.scenario, run.variant_planner, run.predictability_weight, run.seed)
     recorder = MultiAgentRecorder(recording_id=path.stem)
     recorder.log_multi_agent_episode(variant_entity(run), log, recorded_metrics(metrics))
     return recorder.save(path)

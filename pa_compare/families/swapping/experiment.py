@@ -16,6 +16,7 @@ from pathlib import Path
 
 from pa_compare.core.types import MultiAgentEpisodeLog
 from pa_compare.core.validation import check_integer
+from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode
 from pa_compare.experiment.progress import ProgressReporter
 from pa_compare.experiment.results import markdown_table, summarise, summary_cell
 from pa_compare.experiment.runner import (
@@ -38,7 +39,7 @@ from pa_compare.families.swapping.episode import (
 from pa_compare.families.swapping.metrics import MULTI_AGENT_METRICS
 from pa_compare.families.swapping.scenario import SwapScenario, make_swap_scenario
 from pa_compare.planning.interface import ProblemKind
-from pa_compare.planning.registry import check_planners_solve
+from pa_compare.planning.registry import check_planners_solve, uses_predictability_weight
 
 TABLE_1_COLUMNS: dict[str, str] = {
     "planning_effort": "PE (m^2)",
@@ -85,7 +86,12 @@ HEADLINE_METRIC: tuple[str, str] = ("planning_effort", "PE (m^2)")
 
 
 def plan_multi_agent_runs(
-    scenarios: Mapping[str, SwapScenario], planners: Sequence[str], lambdas: Sequence[float], runs: int, seed: int
+    scenarios: Mapping[str, SwapScenario],
+    planners: Sequence[str],
+    lambdas: Sequence[float],
+    runs: int,
+    seed: int,
+    modes: Sequence[PredictabilityMode] = (FIXED,),
 ) -> list[Run]:
     """Every (scenario, planner, lambda, run); run ``i`` uses seed ``seed + i``.
 
@@ -99,12 +105,15 @@ def plan_multi_agent_runs(
                 f"name: the scenario run as {key!r} is named {scenario.name!r}; names cannot be overridden"
             )
     planned = [
-        run for name in scenarios for run in plan_runs(name, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_GAME)
+        run
+        for name in scenarios
+        for run in plan_runs(name, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_GAME, modes)
     ]
     for scenario in scenarios.values():
         check_planners_solve(scenario.planner_options, ProblemKind.UNICYCLE_GAME, "planner_options of a swapping task")
         for planner in planners:
-            make_agent_planners(scenario, planner, 0.0, seed)  # bad planner options fail here
+            for mode in modes if uses_predictability_weight(planner) else (FIXED,):  # unsupported modes fail here
+                make_agent_planners(scenario, planner, mode.parameter, seed, mode.kind)  # bad planner options fail here
         for index in range(runs):
             scenario.initial_states(seed + index)  # perturbed starts that overlap fail here
     return planned
@@ -124,6 +133,7 @@ def run_multi_agent_experiment(
     dask_address: str | None = None,
     fresh: bool = False,
     progress: ProgressReporter | None = None,
+    modes: Sequence[PredictabilityMode] = (FIXED,),
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the swapping tasks and write every output into ``out_dir``.
 
@@ -143,7 +153,7 @@ def run_multi_agent_experiment(
     """
     if not isinstance(scenarios, Mapping):
         scenarios = {name: make_swap_scenario(name) for name in scenarios}
-    planned = plan_multi_agent_runs(scenarios, planners, lambdas, runs, seed)
+    planned = plan_multi_agent_runs(scenarios, planners, lambdas, runs, seed, modes)
     parts = ExperimentParts(
         episode=partial(run_multi_agent_episode, scenarios=dict(scenarios)),
         metric_columns=METRIC_COLUMNS,
@@ -172,7 +182,7 @@ def run_multi_agent_experiment(
 def _figure(logs: Mapping[Run, MultiAgentEpisodeLog], rows: Sequence[Row], path: Path, title: str) -> Path:
     from pa_compare.families.swapping.figure import paths_figure
 
-    keyed = {(run.scenario, run.planner, run.predictability_weight): log for run, log in logs.items()}
+    keyed = {(run.scenario, run.variant_planner, run.predictability_weight): log for run, log in logs.items()}
     metric, label = HEADLINE_METRIC
     headline = {
         (entry["scenario"], entry["planner"], entry["lambda"]): entry[metric] for entry in summarise(rows, [metric])

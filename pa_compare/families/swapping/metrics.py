@@ -19,6 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from pa_compare.core.types import MultiAgentEpisodeLog
+from pa_compare.costs.predictability_modes import mixture_prediction_kl
 from pa_compare.families.shared_metrics import mean_abs_speed_change, plan_changes, plan_changes_aligned
 
 
@@ -31,6 +32,21 @@ def _per_agent_mean(log: MultiAgentEpisodeLog, metric: Callable[[MultiAgentEpiso
 def _agent_plan_positions(log: MultiAgentEpisodeLog, agent: int) -> np.ndarray:
     """``(T_i, H + 1, 2)`` the plans of ``agent`` before it arrived."""
     return log.plan_states[: log.active_steps(agent), agent, :, :2]
+
+
+def _agent_prediction_kl(log: MultiAgentEpisodeLog, agent: int) -> float:
+    """Mean over the steps before ``agent`` arrived of ``KL(N(x_{t+1}, (0.1 m)^2 I) || N(g_{t,1},
+    s^2 I))``: the executed next position against the game's one-step prediction of it (``g`` the
+    game's equilibrium position at step 1, ``s`` its ``prediction_std_m``) (issue 13)."""
+    steps = log.active_steps(agent)
+    if steps < 1:
+        return float("nan")
+    std = log.game_prediction_std_m
+    count = steps
+    cov_p = np.broadcast_to(std**2 * np.eye(2), (count, 1, 2, 2))
+    means = log.game_states[:count, agent, 1, None, :2]
+    kls = mixture_prediction_kl(log.states[1 : count + 1, agent, :2], np.ones((count, 1)), means, cov_p)
+    return float(np.mean(kls))
 
 
 def _agent_planning_effort(log: MultiAgentEpisodeLog, agent: int) -> float:
@@ -169,6 +185,7 @@ MULTI_AGENT_METRICS: dict[str, Callable[[MultiAgentEpisodeLog], float]] = {
     "planner_failures": multi_planner_failures,
     "median_game_solve_ms": median_game_solve_ms,
     "median_solve_time_ms": median_agent_solve_ms,
+    "mean_prediction_kl": lambda log: _per_agent_mean(log, _agent_prediction_kl),
 }
 
 

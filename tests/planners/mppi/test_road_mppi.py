@@ -414,3 +414,25 @@ def test_the_block_projection_equals_follow_on_path_bit_for_bit():
         np.testing.assert_array_equal(ours, theirs)
     moved = np.abs(block[2] - segment)
     assert np.any(moved > window) and np.any(block[2] < segment - 1)  # both fallbacks were exercised
+
+
+def test_the_per_path_inputs_kept_between_steps_follow_a_new_path_and_cost():
+    """``_kernel_inputs`` keeps the path's arrays and the weights between steps: planning on another path,
+    or with another cost config, gives exactly what a fresh planner gives."""
+    rng = np.random.default_rng(4)
+    problem, _ = turning_problem(rng)
+    references = make_road_scenario("t-junction").references
+    other_path = replace(
+        problem, reference=references[0], state=np.array([*references[0].path.vertices[40], 0.0, 6.0, 0.0])
+    )
+    planner = planner_for(EVERY_TERM, seed=3)
+    planner.plan(problem)
+    planner.reset()
+    moved = planner.plan(other_path)
+    fresh = planner_for(EVERY_TERM, seed=3).plan(other_path)
+    np.testing.assert_array_equal(moved.controls, fresh.controls)
+    assert moved.cost_breakdown == fresh.cost_breakdown
+    reweighted = replace(EVERY_TERM, lateral_weight=EVERY_TERM.lateral_weight + 1.0)
+    planner.cost = reweighted
+    planner.reset()
+    assert planner._kernel_inputs(other_path).lateral_weight == reweighted.lateral_weight

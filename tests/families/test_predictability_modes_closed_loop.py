@@ -1,0 +1,75 @@
+"""Issue 13: a short closed loop per family with each predictability mode, and fixed == the old path."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pa_compare.experiment.sweep import Run
+from pa_compare.families.single_agent.episode import single_agent_episode
+from pa_compare.families.single_agent.scenario import SingleAgentScenario
+from pa_compare.families.swapping.episode import run_multi_agent_episode
+from pa_compare.families.swapping.scenario import make_swap_scenario
+from pa_compare.planning.registry import make_planner
+
+
+def _short_single_agent():
+    scenario = SingleAgentScenario(max_time_s=4.0)
+    options = {"mppi": {"num_samples": 200, "temperature": 3.0, "warmup_iterations": 3}}
+    return replace(scenario, planner_options=options)
+
+
+@pytest.mark.parametrize("kind, parameter", [("fixed", 5.0), ("adaptive", 0.5), ("lexicographic", 0.2)])
+def test_single_agent_each_mode(kind, parameter):
+    metrics, log = single_agent_episode(_short_single_agent(), Run("single-agent", "mppi", parameter, 0, 0, kind))
+    assert np.all(np.isfinite(log.states))
+    assert np.isfinite(metrics["mean_prediction_kl"]) and metrics["mean_prediction_kl"] >= 0
+
+
+@pytest.mark.parametrize("kind, parameter", [("fixed", 2.5), ("adaptive", 0.5), ("lexicographic", 0.2)])
+def test_swapping_each_mode(kind, parameter):
+    scenario = replace(make_swap_scenario("swap-sym"), max_time_s=2.0)
+    metrics, log = run_multi_agent_episode(Run("swap-sym", "mppi", parameter, 0, 0, kind), {"swap-sym": scenario})
+    assert np.all(np.isfinite(log.states))
+    assert np.isfinite(metrics["mean_prediction_kl"])
+
+
+def test_mppi_modes_log_lambda_t_and_fixed_keeps_lambda():
+    from pa_compare.core.types import PlanningProblem
+    from pa_compare.costs.predictability_modes import PredictabilityMode
+    from pa_compare.prediction.observer import GoalObserver
+
+    scenario = _short_single_agent()
+    state = np.asarray(scenario.start_state, dtype=float)
+    problem = PlanningProblem(
+        state=state,
+        goal=np.array(scenario.goals[1]),
+        ego_prediction=GoalObserver(scenario.observer_config()).predict(state[:2]),
+    )
+    fixed = make_planner("mppi", scenario.planner_spec(5.0, 0), **scenario.planner_options["mppi"])
+    fixed.plan(problem)
+    assert fixed.predictability_lambda == 5.0
+    adaptive = make_planner(
+        "mppi",
+        scenario.planner_spec(1.0, 0),
+        **scenario.planner_options["mppi"],
+        predictability=PredictabilityMode("adaptive"),
+    )
+    plan = adaptive.plan(problem)
+    assert adaptive.predictability_lambda > 0 and np.all(np.isfinite(plan.states))
+    # multiplying the task cost (goal weight) by c multiplies lambda_t by about c (same samples)
+    scaled_scenario = replace(scenario, cost=replace(scenario.cost, goal_weight=10.0))
+    scaled = make_planner(
+        "mppi",
+        scaled_scenario.planner_spec(1.0, 0),
+        **scenario.planner_options["mppi"],
+        predictability=PredictabilityMode("adaptive", rho=0.5),
+    )
+    scaled.config = replace(scaled.config, warmup_iterations=1)
+    adaptive.reset()
+    adaptive.config = replace(adaptive.config, warmup_iterations=1)
+    adaptive.plan(problem)
+    scaled.plan(problem)
+    assert np.isclose(scaled.predictability_lambda, 10.0 * adaptive.predictability_lambda)
