@@ -10,6 +10,8 @@
     pa-compare export t-junction|lane-merge|t-junction-3 FILE.xml      (CommonRoad XML)
     pa-compare record-traffic intersection|t-junction|lane-merge [--scenes N] [--seed S] [--duration SECONDS]
                                 [--out DIR]      (SUMO human-driver scenes; the ``traffic`` extra)
+    pa-compare train-predictor [--data sumo|generated|DIR|FILE.npz] [--out FILE] [--seed S] [--epochs N]
+                                [--scenes N]     (the learned road predictor; the ``learn`` extra)
 
 ``FILE.xml`` is a CommonRoad scenario (lanelets, planning problems), read with the ``commonroad``
 extra; settings CommonRoad has no place for (costs, predictor, planner) come from the defaults or
@@ -133,6 +135,30 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("scenario", help="t-junction, lane-merge or t-junction-3")
     export.add_argument("path", type=Path, help="the .xml file to write (in an existing folder)")
     export.set_defaults(export_parser=export)
+    learn = commands.add_parser(
+        "train-predictor",
+        help="train the learned road predictor (the learn extra: torch) and write its weights",
+        description="Train the learned road predictor (docs/design.md, 'Learned road predictor') on recorded scenes, "
+        "report minADE/minFDE on held-out scenes against the rule-based and constant-velocity models, and write "
+        "the weights (.npz) with their metadata (.json) beside them.",
+    )
+    learn.add_argument(
+        "--data",
+        default=None,
+        help="sumo (default: record SUMO scenes, the traffic extra), generated (closed-loop runs of the built-in "
+        "road scenarios), a folder of CommonRoad scenes with dynamic obstacles, or a scene .npz",
+    )
+    learn.add_argument(
+        "--out", type=Path, default=None, help="weights file (default pa_compare/prediction/weights/road_mlp.npz)"
+    )
+    learn.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the data, split and training, >= 0")
+    learn.add_argument("--epochs", type=_positive_int, default=None, help="training epochs, >= 1 (default 30)")
+    learn.add_argument(
+        "--scenes",
+        type=_positive_int,
+        default=None,
+        help="scenes per network (sumo, default 20) or scenario (generated)",
+    )
     run = commands.add_parser("run", help="run an experiment and write its table, figure and recording")
     run.add_argument("scenario", help=f"one of: {', '.join(name for family in FAMILIES for name in family.scenarios)}")
     run.add_argument("--planners", type=_name_list, default=["mppi"], help="comma-separated planner names")
@@ -178,6 +204,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="run on the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://host:8786)",
     )
     run.add_argument("--fresh", action="store_true", help="delete DIR/results.csv first instead of resuming it")
+    run.add_argument(
+        "--predictability",
+        type=_name_list,
+        default=["fixed"],
+        help="comma-separated predictability modes: fixed (every --lambdas value), adaptive (lambda_t online; "
+        "its lambda column is rho), lexicographic (its lambda column is the slack); default fixed",
+    )
+    run.add_argument(
+        "--predictability-rho",
+        type=float,
+        default=None,
+        help="adaptive mode: the KL's spread as a fraction of the task's over the samples, >= 0 (default 0.5)",
+    )
+    run.add_argument(
+        "--predictability-slack",
+        type=float,
+        default=None,
+        help="lexicographic mode: relative slack on the task cost, in (0, 1] (default 0.2)",
+    )
     run.set_defaults(run_parser=run)  # so the checks across arguments report as ``pa-compare run``
     traffic = commands.add_parser(
         "record-traffic",
@@ -207,6 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _export(args)
     if args.command == "record-traffic":
         return _record_traffic(args)
+    if args.command == "train-predictor":
+        return _train_predictor(args)
     return _run(args)
 
 
@@ -268,6 +315,16 @@ def _check_run_arguments(parser: argparse.ArgumentParser, args: argparse.Namespa
     if args.config is not None and not args.config.is_file():
         what = "is a folder, not a file" if args.config.is_dir() else "no such file"
         parser.error(f"argument --config: {what}: {args.config}")
+    try:
+        RunRequest(
+            scenario=args.scenario,
+            predictability=tuple(args.predictability),
+            predictability_rho=args.predictability_rho,
+            predictability_slack=args.predictability_slack,
+        )
+    except ValueError as error:  # names the setting: predictability, predictability_rho or _slack
+        setting = str(error).split(":")[0].replace("_", "-")
+        parser.error(f"argument --{setting}: {str(error).split(':', 1)[1].strip()}")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -286,6 +343,9 @@ def _run(args: argparse.Namespace) -> int:
         workers=args.workers,
         dask_address=args.dask,
         fresh=args.fresh,
+        predictability=tuple(args.predictability),
+        predictability_rho=args.predictability_rho,
+        predictability_slack=args.predictability_slack,
     )
     try:
         family = family_of(args.scenario)
@@ -351,6 +411,18 @@ def _record_traffic(args: argparse.Namespace) -> int:
         return _usage_error(error)
     for path in written:
         print(f"wrote {path} and {sidecar_path(path).name}")
+    return 0
+
+
+def _train_predictor(args: argparse.Namespace) -> int:
+    """``pa-compare train-predictor``: the learned road predictor's weights, from scratch."""
+    from pa_compare.families.road.predictor_scenes import train_road_predictor
+    from pa_compare.prediction.learned import DEFAULT_WEIGHTS
+
+    try:
+        train_road_predictor(args.data, args.out or DEFAULT_WEIGHTS, args.seed, args.epochs, args.scenes)
+    except USAGE_ERRORS as error:
+        return _usage_error(error)
     return 0
 
 

@@ -49,6 +49,8 @@ from pa_compare.core.validation import check_finite, check_non_negative, check_p
 from pa_compare.costs.road import ReferencePath
 
 NO_CONFLICT = math.nan
+#: The road prediction models ``RoadPredictorConfig.model`` chooses between.
+ROAD_PREDICTION_MODELS = ("rule_based", "learned", "constant_velocity")
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,11 @@ class RoadPredictorConfig:
         conflict_distance_m: paths closer than this are in conflict.
         lateral_time_constant_s: a vehicle's current lateral offset decays toward the centre line with it.
         time_headway_s, min_gap_m: the car-following gap (bumper to bumper: plus a vehicle length).
+        model: which prediction model the road closed loop uses (``build_road_predictor``): ``rule_based``
+            (this one), ``learned`` (``prediction/learned.py``, the MLP trained by ``pa-compare train-predictor``)
+            or ``constant_velocity``; the settings above are the rule-based model's (constant velocity uses
+            its covariance growth).
+        weights: the learned model's weights file (``""``: the shipped ``prediction/weights/road_mlp.npz``).
     """
 
     go_speed_mps: float = 8.0
@@ -85,8 +92,14 @@ class RoadPredictorConfig:
     lateral_time_constant_s: float = 1.0
     time_headway_s: float = 1.0
     min_gap_m: float = 2.0
+    model: str = "rule_based"
+    weights: str = ""
 
     def __post_init__(self) -> None:
+        if self.model not in ROAD_PREDICTION_MODELS:
+            raise ValueError(
+                f"model: unknown road prediction model {self.model!r}; valid: {', '.join(ROAD_PREDICTION_MODELS)}"
+            )
         for name in (
             "go_speed_mps",
             "go_acceleration_mps2",
@@ -398,3 +411,67 @@ def _merge_two(
     spread = mean_a - mean_b
     covariance = w * cov_a + (1.0 - w) * cov_b + w * (1.0 - w) * np.einsum("hi,hj->hij", spread, spread)
     return mean, covariance
+
+
+class ConstantVelocityRoadPredictor:
+    """Every vehicle keeps its speed and heading; the covariance grows as the rule-based modes' do
+    (``along_std`` along the heading, ``across_std`` across it). A baseline."""
+
+    def __init__(
+        self, count: int, horizon_steps: int, dt_s: float, config: RoadPredictorConfig = RoadPredictorConfig()
+    ):
+        self.count, self.horizon_steps, self.dt_s = int(count), int(horizon_steps), check_positive("dt_s", dt_s)
+        times = self.dt_s * np.arange(1, self.horizon_steps + 1)
+        along = config.along_std_m + config.along_std_growth_mps * times
+        across = config.across_std_m + config.across_std_growth_mps * times
+        self._variances = np.stack((along**2, across**2), axis=1)
+        self._times = times
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def predict(self, joint_state: np.ndarray) -> RoadPredictions:
+        joint_state = check_finite("joint_state", np.asarray(joint_state, dtype=float))
+        if joint_state.shape != (self.count, 5):
+            raise ValueError(f"joint_state: expected shape ({self.count}, 5), got {joint_state.shape}")
+        heading = joint_state[:, 2]
+        c, s = np.cos(heading), np.sin(heading)
+        means = (
+            joint_state[:, None, :2]
+            + (joint_state[:, 3, None] * self._times)[..., None] * np.stack((c, s), -1)[:, None]
+        )
+        rotation = np.stack((np.stack((c, -s), -1), np.stack((s, c), -1)), -2)  # (N, 2, 2)
+        covariances = np.einsum("nij,hj,nkj->nhik", rotation, self._variances, rotation)
+        return RoadPredictions(
+            tuple(Prediction.gaussian(means[i], covariances[i]) for i in range(self.count)),
+            np.repeat(heading[:, None], self.horizon_steps, axis=1),
+            np.ones(self.count),
+            np.repeat(means[:, None], 2, axis=1),
+        )
+
+
+def build_road_predictor(
+    references: Sequence[ReferencePath],
+    has_priority: Sequence[bool],
+    vehicle_length_m: float,
+    horizon_steps: int,
+    dt_s: float,
+    config: RoadPredictorConfig = RoadPredictorConfig(),
+    goal_progress_m: Sequence[float] | None = None,
+    conflicts: Sequence[Conflict] | None = None,
+) -> RoadPredictionModel:
+    """The road prediction model ``config.model`` chooses, with ``RuleBasedRoadPredictor``'s arguments.
+
+    The learned model is imported only when chosen (it needs no torch, only its weights file).
+    """
+    if config.model == "learned":
+        from pa_compare.prediction.learned import LearnedRoadPredictor
+
+        return LearnedRoadPredictor(
+            [reference.path for reference in references], horizon_steps, dt_s, config.weights or None
+        )
+    if config.model == "constant_velocity":
+        return ConstantVelocityRoadPredictor(len(references), horizon_steps, dt_s, config)
+    return RuleBasedRoadPredictor(
+        references, has_priority, vehicle_length_m, horizon_steps, dt_s, config, goal_progress_m, conflicts
+    )

@@ -17,6 +17,15 @@ the joint state the prediction model sees (rows ``N..N+D-1``, after the planned 
 them and the planned vehicles alike; every planner sees them, and the static ones at their fixed place,
 through ``PredictedVehicles``. An absent one (outside its recorded span) is parked far away, where its
 collision term is exactly 0.
+
+Numerical faults (``pa_compare.families.plan_faults``): a plan with a NaN or infinite state or control
+is never executed; that vehicle-step is a failed plan (status ``"failed: non-finite plan (...)"``,
+counted in ``planner_failures``), the vehicle executes its shifted previous plan (a zero control,
+i.e. keep speed and steering angle, if there is none), rolled out with the kinematic bicycle
+(``replace_non_finite_road_plan``), and its planner is reset. A prediction model that rejects its own
+prediction (``Prediction`` refuses NaN means and singular covariances), NaN or infinite predicted
+headings, or predicted footprints ``PredictedVehicles`` rejects fail the episode with a
+``PredictionFault`` naming the step.
 """
 
 from __future__ import annotations
@@ -26,19 +35,21 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from pa_compare.core.dynamics import bicycle_step
+from pa_compare.core.dynamics import BicycleParameters, bicycle_step
 from pa_compare.core.types import Plan, RoadEpisodeLog
+from pa_compare.costs.predictability_modes import planner_lambda
 from pa_compare.costs.road import Footprint, PredictedVehicles, RoadPlanningProblem
+from pa_compare.families.plan_faults import NON_FINITE_PLAN, plan_is_finite, prediction_fault, shifted_controls
 from pa_compare.families.road.scenario import ABSENT_POSITION_M, RoadScenario
 from pa_compare.planning.interface import Planner
-from pa_compare.prediction.road import RoadPredictionModel, RoadPredictions, RuleBasedRoadPredictor
+from pa_compare.prediction.road import RoadPredictionModel, RoadPredictions, build_road_predictor
 
 RoadStepCallback = Callable[[int, np.ndarray, RoadPredictions, Sequence[Plan]], None]
 
 
-def make_road_predictor(scenario: RoadScenario) -> RuleBasedRoadPredictor:
-    """The scenario's shared rule-based prediction model (over the planned and the dynamic replayed vehicles)."""
-    return RuleBasedRoadPredictor(
+def make_road_predictor(scenario: RoadScenario) -> RoadPredictionModel:
+    """The scenario's shared prediction model, chosen by ``scenario.predictor.model`` (over the planned and the dynamic replayed vehicles)."""
+    return build_road_predictor(
         scenario.predicted_references,
         scenario.predicted_priorities,
         scenario.vehicle.length_m,
@@ -119,6 +130,55 @@ def others_for(
     )
 
 
+def replace_non_finite_road_plan(
+    plan: Plan, state: np.ndarray, previous: Plan | None, dt_s: float, vehicle: BicycleParameters
+) -> Plan:
+    """The plan a vehicle executes instead of a non-finite ``plan`` made from ``state``.
+
+    The bicycle counterpart of ``pa_compare.families.plan_faults.replace_non_finite_plan``: the shifted
+    ``previous`` plan (its first control dropped, a zero control appended), or zero controls (keep speed
+    and steering angle) if there is none, rolled out from ``state`` with ``bicycle_step``; NaN cost
+    breakdown (never scored), no rollouts, status ``"failed: non-finite plan (planner status: ...); ..."``.
+
+    Args:
+        plan: the planner's non-finite plan (its horizon, status and solve time are kept).
+        state: ``(5,)`` the bicycle state planned from.
+        previous: the plan executed one step earlier (itself possibly a replacement), or ``None``.
+        dt_s: step length (s); vehicle: the bicycle's parameters.
+    """
+    horizon = plan.controls.shape[0]
+    if previous is not None and previous.controls.shape[0] == horizon:
+        controls = shifted_controls(previous.controls)
+        executed = "executed the shifted previous plan"
+    else:
+        controls = np.zeros((horizon, 2))
+        executed = "executed a zero control"
+    states = [np.asarray(state, dtype=float)]
+    for control in controls:
+        states.append(bicycle_step(states[-1], control, dt_s, vehicle))
+    return Plan(
+        states=np.stack(states),
+        controls=controls,
+        cost_breakdown={name: float("nan") for name in plan.cost_breakdown},
+        solve_time_s=plan.solve_time_s,
+        status=f"{NON_FINITE_PLAN} (planner status: {plan.status}); {executed}",
+        rollouts=np.zeros((0, horizon + 1, 5)),
+        rollout_weights=np.zeros(0),
+    )
+
+
+def _predict(model: RoadPredictionModel, observed: np.ndarray, step: int) -> RoadPredictions:
+    """The model's predictions at ``step``, or a ``PredictionFault`` naming the step."""
+    source = "the road prediction model's prediction"
+    try:
+        predictions = model.predict(observed)
+    except ValueError as error:  # Prediction rejects NaN means and singular covariances
+        raise prediction_fault(step, source, error) from error
+    if not np.all(np.isfinite(predictions.headings)):
+        raise prediction_fault(step, source, ValueError("headings: contains NaN or infinite values"))
+    return predictions
+
+
 def simulate_road(
     scenario: RoadScenario,
     planners: Sequence[Planner],
@@ -161,22 +221,27 @@ def simulate_road(
         [],
     )
     rollouts, rollout_weights, means, covariances, headings, go_weights, mode_means = [], [], [], [], [], [], []
+    previous_plans: list[Plan | None] = [None] * count
+    lambdas = []  # (T, N) each plan's predictability weight (issue 13)
     for step in range(steps):
         started = time.perf_counter()
-        predictions = model.predict(np.concatenate((joint, replay[step, dynamic])) if dynamic else joint)
+        predictions = _predict(model, np.concatenate((joint, replay[step, dynamic])) if dynamic else joint, step)
         prediction_times.append(time.perf_counter() - started)
-        plans = [
-            planners[i].plan(
-                RoadPlanningProblem(
-                    joint[i],
-                    scenario.references[i],
-                    predictions.predictions[i],
-                    others_for(i, predictions, scenario, replay[step, statics]),
-                    footprint,
-                )
+        plans = []
+        for i in range(count):
+            try:
+                others = others_for(i, predictions, scenario, replay[step, statics])
+            except ValueError as error:  # PredictedVehicles rejects NaN circles and singular covariances
+                source = f"the prediction of the other vehicles for vehicle {i}"
+                raise prediction_fault(step, source, error) from error
+            plan = planners[i].plan(
+                RoadPlanningProblem(joint[i], scenario.references[i], predictions.predictions[i], others, footprint)
             )
-            for i in range(count)
-        ]
+            if not plan_is_finite(plan):
+                plan = replace_non_finite_road_plan(plan, joint[i], previous_plans[i], scenario.dt_s, scenario.vehicle)
+                planners[i].reset()  # its warm start holds the non-finite plan
+            previous_plans[i] = plan
+            plans.append(plan)
         if on_step is not None:
             on_step(step, joint.copy(), predictions, plans)
         applied = np.array([plan.controls[0] for plan in plans])
@@ -185,6 +250,7 @@ def simulate_road(
         controls.append(applied)
         plan_states.append(np.stack([plan.states for plan in plans]))
         plan_costs.append([plan.total_cost for plan in plans])
+        lambdas.append([planner_lambda(planner) for planner in planners])
         statuses.append(tuple(plan.status for plan in plans))
         solve_times.append([plan.solve_time_s for plan in plans])
         padded_rollouts, padded_weights = _padded_rollouts(plans, scenario.horizon_steps)
@@ -241,6 +307,7 @@ def simulate_road(
         replayed_states=replayed_states,
         replayed_present=present,
         replayed_prediction_means=replayed_means,
+        predictability_lambdas=np.array(lambdas, dtype=float).reshape(steps, count),
     )
 
 
