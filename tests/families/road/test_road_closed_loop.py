@@ -1,36 +1,73 @@
 """Closed-loop behaviour of the road scenarios at the calibrated defaults (seeded), against the paper's
 qualitative result: deadlocks at lambda = 0 that vanish at lambda > 0, the convention of the
-predictor (right of way goes first) adopted, no collisions. Each test runs one or two full episodes."""
+predictor (right of way goes first) adopted, no collisions.
+
+The T-junction deadlock trend is pinned as a rate over seeds (marked ``slow``; ``.ci/run`` runs it in
+its own step), not on one seed, so a numerical change that flips a single seed does not break it.
+Measured (``t-junction``, MPPI, defaults, seeds 0-29, 15 s episodes): lambda = 0 deadlocks in
+9 of 30 runs (seeds 2, 6, 8, 9, 11, 13, 22, 24, 29; docs/design.md, "Table 2: what we get"), lambda = 5
+in none, with no collision and the main road first in all 30. In seeds 0-19 (the ones pinned here)
+lambda = 0 deadlocks in 6 of 20, and every deadlock is detected by 9.2 s (the stall starts at 5.2-6.2 s
+and lasts the 3 s ``deadlock_time_s``), so the pinned episodes last 12 s instead of 15 s. The other
+tests here run one or two full episodes each.
+"""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from pa_compare.experiment.sweep import Run
 from pa_compare.families.road.episode import run_road_episode
+from pa_compare.families.road.scenario import make_road_scenario
 
-# A seed whose T-junction run deadlocks at lambda = 0 (found in the 30-run Table 2 sweep).
-DEADLOCK_SEED = 2
+TREND_SEEDS = tuple(range(20))
+TREND_MAX_TIME_S = 12.0  # every measured lambda = 0 deadlock is detected by 9.2 s
 
 
 def run(scenario: str, lambda_value: float, seed: int):
     return run_road_episode(Run(scenario, "mppi", lambda_value, seed, 0))
 
 
-def test_the_t_junction_deadlocks_at_lambda_0_in_front_of_the_conflict_point():
-    metrics, log = run("t-junction", 0.0, DEADLOCK_SEED)
-    assert metrics["deadlock"] == 1.0 and metrics["collision"] == 0.0
-    first, second, first_s, second_s = log.conflicts[0]
-    # Both stand short of the crossing at the end: neither went through.
-    assert log.progress_m[-1, first] < first_s and log.progress_m[-1, second] < second_s
-    assert np.all(log.states[-1, :, 3] < log.deadlock_speed_mps)
-    assert np.isnan(metrics["priority_first"])
+@pytest.fixture(scope="module")
+def t_junction_trend():
+    """``{(lambda, seed): (metrics, log)}`` of 12 s T-junction episodes at lambda 0 and 5, seeds 0-19."""
+    scenarios = {"t-junction": replace(make_road_scenario("t-junction"), max_time_s=TREND_MAX_TIME_S)}
+    return {
+        (lambda_value, seed): run_road_episode(Run("t-junction", "mppi", lambda_value, seed, 0), scenarios)
+        for lambda_value in (0.0, 5.0)
+        for seed in TREND_SEEDS
+    }
 
 
-def test_the_same_start_flows_at_lambda_5_with_the_main_road_first():
-    metrics, log = run("t-junction", 5.0, DEADLOCK_SEED)
-    assert metrics["deadlock"] == 0.0 and metrics["collision"] == 0.0
-    assert metrics["priority_first"] == 1.0
-    assert metrics["reached_fraction"] == 1.0
+@pytest.mark.slow
+def test_the_t_junction_deadlocks_at_lambda_0_in_a_fair_share_of_seeds_in_front_of_the_conflict_point(
+    t_junction_trend,
+):
+    deadlocked = [seed for seed in TREND_SEEDS if t_junction_trend[0.0, seed][0]["deadlock"] == 1.0]
+    # Measured 6 of 20 (30% over 30 seeds); at least 3 of 20 leaves room for a few seeds to flip.
+    assert len(deadlocked) >= 3, deadlocked
+    assert all(t_junction_trend[0.0, seed][0]["collision"] == 0.0 for seed in TREND_SEEDS)
+    for seed in deadlocked:
+        metrics, log = t_junction_trend[0.0, seed]
+        first, second, first_s, second_s = log.conflicts[0]
+        # Both stand short of the crossing at the end: neither went through.
+        assert log.progress_m[-1, first] < first_s and log.progress_m[-1, second] < second_s, seed
+        assert np.all(log.states[-1, :, 3] < log.deadlock_speed_mps), seed
+        assert np.isnan(metrics["priority_first"]), seed
+
+
+@pytest.mark.slow
+def test_at_lambda_5_no_seed_deadlocks_and_the_main_road_goes_first(t_junction_trend):
+    # Measured: 0 of 30 deadlocks, 0 collisions, the main road first in all 30.
+    for seed in TREND_SEEDS:
+        metrics, _ = t_junction_trend[5.0, seed]
+        assert metrics["deadlock"] == 0.0 and metrics["collision"] == 0.0, seed
+        assert metrics["priority_first"] == 1.0, seed
+    # The seeds that deadlock at lambda = 0 flow at lambda = 5 and get further.
+    for seed in TREND_SEEDS:
+        if t_junction_trend[0.0, seed][0]["deadlock"] == 1.0:
+            assert t_junction_trend[5.0, seed][0]["distance_m"] > 2 * t_junction_trend[0.0, seed][0]["distance_m"]
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -80,11 +117,8 @@ class ConstantVelocityModel:
 
 
 def test_a_different_prediction_model_plugs_into_the_closed_loop():
-    from dataclasses import replace
-
     from pa_compare.families.road.closed_loop import make_road_predictor, simulate_road
     from pa_compare.families.road.episode import make_vehicle_planners
-    from pa_compare.families.road.scenario import make_road_scenario
 
     scenario = replace(make_road_scenario("t-junction"), max_time_s=1.0)
     model = ConstantVelocityModel(scenario.horizon_steps, scenario.dt_s)
