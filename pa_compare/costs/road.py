@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pa_compare.compiled import projection as compiled_projection
 from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.kl import _inverse_and_logdet, gaussian_kl_quadratic_form
 from pa_compare.core.roads import Polyline, RoadError, RoadNetwork
@@ -430,6 +429,9 @@ def frenet(path: Polyline, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``path.project(points)``, to the bit: compiled for finite points (a plan's 21 states in a few
     microseconds instead of numpy's ``(N, segments)`` temporaries), numpy's own otherwise."""
     if np.all(np.isfinite(points)):
+        # Imported here: building scenarios and listing planners should not load numba.
+        from pa_compare.compiled import projection as compiled_projection
+
         return compiled_projection.project(points, path.vertices, path.arc_lengths)
     return path.project(points)
 

@@ -7,6 +7,7 @@ CASADI_MPC = PlannerEntry(
     factories={
         ProblemKind.UNICYCLE_SINGLE: "planners.casadi_mpc.planner:make_casadi_mpc",
         ProblemKind.UNICYCLE_GAME: "planners.casadi_mpc.planner:make_casadi_mpc",
+        ProblemKind.BICYCLE_ROAD: "planners.casadi_mpc.road:make_road_casadi_mpc",
     },
     description="gradient MPC (CasADi + IPOPT), closed-form KL",
 )

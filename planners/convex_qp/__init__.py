@@ -7,6 +7,7 @@ CONVEX_QP = PlannerEntry(
     factories={
         ProblemKind.UNICYCLE_SINGLE: "planners.convex_qp.planner:make_convex_qp",
         ProblemKind.UNICYCLE_GAME: "planners.convex_qp.planner:make_convex_qp",
+        ProblemKind.BICYCLE_ROAD: "planners.convex_qp.road:make_road_convex_qp",
     },
     description="convex QP (cvxpy + OSQP) on the linearised unicycle",
 )

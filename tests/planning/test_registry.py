@@ -152,11 +152,12 @@ def test_planners_for_names_the_planners_declaring_the_kind_sorted(fake_registry
     assert planners_for(BICYCLE_ROAD) == ["alpha_road", "zeta"]
 
 
-def test_the_installed_mppi_solves_every_kind_and_convex_qp_no_road():
+def test_the_installed_mppi_solves_every_kind_and_legibility_no_road():
     for kind in ProblemKind:
         assert "mppi" in planners_for(kind)
-    assert "convex_qp" in planners_for(UNICYCLE_SINGLE)
-    assert "convex_qp" not in planners_for(BICYCLE_ROAD)
+    assert {"casadi_mpc", "convex_qp"} <= set(planners_for(BICYCLE_ROAD))  # issue 12
+    assert "legibility" in planners_for(UNICYCLE_SINGLE)
+    assert "legibility" not in planners_for(BICYCLE_ROAD)
 
 
 def test_a_refusal_names_the_refused_planners_the_problem_and_the_planners_that_can(fake_registry):
@@ -263,11 +264,11 @@ def test_a_planner_that_cannot_solve_the_scenario_is_refused_before_any_run(tmp_
 
     monkeypatch.setattr(Family, "run", no_run)
     out = tmp_path / "out"
-    assert cli.main(["run", "t-junction", "--planners", "convex_qp", "--out", str(out)]) == 2
+    assert cli.main(["run", "t-junction", "--planners", "legibility", "--out", str(out)]) == 2
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1, captured.err
-    assert "convex_qp" in lines[0] and "t-junction" in lines[0]
+    assert "legibility" in lines[0] and "t-junction" in lines[0]
     assert "mppi" in lines[0].split("planners that can: ")[1].split(", ")
     assert captured.out == ""
     assert list(tmp_path.iterdir()) == []
