@@ -206,6 +206,8 @@ class EpisodeLog:
         prediction_covariances: ``(T, H, G, 2, 2)``: the observer's prediction at each step.
         beliefs: ``(T + 1, G)`` the observer's belief before the first and after every step.
         reached_goal: whether the agent ended within tolerance of the true goal.
+        predictability_lambdas: ``(T,)`` the predictability weight of each step's plan (the fixed
+            lambda, or the adaptive mode's lambda_t; nan for the lexicographic mode); empty if not logged.
     """
 
     dt_s: float
@@ -225,6 +227,7 @@ class EpisodeLog:
     prediction_covariances: np.ndarray
     beliefs: np.ndarray
     reached_goal: bool
+    predictability_lambdas: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def num_steps(self) -> int:
@@ -258,6 +261,8 @@ class MultiAgentEpisodeLog:
         game_prediction_std_m: std of every game prediction (m); covariance ``std^2 I``.
         game_statuses: ``T`` game solver statuses; game_iterations: ``(T,)``; game_solve_times_s: ``(T,)``.
         arrival_steps: ``(N,)`` the step whose state first lies within tolerance of the goal, -1 if never.
+        predictability_lambdas: ``(T, N)`` the predictability weight of each plan (fixed lambda, or
+            the adaptive mode's lambda_t; nan for lexicographic and for parked agents); empty if not logged.
     """
 
     scenario: str
@@ -279,6 +284,7 @@ class MultiAgentEpisodeLog:
     game_iterations: np.ndarray
     game_solve_times_s: np.ndarray
     arrival_steps: np.ndarray
+    predictability_lambdas: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def num_steps(self) -> int:
@@ -333,6 +339,8 @@ class RoadEpisodeLog:
         replayed_states: ``(T + 1, M, 5)`` their states, NaN while absent; replayed_present: ``(T + 1, M)``.
         replayed_prediction_means: ``(T, M, H, 2)`` the prediction model's means of the dynamic ones (NaN
             for static or absent ones). All empty (``M = 0``) for scenarios without replayed vehicles.
+        predictability_lambdas: ``(T, N)`` the predictability weight of each plan (fixed lambda, or the
+            adaptive mode's lambda_t; nan for lexicographic); empty if not logged.
     """
 
     scenario: str
@@ -370,6 +378,7 @@ class RoadEpisodeLog:
     replayed_states: np.ndarray | None = None
     replayed_present: np.ndarray | None = None
     replayed_prediction_means: np.ndarray | None = None
+    predictability_lambdas: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def num_steps(self) -> int:

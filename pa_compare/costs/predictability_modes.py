@@ -269,3 +269,13 @@ def mode_cost_weight(kind: str, parameter: float) -> float:
     """The cost's ``predictability_weight`` for a run: lambda for fixed; 1 otherwise (the term is on;
     the mode, not the weight, sets how much it counts)."""
     return float(parameter) if kind == "fixed" else 1.0
+
+
+def planner_lambda(planner: object) -> float:
+    """The predictability weight ``planner`` used in its last plan (for the episode logs): its
+    ``predictability_lambda`` if it has one (the MPPI planners: lambda_t in the adaptive mode, nan in
+    the lexicographic one), else its cost's fixed ``predictability_weight``, else nan."""
+    value = getattr(planner, "predictability_lambda", None)
+    if value is None:
+        value = getattr(getattr(planner, "cost", None), "predictability_weight", float("nan"))
+    return float(value)

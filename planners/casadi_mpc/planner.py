@@ -12,12 +12,27 @@ every step. The first call solves cold from a constant mid-range control; later 
 from the previous solution shifted by one step (primal and multipliers). A failed solve (IPOPT
 status other than success, or an evaluation error) is reported in ``Plan.status`` and the planner
 executes the shifted previous plan instead; the closed loop goes on and counts the failure.
+
+Predictability modes (issue 13, ``CasadiMPCConfig.predictability``; ``pa_compare.costs.predictability_modes``).
+``fixed`` is the NLP above, unchanged. With ``J`` every term but the KL and ``K = sum_k gamma^k KL_k``
+(lambda = 1), and a *probe cloud*: ``PROBE_SAMPLES`` control sequences around a reference plan (the
+plan itself and perturbations ``N(0, PROBE_COVARIANCE)``, clipped into the bounds; the unicycle MPPI's
+noise), costed with the numpy evaluator, so the scale-free rules of the MPPI modes apply unchanged:
+
+- ``adaptive``: one solve of ``J + lambda_t K`` with ``lambda_t = adaptive_lambda(rho, J, K, closeness)``
+  over the cloud around the warm start (the shifted previous plan), ``closeness`` of that plan to the
+  other agents' predicted discs, the same function as MPPI's.
+- ``lexicographic`` (the epsilon-constraint): two solves. First ``J* = min J``; then ``min K`` subject
+  to ``J <= J* + slack * (median J - min J)``, the spread over the cloud around the task optimum
+  ``U*`` (which is in the cloud): MPPI's feasible set ``J_m <= min J + slack (median J - min J)``
+  with the cloud for the samples. The second solve starts from ``U*`` (feasible); if it fails, ``U*``
+  is executed (status ``ok (lexicographic: task optimum, KL solve failed: ...)``).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import casadi as ca
@@ -28,6 +43,12 @@ from pa_compare.core.dynamics import ControlBounds
 from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan, PlanningProblem
 from pa_compare.core.validation import check_positive, check_positive_int
+from pa_compare.costs.predictability_modes import (
+    FIXED,
+    PredictabilityMode,
+    adaptive_lambda,
+    conflict_closeness,
+)
 from pa_compare.costs.symbolic import check_closed_form_method, symbolic_cost_terms
 from pa_compare.costs.unicycle import CostConfig, check_problem_horizon, evaluate_cost_terms
 from pa_compare.planning.interface import PlannerSpec
@@ -48,6 +69,8 @@ class CasadiMPCConfig:
         warm_start: warm start from the shifted previous solution (primal and multipliers).
         initial_speed_fraction: the cold-start guess drives at ``low + fraction (high - low)`` m/s.
         ipopt_options: extra IPOPT options (``{"linear_solver": "mumps"}``...), applied last.
+        predictability: ``fixed`` (default, the NLP of before issue 13), ``adaptive`` or
+            ``lexicographic`` (see the module docstring); ``cost.predictability_weight`` is then not read.
     """
 
     horizon_steps: int = 20
@@ -60,8 +83,11 @@ class CasadiMPCConfig:
     warm_start: bool = True
     initial_speed_fraction: float = 0.5
     ipopt_options: dict[str, Any] = field(default_factory=dict)
+    predictability: PredictabilityMode = FIXED
 
     def __post_init__(self) -> None:
+        if not isinstance(self.predictability, PredictabilityMode):
+            raise ValueError(f"predictability: expected a PredictabilityMode, got {self.predictability!r}")
         check_positive_int("horizon_steps", self.horizon_steps)
         check_positive("dt_s", self.dt_s)
         check_positive_int("max_iterations", self.max_iterations)
@@ -85,6 +111,7 @@ class _NLP:
 
     def __init__(self, structure: _Structure, config: CasadiMPCConfig, cost: CostConfig) -> None:
         horizon = config.horizon_steps
+        mode = config.predictability.kind
         self.structure = structure
         controls = ca.SX.sym("u", horizon, 2)
         states_free = ca.SX.sym("x", horizon, 3)
@@ -113,6 +140,10 @@ class _NLP:
             )
         states = ca.vertcat(state0, states_free)
         terms = symbolic_cost_terms(states, controls, goal, cost, prediction, obstacles)
+        if mode != "fixed":
+            # [lambda_t, the task bound]: set per solve (adaptive reads the first, lexicographic the second).
+            mode_values = ca.SX.sym("mode", 2)
+            parameters.append(mode_values)
         defects = []
         for k in range(horizon):
             x, u = states[k, :], controls[k, :]
@@ -128,6 +159,10 @@ class _NLP:
         self.decision = ca.vertcat(ca.vec(controls), ca.vec(states_free))
         self.parameter_vector = ca.vertcat(*parameters)
         self.objective = sum(terms.values())
+        if mode != "fixed":
+            task = sum(value for name, value in terms.items() if name != "predictability")
+            kl = terms["predictability"]
+            self.objective = task + mode_values[0] * kl if mode == "adaptive" else task
         problem = {"x": self.decision, "p": self.parameter_vector, "f": self.objective, "g": ca.vertcat(*defects)}
         base = {
             "print_level": 0,
@@ -151,13 +186,25 @@ class _NLP:
         self.warm = ca.nlpsol(
             "casadi_mpc_warm", "ipopt", problem, {**options, "ipopt": {**warm, **config.ipopt_options}}
         )
+        self.kl_solver = None
+        if mode == "lexicographic" and structure.modes:
+            # The epsilon-constraint solve: min K s.t. the dynamics and J <= bound.
+            constrained = {**problem, "f": kl, "g": ca.vertcat(*defects, task - mode_values[1])}
+            self.kl_solver = ca.nlpsol(
+                "casadi_mpc_lexicographic", "ipopt", constrained, {**options, "ipopt": {**base, **config.ipopt_options}}
+            )
+            self.kl_lbg = np.concatenate((np.zeros(3 * horizon), [-np.inf]))
+            self.kl_ubg = np.zeros(3 * horizon + 1)
         low = np.tile(np.asarray(config.bounds.low, float), (horizon, 1))
         high = np.tile(np.asarray(config.bounds.high, float), (horizon, 1))
         self.lbx = np.concatenate((low.T.ravel(), np.full(3 * horizon, -np.inf)))
         self.ubx = np.concatenate((high.T.ravel(), np.full(3 * horizon, np.inf)))
 
-    def parameters(self, problem: PlanningProblem, horizon: int) -> np.ndarray:
-        """The parameter vector for ``problem`` (column-major, as ``casadi.vec``)."""
+    def parameters(
+        self, problem: PlanningProblem, horizon: int, mode_values: tuple[float, float] | None = None
+    ) -> np.ndarray:
+        """The parameter vector for ``problem`` (column-major, as ``casadi.vec``); ``mode_values``
+        ``(lambda_t, task bound)`` for a non-fixed predictability mode."""
         pieces = [problem.state, problem.goal]
         if self.structure.modes:
             prediction = problem.ego_prediction
@@ -173,6 +220,8 @@ class _NLP:
                 problem.obstacles.centres[:horizon].reshape(horizon, -1).ravel(order="F"),
                 problem.obstacles.radii,
             ]
+        if mode_values is not None:
+            pieces.append(np.asarray(mode_values, float))
         return np.concatenate([np.asarray(piece, float).ravel() for piece in pieces])
 
     def pack(self, controls: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -197,7 +246,12 @@ class CasadiMPCPlanner:
 
     def _check_cost(self) -> None:
         """Validate the cost and drop NLPs built for another one (their weights and terms are baked in)."""
-        if self.cost.predictability_weight > 0:
+        self._mode = self.config.predictability
+        #: the predictability weight of the last plan (adaptive: lambda_t; lexicographic: nan).
+        self.predictability_lambda = float(self.cost.predictability_weight)
+        # A non-fixed mode builds its NLPs with the KL at lambda = 1 (K), the mode weighting it.
+        self._build_cost = self.cost if self._mode.is_fixed else replace(self.cost, predictability_weight=1.0)
+        if self._build_cost.predictability_weight > 0:
             check_closed_form_method(self.cost.kl_method)
         self._nlps.clear()
         self._nlp_cost = self.cost
@@ -207,6 +261,7 @@ class CasadiMPCPlanner:
         self._previous_controls: np.ndarray | None = None
         self._previous_multipliers: tuple[np.ndarray, np.ndarray] | None = None
         self._previous_structure: _Structure | None = None
+        self._probe_rng = np.random.default_rng(PROBE_SEED)
 
     def plan(self, problem: PlanningProblem) -> Plan:
         started = time.perf_counter()
@@ -218,9 +273,16 @@ class CasadiMPCPlanner:
         nlp = self._nlp(structure)
         guess_controls = self._guess_controls()
         guess_states = unicycle_rollout(problem.state, guess_controls, self.config.dt_s)
+        mode_values, lexicographic = None, self._mode.kind == "lexicographic"
+        if self._mode.kind == "adaptive":
+            self.predictability_lambda = self._adaptive_lambda(problem, guess_controls, structure)
+            mode_values = (self.predictability_lambda, 0.0)
+        elif lexicographic:
+            self.predictability_lambda = float("nan")
+            mode_values = (0.0, 0.0)
         arguments = {
             "x0": nlp.pack(guess_controls, guess_states),
-            "p": nlp.parameters(problem, horizon),
+            "p": nlp.parameters(problem, horizon, mode_values),
             "lbx": nlp.lbx,
             "ubx": nlp.ubx,
             "lbg": 0.0,
@@ -237,8 +299,15 @@ class CasadiMPCPlanner:
         if controls is None:
             controls = guess_controls  # the shifted previous plan (or the cold guess)
             self._previous_multipliers = None
+        elif lexicographic and nlp.kl_solver is not None:
+            status, controls = self._solve_lexicographic(problem, nlp, arguments, controls, horizon)
         states = unicycle_rollout(problem.state, controls, self.config.dt_s)
-        breakdown = evaluate_cost_terms(states, controls, problem, self.cost)
+        if self._mode.is_fixed:
+            breakdown = evaluate_cost_terms(states, controls, problem, self.cost)
+        else:  # the KL with the weight the mode used (adaptive: lambda_t; lexicographic: 1)
+            breakdown = evaluate_cost_terms(states, controls, problem, self._build_cost)
+            weight = self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
+            breakdown["predictability"] = breakdown["predictability"] * weight
         self._previous_controls = controls
         self._previous_structure = structure
         return Plan(
@@ -269,6 +338,59 @@ class CasadiMPCPlanner:
         )
         return "ok", controls
 
+    # --- the non-fixed predictability modes -------------------------------------------------------
+
+    def _probe_costs(self, problem: PlanningProblem, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(J, K)`` ``(PROBE_SAMPLES,)`` over the probe cloud around ``controls`` (the first sample is
+        ``controls`` itself), by the numpy evaluator with the KL at lambda = 1."""
+        bounds = self.config.bounds
+        noise = self._probe_rng.multivariate_normal(
+            np.zeros(2), np.asarray(PROBE_COVARIANCE), (PROBE_SAMPLES - 1, controls.shape[0])
+        )
+        cloud = np.concatenate((controls[None], bounds.clip(controls[None] + noise)))
+        states = unicycle_rollout(problem.state, cloud, self.config.dt_s)
+        terms = evaluate_cost_terms(states, cloud, problem, self._build_cost)
+        kl = np.asarray(terms.pop("predictability"), dtype=float)
+        return np.sum([np.asarray(value, dtype=float) for value in terms.values()], axis=0), kl
+
+    def _adaptive_lambda(self, problem: PlanningProblem, guess: np.ndarray, structure: _Structure) -> float:
+        if not structure.modes:
+            return 0.0
+        task, kl = self._probe_costs(problem, guess)
+        closeness = 0.0
+        if problem.obstacles is not None:
+            positions = unicycle_rollout(problem.state, guess, self.config.dt_s)[1:, :2]
+            closeness = conflict_closeness(positions, problem.obstacles.centres, problem.obstacles.radii)
+        return adaptive_lambda(self._mode, task, kl, closeness)
+
+    def _solve_lexicographic(
+        self, problem: PlanningProblem, nlp: _NLP, arguments: dict, task_optimum: np.ndarray, horizon: int
+    ) -> tuple[str, np.ndarray]:
+        """The epsilon-constraint solve from the task optimum ``U*``: ``min K`` s.t. ``J <= J* + slack * spread``."""
+        task, _ = self._probe_costs(problem, task_optimum)
+        best = float(task[0])  # J(U*): the cloud's first sample
+        # lexicographic_feasible's threshold, min J + slack (median J - min J), with J* for min J.
+        spread = float(np.median(task) - task.min()) if np.isfinite(task).all() else 0.0
+        bound = best + self._mode.slack * max(spread, 0.0)
+        states = unicycle_rollout(problem.state, task_optimum, self.config.dt_s)
+        constrained = {
+            **{key: arguments[key] for key in ("lbx", "ubx")},
+            "x0": nlp.pack(task_optimum, states),
+            "p": nlp.parameters(problem, horizon, (0.0, bound)),
+            "lbg": nlp.kl_lbg,
+            "ubg": nlp.kl_ubg,
+        }
+        try:
+            solution = nlp.kl_solver(**constrained)
+        except RuntimeError as error:
+            return f"ok (lexicographic: task optimum, KL solve failed: {error})".splitlines()[0], task_optimum
+        stats = nlp.kl_solver.stats()
+        if not stats.get("success", False):
+            reason = stats.get("return_status", "unknown status")
+            return f"ok (lexicographic: task optimum, KL solve failed: IPOPT {reason})", task_optimum
+        decision = np.asarray(solution["x"]).ravel()
+        return "ok", self.config.bounds.clip(nlp.unpack_controls(decision, horizon))
+
     def _guess_controls(self) -> np.ndarray:
         return initial_guess(
             self._previous_controls, self.config.bounds, self.config.horizon_steps, self.config.initial_speed_fraction
@@ -276,15 +398,22 @@ class CasadiMPCPlanner:
 
     def _structure(self, problem: PlanningProblem) -> _Structure:
         modes = 0
-        if problem.ego_prediction is not None and self.cost.predictability_weight > 0:
+        if problem.ego_prediction is not None and self._build_cost.predictability_weight > 0:
             modes = problem.ego_prediction.num_modes
         obstacles = 0 if problem.obstacles is None else int(problem.obstacles.radii.size)
         return _Structure(modes, obstacles)
 
     def _nlp(self, structure: _Structure) -> _NLP:
         if structure not in self._nlps:
-            self._nlps[structure] = _NLP(structure, self.config, self.cost)
+            self._nlps[structure] = _NLP(structure, self.config, self._build_cost)
         return self._nlps[structure]
+
+
+#: The probe cloud of the non-fixed modes: its size, the perturbation covariance on ``[v, omega]``
+#: (the unicycle MPPI's default noise) and the seed of its generator (restarted by ``reset``).
+PROBE_SAMPLES = 64
+PROBE_COVARIANCE = ((0.3, 0.0), (0.0, 0.3))
+PROBE_SEED = 0
 
 
 def shift_bound_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:

@@ -330,17 +330,9 @@ class MPPIPlanner(MPPIWarmStart):
         self._iterate(problem, tables, kernel_state, task_inputs, cost=self._mode_cost, split=True)
         if self._backend == "numba":
             rollout_costs(kernel_state, self._controls, kl_inputs, self._kl_costs)
-        task, kl = self._costs, self._kl_costs
-        config = self.config
-        if self._mode.kind == "adaptive":
-            weight = adaptive_lambda(self._mode, task, kl, closeness)
-            self.predictability_lambda = weight
-            costs = task + weight * kl if weight > 0 else task.copy()
-            nominal, ess = importance_step(config, costs, self._controls, self._weights)
-        else:
-            self.predictability_lambda = float("nan")
-            self._weights[...] = lexicographic_weights(self._mode, task, kl, softmax_temperature(config, task))
-            nominal, ess = weighted_step(config, self._weights, self._controls)
+        nominal, ess, self.predictability_lambda = mode_importance_step(
+            self.config, self._mode, self._costs, self._kl_costs, self._controls, self._weights, closeness
+        )
         if nominal is None:
             return None
         self._nominal = nominal
@@ -523,6 +515,29 @@ def importance_step(
             )
         )
     return nominal, ess
+
+
+def mode_importance_step(
+    config: MPPIConfig,
+    mode: PredictabilityMode,
+    task: np.ndarray,
+    kl: np.ndarray,
+    controls: np.ndarray,
+    weights_out: np.ndarray,
+    closeness: float = 0.0,
+) -> tuple[np.ndarray | None, float, float]:
+    """``importance_step`` under a non-fixed predictability ``mode`` (every MPPI planner's one copy):
+    from the task cost ``task`` ``(M,)`` and the KL ``kl`` ``(M,)`` (lambda = 1) of the same samples,
+    the new nominal, the effective sample size and the lambda used (adaptive: lambda_t;
+    lexicographic: nan). ``weights_out`` ``(M,)`` is written."""
+    if mode.kind == "adaptive":
+        weight = adaptive_lambda(mode, task, kl, closeness)
+        costs = task + weight * kl if weight > 0 else task.copy()
+        nominal, ess = importance_step(config, costs, controls, weights_out)
+        return nominal, ess, weight
+    weights_out[...] = lexicographic_weights(mode, task, kl, softmax_temperature(config, task))
+    nominal, ess = weighted_step(config, weights_out, controls)
+    return nominal, ess, float("nan")
 
 
 def weighted_step(config: MPPIConfig, weights: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray | None, float]:

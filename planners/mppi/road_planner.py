@@ -6,6 +6,13 @@ cost-spread temperature and Savitzky-Golay smoothing; shift one step), with the 
 ``[acceleration, steering rate]`` and the road cost of ``pa_compare.costs.road``, computed by the
 compiled kernel ``planners/mppi/road_kernel.py``. Defaults are the authors' road settings: 400
 samples, 20 steps of 0.1 s, temperature 1.7, noise ``diag(4, 0.1)``.
+
+``MPPIConfig.predictability`` (issue 13, ``pa_compare.costs.predictability_modes``): ``fixed`` is the
+code path above, unchanged. ``adaptive`` and ``lexicographic`` cost the same samples twice with the same
+kernel, unchanged: once with the KL off (the task cost ``J``) and once with only the KL at lambda 1 (every
+other weight 0 and no other vehicles: ``K = sum_k gamma^k KL_k``), then weight them as the unicycle
+planner does (``planners.mppi.planner.mode_importance_step``); ``predictability_lambda`` holds the last
+lambda_t (adaptive), ``nan`` (lexicographic) or the fixed lambda.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from pa_compare.compiled.rollouts import bicycle_rollout
 from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan
+from pa_compare.costs.predictability_modes import conflict_closeness
 from pa_compare.costs.road import (
     ReferencePath,
     RoadCostConfig,
@@ -37,6 +45,7 @@ from planners.mppi.planner import (
     heaviest,
     importance_step,
     kernel_threads,
+    mode_importance_step,
     read_only,
 )
 from planners.mppi.road_kernel import RoadKernelInputs, locate_on_path, road_rollout_costs, search_window
@@ -64,11 +73,20 @@ class RoadMPPIPlanner(MPPIWarmStart):
         self._states = np.empty((samples, horizon, 5))
         self._parameters = read_only(vehicle.as_array())
         self._path_inputs: tuple[tuple[Any, ...], dict[str, Any]] | None = None  # see _constant_inputs
+        self._mode = config.predictability
+        #: the predictability weight of the last plan (adaptive: lambda_t; lexicographic: nan).
+        self.predictability_lambda = float(cost.predictability_weight)
+        if not self._mode.is_fixed:
+            # The KL with lambda = 1 (``K = sum_k gamma^k KL_k``), costed apart from the task.
+            self._mode_cost = replace(cost, predictability_weight=1.0)
+            self._kl_costs = np.empty(samples)
         self.reset()
 
     def plan(self, problem: RoadPlanningProblem) -> Plan:
         started = time.perf_counter()
         config = self.config
+        if not self._mode.is_fixed:
+            return self._plan_mode(problem, started)
         tables = RoadCostTables.build(problem, self.cost, config.horizon_steps)
         inputs = self._kernel_inputs(problem, tables)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
@@ -112,6 +130,99 @@ class RoadMPPIPlanner(MPPIWarmStart):
             rollout_weights=rollout_weights,
             effective_sample_size=last_ess,
         )
+
+    # --- the non-fixed predictability modes (pa_compare.costs.predictability_modes) -----------------
+
+    def _plan_mode(self, problem: RoadPlanningProblem, started: float) -> Plan:
+        """``plan`` under a non-fixed mode: the same samples costed as ``J`` (KL off) and ``K`` (KL alone)."""
+        config = self.config
+        tables = RoadCostTables.build(problem, self._mode_cost, config.horizon_steps)
+        task_inputs, kl_inputs = self._mode_kernel_inputs(problem, tables)
+        closeness = self._closeness(problem) if self._mode.kind == "adaptive" else 0.0
+        iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
+        failures, last_ess, final_ok = 0, float("nan"), False
+        with kernel_threads(config.num_threads):
+            for _ in range(iterations):
+                sample_controls(
+                    self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls
+                )
+                road_rollout_costs(task_inputs, self._controls, self._costs, self._states)
+                # Same samples, same states (rewritten with the same values): only the KL is summed.
+                road_rollout_costs(kl_inputs, self._controls, self._kl_costs, self._states)
+                nominal, ess, self.predictability_lambda = mode_importance_step(
+                    config, self._mode, self._costs, self._kl_costs, self._controls, self._weights, closeness
+                )
+                final_ok = nominal is not None
+                if nominal is None:
+                    failures += 1
+                else:
+                    self._nominal, last_ess = config.bounds.clip(nominal), ess
+        status = (
+            "ok"
+            if not failures
+            else (f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped")
+        )
+        controls = self._nominal.copy()
+        states = bicycle_rollout(problem.state, controls, config.dt_s, self.vehicle)
+        breakdown = road_cost_terms(states, controls, problem, self._mode_cost, tables)
+        # The predictability term with the weight the mode used (adaptive: the last lambda_t; lexicographic: 1).
+        breakdown["predictability"] = breakdown["predictability"] * (
+            self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
+        )
+        rollouts, rollout_weights = (
+            self._best_rollouts(problem.state)
+            if final_ok
+            else (np.zeros((0, config.horizon_steps + 1, 5)), np.zeros(0))
+        )
+        self._nominal = shift_one_step(self._nominal)
+        self._first_step = False
+        return Plan(
+            states=states,
+            controls=controls,
+            cost_breakdown={name: float(value) for name, value in breakdown.items()},
+            solve_time_s=time.perf_counter() - started,
+            status=status,
+            rollouts=rollouts,
+            rollout_weights=rollout_weights,
+            effective_sample_size=last_ess,
+        )
+
+    def _mode_kernel_inputs(
+        self, problem: RoadPlanningProblem, tables: RoadCostTables
+    ) -> tuple[RoadKernelInputs, RoadKernelInputs]:
+        """The kernel inputs of the task alone (KL off) and of the KL alone at lambda 1 (every other
+        weight 0, no other vehicles); ``tables`` built with ``predictability_weight = 1``. Their costs
+        sum to the full cost at lambda 1 (up to rounding)."""
+        horizon = self.config.horizon_steps
+        full = self._kernel_inputs(problem, tables)
+        task_inputs = full._replace(kl_step_weights=read_only(np.zeros(horizon)))
+        circles = full.other_circles
+        kl_inputs = full._replace(
+            progress_weight=0.0,
+            lateral_weight=0.0,
+            speed_weight=0.0,
+            boundary_weight=0.0,
+            collision_weight=0.0,
+            acceleration_weight=0.0,
+            steer_rate_weight=0.0,
+            other_circles=read_only(np.zeros((horizon, 0, circles.shape[2], 2))),
+            collision_inverses=read_only(np.zeros((horizon, 0, 2, 2))),
+            collision_scales=read_only(np.zeros((horizon, 0))),
+        )
+        return task_inputs, kl_inputs
+
+    def _closeness(self, problem: RoadPlanningProblem) -> float:
+        """How close the nominal plan's footprint circles come to the other vehicles' predicted ones, in
+        [0, 1] (``conflict_closeness`` with contact at the sum of the two circle radii)."""
+        others = problem.others
+        if others.count == 0:
+            return 0.0
+        horizon = self.config.horizon_steps
+        nominal = bicycle_rollout(problem.state, self._nominal, self.config.dt_s, self.vehicle)[1:]
+        ego = problem.footprint.circles(nominal[:, :2], nominal[:, 2])  # (H, C, 2)
+        centres = others.circles[:horizon].reshape(horizon, -1, 2)  # (H, O * C, 2)
+        radii = np.full(centres.shape[1], problem.footprint.radius_m + others.radius_m)
+        return max(conflict_closeness(ego[:, c], centres, radii) for c in range(ego.shape[1]))
 
     def _kernel_inputs(self, problem: RoadPlanningProblem, tables: RoadCostTables | None = None) -> RoadKernelInputs:
         """The kernel's ``RoadKernelInputs`` for one planning call (the one place they are built).

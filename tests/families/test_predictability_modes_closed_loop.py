@@ -73,3 +73,35 @@ def test_mppi_modes_log_lambda_t_and_fixed_keeps_lambda():
     adaptive.plan(problem)
     scaled.plan(problem)
     assert np.isclose(scaled.predictability_lambda, 10.0 * adaptive.predictability_lambda)
+
+
+@pytest.mark.parametrize("kind, parameter", [("fixed", 5.0), ("adaptive", 0.5), ("lexicographic", 0.2)])
+def test_single_agent_log_holds_each_plans_lambda(kind, parameter):
+    _, log = single_agent_episode(_short_single_agent(), Run("single-agent", "mppi", parameter, 0, 0, kind))
+    lambdas = log.predictability_lambdas
+    assert lambdas.shape == (log.num_steps,)
+    if kind == "fixed":
+        np.testing.assert_array_equal(lambdas, 5.0)
+    elif kind == "adaptive":
+        assert np.all(np.isfinite(lambdas)) and np.all(lambdas >= 0) and np.ptp(lambdas) > 0
+    else:
+        assert np.all(np.isnan(lambdas))
+
+
+def test_swapping_log_holds_each_plans_lambda_and_nan_while_parked():
+    scenario = replace(make_swap_scenario("swap-sym"), max_time_s=2.0)
+    _, fixed = run_multi_agent_episode(Run("swap-sym", "mppi", 2.5, 0, 0, "fixed"), {"swap-sym": scenario})
+    assert fixed.predictability_lambdas.shape == (fixed.num_steps, fixed.num_agents)
+    np.testing.assert_array_equal(fixed.predictability_lambdas, 2.5)
+    _, adaptive = run_multi_agent_episode(Run("swap-sym", "mppi", 0.5, 0, 0, "adaptive"), {"swap-sym": scenario})
+    assert np.all(np.isfinite(adaptive.predictability_lambdas))
+
+
+def test_planner_lambda_falls_back_to_the_costs_fixed_weight():
+    from types import SimpleNamespace
+
+    from pa_compare.costs.predictability_modes import planner_lambda
+
+    assert planner_lambda(SimpleNamespace(predictability_lambda=3.0)) == 3.0
+    assert planner_lambda(SimpleNamespace(cost=SimpleNamespace(predictability_weight=2.5))) == 2.5
+    assert np.isnan(planner_lambda(object()))

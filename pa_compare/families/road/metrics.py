@@ -19,6 +19,10 @@ vehicle drives for the full ``max_time_s``).
 - ``priority_first``: 1 if the vehicle with right of way passed the first conflict point first, 0 if
   the other one did, 0.5 for the same step, NaN if neither passed it or both have the same priority
   (only the first conflicting pair is scored). In the lane merge, 1 means the merging vehicle yielded.
+- ``mean_prediction_kl`` (issue 13): predictability itself, the mean over the episode and the vehicles of
+  ``KL(N(x_{t+1}, (0.1 m)^2 I) || N(mu_{t,1}, S_{t,1}))``, the executed next position against the shared
+  prediction model's one-step prediction of it made at step ``t`` (what the others held for it), as
+  ``mean_prediction_kl`` of the single-agent and swapping experiments.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from collections.abc import Callable
 import numpy as np
 
 from pa_compare.core.types import RoadEpisodeLog
+from pa_compare.costs.predictability_modes import mixture_prediction_kl
 from pa_compare.families.shared_metrics import plan_changes, plan_changes_aligned
 
 
@@ -70,6 +75,23 @@ def planning_effort_aligned(log: RoadEpisodeLog) -> float:
     if log.num_steps < 2:
         return float("nan")
     return _per_vehicle_mean(log, lambda i: float(np.mean(plan_changes_aligned(log.plan_states[:, i, :, :2]))))
+
+
+def prediction_kls(log: RoadEpisodeLog) -> np.ndarray:
+    """``(T, N)`` per step and vehicle, ``KL(N(x_{t+1}, (0.1 m)^2 I) || N(mu_{t,1}, S_{t,1}))`` (one Gaussian:
+    ``mixture_prediction_kl`` is then the exact KL)."""
+    steps, count = log.num_steps, log.num_vehicles
+    positions = log.states[1 : steps + 1, :, :2].reshape(steps * count, 2)
+    means = log.prediction_means[:steps, :, 0].reshape(steps * count, 1, 2)
+    covariances = log.prediction_covariances[:steps, :, 0].reshape(steps * count, 1, 2, 2)
+    kls = mixture_prediction_kl(positions, np.ones((steps * count, 1)), means, covariances)
+    return kls.reshape(steps, count)
+
+
+def mean_prediction_kl(log: RoadEpisodeLog) -> float:
+    if log.num_steps < 1:
+        return float("nan")
+    return float(np.mean(prediction_kls(log)))
 
 
 def box_overlap(corners_a: np.ndarray, corners_b: np.ndarray) -> np.ndarray:
@@ -232,6 +254,7 @@ ROAD_METRICS: dict[str, Callable[[RoadEpisodeLog], float]] = {
     "time_to_goal_s": time_to_goal_s,
     "planner_failures": planner_failures,
     "median_solve_time_ms": median_solve_time_ms,
+    "mean_prediction_kl": mean_prediction_kl,
 }
 
 ROAD_WALL_CLOCK_METRICS: tuple[str, ...] = ("median_solve_time_ms",)

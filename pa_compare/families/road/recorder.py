@@ -37,6 +37,8 @@ from pa_compare.recording.stream import (
     world_entity,
 )
 
+REPLAYED_COLOUR = np.array([120, 120, 120], dtype=np.uint8)
+HUMAN_COLOUR = np.array([20, 20, 20], dtype=np.uint8)
 #: Per-vehicle series under ``V/metrics/<series>/<vehicle>`` and their titles, in blueprint order.
 ROAD_SERIES: dict[str, str] = {
     "speed_mps": "speed (m/s)",
@@ -44,6 +46,7 @@ ROAD_SERIES: dict[str, str] = {
     "acceleration_mps2": "acceleration (m/s^2)",
     "yaw_rate_radps": "yaw rate (rad/s)",
     "plan_cost": "planned cost",
+    "predictability_lambda": "predictability weight lambda_t",
 }
 
 
@@ -161,6 +164,93 @@ class RoadRecorder(SavingRecorder):
         # Cut this variant's chunks here, at a point fixed by the data rather than by a timer.
         stream.flush()
         self._variants.append(_RoadVariant(variant, log.scenario, *road_view_bounds(log)))
+
+    def log_replayed_vehicles(self, variant: str, log: RoadEpisodeLog) -> None:
+        """The replayed (recorded, non-reactive) vehicles of ``variant``'s episode: grey footprints at every
+        step they are present (none while absent), under ``world/replayed/<name>``."""
+        self._check_open()
+        if not log.replayed_names:
+            return
+        from pa_compare.costs.road import Footprint
+
+        world = world_entity(variant)
+        times_ns = duration_ns(log.times_s)
+        steps = np.arange(log.num_steps + 1)
+        for j, name in enumerate(log.replayed_names):
+            present = log.replayed_present[: len(steps), j]
+            length, width = log.replayed_sizes_m[j]
+            states = np.nan_to_num(log.replayed_states[: len(steps), j])
+            outlines = footprint_outlines(Footprint(float(length), float(width)).corners(states[:, :2], states[:, 2]))
+            entity = f"{world}/replayed/{name}"
+            self._stream.log(
+                entity,
+                rr.LineStrips2D.from_fields(colors=REPLAYED_COLOUR, radii=ui_points(1.0), draw_order=5.0),
+                static=True,
+            )
+            self._stream.send_columns(
+                entity,
+                indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times_ns[steps])],
+                columns=rr.LineStrips2D.columns(strips=[o for o, keep in zip(outlines, present) if keep]).partition(
+                    present.astype(int)
+                ),
+            )
+
+    def log_human_reference(self, variant: str, log: RoadEpisodeLog, positions: np.ndarray) -> None:
+        """The ego's human reference ``(T + 1, 2)`` (NaN: not recorded): its whole track, static, dashed
+        black, and the human's position at each step (``world/human``)."""
+        self._check_open()
+        world = world_entity(variant)
+        track = np.asarray(positions, dtype=float)
+        finite = np.all(np.isfinite(track), axis=1)
+        self._stream.log(
+            f"{world}/human/track",
+            rr.LineStrips2D(
+                [track[finite].astype(np.float32)],
+                colors=HUMAN_COLOUR,
+                radii=ui_points(1.5),
+                labels=["human"],
+                draw_order=3.5,
+            ),
+            static=True,
+        )
+        steps = np.arange(min(len(track), log.num_steps + 1))
+        keep = steps[finite[steps]]
+        if keep.size:
+            times_ns = duration_ns(log.times_s)
+            self._stream.log(
+                f"{world}/human/position",
+                rr.Points2D.from_fields(colors=HUMAN_COLOUR, radii=ui_points(5.0)),
+                static=True,
+            )
+            self._stream.send_columns(
+                f"{world}/human/position",
+                indexes=[rr.TimeColumn("step", sequence=keep), rr.TimeColumn("sim_time", duration=times_ns[keep])],
+                columns=rr.Points2D.columns(positions=track[keep].astype(np.float32)),
+            )
+
+    def log_prediction_modes(
+        self, variant: str, log: RoadEpisodeLog, vehicle: int, means: np.ndarray, weights: np.ndarray
+    ) -> None:
+        """A multi-modal model's modes of planned vehicle ``vehicle``: ``(T, M, H, 2)`` means, ``(T, M)``
+        weights, one strip per mode (opacity following its weight) under ``world/prediction/<name>/modes/m``."""
+        self._check_open()
+        world = world_entity(variant)
+        name = log.vehicle_names[vehicle]
+        times_ns = duration_ns(log.times_s)
+        steps = np.arange(len(means))
+        palette = np.array([[230, 180, 30], [40, 170, 80], [50, 110, 220], [200, 60, 160]], dtype=np.uint8)
+        for mode in range(means.shape[1]):
+            entity = f"{world}/prediction/{name}/modes/{mode}"
+            colour = palette[mode % len(palette)]
+            self._stream.log(entity, rr.LineStrips2D.from_fields(radii=ui_points(1.2), draw_order=1.9), static=True)
+            self._stream.send_columns(
+                entity,
+                indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times_ns[steps])],
+                columns=rr.LineStrips2D.columns(
+                    strips=list(means[:, mode].astype(np.float32)),
+                    colors=np.stack([with_alpha(colour, 0.2 + 0.8 * float(w)) for w in weights[:, mode]]),
+                ),
+            )
 
     def blueprint(self) -> rrb.Blueprint:
         """One 2-D view per variant side by side (framed on its vehicles), time series and summaries below."""
@@ -419,11 +509,14 @@ def _send_road_series(stream: rr.RecordingStream, variant: str, log: RoadEpisode
         "acceleration_mps2": (steps[:-1], accelerations(log)),
         "yaw_rate_radps": (steps[:-1], yaw_rates(log)),
         "plan_cost": (steps[:-1], log.plan_costs),
+        # (T, N); empty (not sent) for logs made before it was logged; nan for the lexicographic mode.
+        "predictability_lambda": (steps[: log.predictability_lambdas.shape[0]], log.predictability_lambdas),
     }
     series = [
         (f"metrics/{metric}/{name}", values[metric][0], values[metric][1][:, vehicle])
         for metric in ROAD_SERIES
         for vehicle, name in enumerate(log.vehicle_names)
+        if values[metric][0].size
     ]
     send_columns(stream, variant, series, duration_ns(log.times_s))
 

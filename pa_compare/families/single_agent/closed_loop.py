@@ -17,6 +17,7 @@ import numpy as np
 
 from pa_compare.core.dynamics import unicycle_step
 from pa_compare.core.types import EpisodeLog, Plan, PlanningProblem, Prediction
+from pa_compare.costs.predictability_modes import planner_lambda
 from pa_compare.families.plan_faults import plan_is_finite, prediction_fault, replace_non_finite_plan
 from pa_compare.families.single_agent.scenario import SingleAgentScenario
 from pa_compare.planning.interface import Planner
@@ -44,7 +45,7 @@ def simulate_single_agent(
     planner.reset()
     goal = np.asarray(scenario.goals[scenario.true_goal_index], dtype=float)
     state = np.asarray(scenario.start_state, dtype=float)
-    states, controls, plans, predictions = [state], [], [], []
+    states, controls, plans, predictions, lambdas = [state], [], [], [], []
     beliefs = [observer.beliefs]
     reached = False
     for step in range(scenario.max_steps):
@@ -53,6 +54,7 @@ def simulate_single_agent(
         except ValueError as error:  # Prediction rejects NaN means and singular covariances
             raise prediction_fault(step, "the observer's prediction", error) from error
         plan = planner.plan(PlanningProblem(state=state, goal=goal, ego_prediction=prediction))
+        lambdas.append(planner_lambda(planner))
         if not plan_is_finite(plan):
             plan = replace_non_finite_plan(plan, state, plans[-1] if plans else None, scenario.dt_s)
             planner.reset()  # its warm start holds the non-finite plan
@@ -87,6 +89,7 @@ def simulate_single_agent(
         prediction_covariances=np.stack([p.covariances for p in predictions]),
         beliefs=np.asarray(beliefs),
         reached_goal=reached,
+        predictability_lambdas=np.array(lambdas, dtype=float),
     )
 
 

@@ -79,6 +79,7 @@ STEP_METRICS: dict[str, str] = {
     "distance_to_true_goal_m": "distance to true goal (m)",
     "plan_cost": "planned cost",
     "plan_change_m2": "plan change (m^2)",
+    "predictability_lambda": "predictability weight lambda_t",
 }
 
 
@@ -351,6 +352,12 @@ def _send_series(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> N
         ("metrics/distance_to_true_goal_m", state_steps, distances),
         ("metrics/plan_cost", plan_steps, log.plan_costs),
         ("metrics/plan_change_m2", change_steps, plan_changes_aligned(log.plan_states[..., :2])),
+        # Empty for logs made before it was logged (then not sent); nan for the lexicographic mode.
+        (
+            "metrics/predictability_lambda",
+            plan_steps[: log.predictability_lambdas.shape[0]],
+            log.predictability_lambdas,
+        ),
     ]
     send_columns(stream, variant, series, times_ns)
 

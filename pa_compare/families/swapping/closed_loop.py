@@ -23,11 +23,13 @@ control if there is none) and its planner is reset.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from pa_compare.core.dynamics import unicycle_step
 from pa_compare.core.types import MultiAgentEpisodeLog, Obstacles, Plan, PlanningProblem
+from pa_compare.costs.predictability_modes import planner_lambda
 from pa_compare.families.plan_faults import plan_is_finite, prediction_fault, replace_non_finite_plan
 from pa_compare.families.swapping.scenario import SwapScenario
 from pa_compare.planning.interface import Planner
@@ -89,7 +91,7 @@ def simulate_multi_agent(
     horizon = scenario.horizon_steps
     arrival = np.full(count, -1)
     arrival[np.linalg.norm(joint[:, :2] - goals, axis=-1) <= scenario.goal_tolerance_m] = 0
-    states, controls, solutions, step_plans = [joint.copy()], [], [], []
+    states, controls, solutions, step_plans, lambdas = [joint.copy()], [], [], [], []
     previous_plans: list[Plan | None] = [None] * count
     for step in range(scenario.max_steps):
         parked = arrival >= 0
@@ -99,6 +101,7 @@ def simulate_multi_agent(
             raise prediction_fault(step, "the game's solution", error)
         plans: list[Plan | None] = []
         control = np.zeros((count, 2))
+        step_lambdas = np.full(count, np.nan)  # nan: parked
         for agent in range(count):
             if parked[agent]:
                 plans.append(None)
@@ -112,6 +115,7 @@ def simulate_multi_agent(
                 state=joint[agent], goal=goals[agent], ego_prediction=ego_prediction, obstacles=obstacles
             )
             plan = planners[agent].plan(problem)
+            step_lambdas[agent] = planner_lambda(planners[agent])
             if not plan_is_finite(plan):
                 plan = replace_non_finite_plan(plan, joint[agent], previous_plans[agent], scenario.dt_s)
                 planners[agent].reset()  # its warm start holds the non-finite plan
@@ -123,13 +127,15 @@ def simulate_multi_agent(
         controls.append(control)
         solutions.append(solution)
         step_plans.append(plans)
+        lambdas.append(step_lambdas)
         if on_step is not None:
             on_step(step, joint, solution, plans)
         arrived_now = (arrival < 0) & (np.linalg.norm(joint[:, :2] - goals, axis=-1) <= scenario.goal_tolerance_m)
         arrival[arrived_now] = step + 1
         if np.all(arrival >= 0):
             break
-    return _episode_log(scenario, np.asarray(states), np.asarray(controls), solutions, step_plans, arrival, horizon)
+    log = _episode_log(scenario, np.asarray(states), np.asarray(controls), solutions, step_plans, arrival, horizon)
+    return replace(log, predictability_lambdas=np.array(lambdas, dtype=float).reshape(len(step_plans), count))
 
 
 def _episode_log(scenario, states, controls, solutions, step_plans, arrival, horizon) -> MultiAgentEpisodeLog:

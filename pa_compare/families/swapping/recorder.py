@@ -43,10 +43,14 @@ _CW_COLOUR = np.array([255, 127, 14], dtype=np.uint8)
 PASSING_LINK_RANGE_M = 5.0  # pairs closer than this are linked in the passing view
 
 
+#: The series logged per agent (``V/metrics/<series>/<agent>``); the others are one line per variant.
+PER_AGENT_SERIES: tuple[str, ...] = ("speed", "predictability_lambda")
+
 MULTI_AGENT_SERIES: dict[str, str] = {
     "min_separation_m": "minimum pair distance (m)",
     "speed": "speed v (m/s)",
     "game_iterations": "game solver iterations",
+    "predictability_lambda": "predictability weight lambda_t",
 }
 
 
@@ -126,11 +130,12 @@ class MultiAgentRecorder(SavingRecorder):
         # Shared plots: the variant's own shade of the agent colours, and its name in the legend.
         series_colours = vehicle_colours(log.num_agents, len(self._variants))
         for agent in range(log.num_agents):
-            stream.log(
-                f"{variant}/metrics/speed/{agent}",
-                rr.SeriesLines(colors=series_colours[agent], widths=2.0, names=f"{variant} agent {agent}"),
-                static=True,
-            )
+            for name in PER_AGENT_SERIES:
+                stream.log(
+                    f"{variant}/metrics/{name}/{agent}",
+                    rr.SeriesLines(colors=series_colours[agent], widths=2.0, names=f"{variant} agent {agent}"),
+                    static=True,
+                )
         variant_colour = VARIANT_COLOURS[len(self._variants) % len(VARIANT_COLOURS)]
         for name in ("min_separation_m", "game_iterations"):
             stream.log(
@@ -152,7 +157,7 @@ class MultiAgentRecorder(SavingRecorder):
             rrb.TimeSeriesView(
                 name=title,
                 contents=[
-                    f"/{variant}/metrics/{name}/**" if name == "speed" else f"/{variant}/metrics/{name}"
+                    f"/{variant}/metrics/{name}/**" if name in PER_AGENT_SERIES else f"/{variant}/metrics/{name}"
                     for variant, _ in self._variants
                 ],
             )
@@ -269,6 +274,11 @@ def _send_multi_series(stream, variant: str, log) -> None:
         ("metrics/game_iterations", steps[:-1], log.game_iterations.astype(np.float64)),
     ]
     series += [(f"metrics/speed/{agent}", steps[:-1], log.controls[:, agent, 0]) for agent in range(log.num_agents)]
+    lambdas = log.predictability_lambdas  # (T, N), nan while parked; empty for logs made before it was logged
+    series += [
+        (f"metrics/predictability_lambda/{agent}", steps[: lambdas.shape[0]], lambdas[:, agent])
+        for agent in range(lambdas.shape[1])
+    ]
     send_columns(stream, variant, series, times_ns)
 
 
