@@ -164,7 +164,7 @@ def test_a_partial_last_line_from_a_crash_is_dropped_and_its_run_redone(tmp_path
 
 def test_a_results_table_with_another_header_is_an_error_that_names_the_difference(tmp_path):
     path = tmp_path / "results.csv"
-    path.write_text("scenario,planner,lambda,seed,run_index,status,score,other,error\n")
+    path.write_text("scenario,planner,lambda,predictability,seed,run_index,status,score,other,error\n")
     with pytest.raises(ValueError, match=r"missing columns \['flag', 'wall_s'\], unexpected columns \['other'\]"):
         sweep(tmp_path, planned())
     reordered = ",".join(COLUMNS[:-2] + (COLUMNS[-1], COLUMNS[-2])) + "\n"
@@ -245,4 +245,4 @@ def test_duplicate_runs_and_bad_runs_are_rejected_naming_the_field(tmp_path):
         Run("", "mppi", 1.0, 3, 0)
     with pytest.raises(ValueError, match="workers"):
         sweep(tmp_path, [run], workers=0)
-    assert run.key() == ("fake", "mppi", 1.0, 3)
+    assert run.key() == ("fake", "mppi", 1.0, 3, "fixed")

@@ -110,7 +110,7 @@ def check_table(path, runs):
     assert all(len(cells) == len(COLUMNS) for cells in lines[1:]), lines
     rows = [dict(zip(COLUMNS, cells)) for cells in lines[1:]]
     keys = collections.Counter(
-        (row["scenario"], row["planner"], float(row["lambda"]), int(row["seed"])) for row in rows
+        (row["scenario"], row["planner"], float(row["lambda"]), int(row["seed"]), row["predictability"]) for row in rows
     )
     assert keys == collections.Counter(run.key() for run in runs)
     assert {row["status"] for row in rows} == {"ok"}
