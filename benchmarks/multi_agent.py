@@ -23,7 +23,7 @@ What is measured
        (R = 50 by default), through ``pa_compare.families.swapping.experiment.run_multi_agent_experiment``
        without recordings, and the resulting trend table.
 
-``--quick`` (CI): fewer steps and R = 1, in well under 2 minutes.
+``--quick`` (CI smoke test): 3 s ``swap-sym`` and 2 s ``circle-N`` episodes and R = 1, in well under a minute.
 
 How to run
     ``python benchmarks/multi_agent.py [--quick] [--runs R] [--skip-table] [--json PATH]``
@@ -186,7 +186,7 @@ def main(argv=None) -> int:
     report = {"machine": describe(("numpy", "numba", "casadi")), "quick": args.quick}
     # The game sees harder states when the agents ignore its prediction (lambda = 0): both are timed.
     four_agents: list = []
-    report["game_closed_loop"] = [bench_game(6.0 if args.quick else 30.0, value, four_agents) for value in (0.0, 2.5)]
+    report["game_closed_loop"] = [bench_game(3.0 if args.quick else 30.0, value, four_agents) for value in (0.0, 2.5)]
     for game in report["game_closed_loop"]:
         print(
             f"game solve, 4 agents x 20 steps, swap-sym lambda={game['lambda']:g}: cold {game['cold_ms']:.1f} ms, "
@@ -196,7 +196,7 @@ def main(argv=None) -> int:
         )
     eight_agents: list = []
     report["control_cycle"] = [
-        bench_control_cycle(n, 3.0 if args.quick else 10.0, eight_agents if n == 8 else None) for n in (2, 4, 8)
+        bench_control_cycle(n, 2.0 if args.quick else 10.0, eight_agents if n == 8 else None) for n in (2, 4, 8)
     ]
     print("\n| agents | steps | MPPI cycle median (ms) | p90 (ms) | game median (ms) | game p90 (ms) |")
     print("|---:|---:|---:|---:|---:|---:|")

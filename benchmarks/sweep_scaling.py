@@ -1,8 +1,9 @@
 """Wall time of one small single-agent sweep in this process, on a spawn pool and on a local Dask cluster.
 
-    python benchmarks/sweep_scaling.py [--repeats 3] [--runs 2] [--json PATH]
+    python benchmarks/sweep_scaling.py [--repeats 3] [--runs 2] [--max-time-s S] [--json PATH]
 
-The sweep: the single-agent experiment (default scenario, 60 s limit) at lambda 0, 5, 10 and 40 with
+The sweep: the single-agent experiment (default scenario, 60 s limit; ``--max-time-s`` shortens the
+episodes, for the smoke test) at lambda 0, 5, 10 and 40 with
 ``--runs`` seeds each, 1 thread per MPPI planner (its default). Every repeat starts from an empty
 results table. What is timed is ``run_sweep`` end to end: for the pool that includes starting the
 spawn workers (each imports numpy, numba and loads the cached kernel); for Dask it includes
@@ -37,11 +38,13 @@ LAMBDAS = (0.0, 5.0, 10.0, 40.0)
 EXECUTORS = ("in-process", "pool-2", "dask-2")
 
 
-def time_sweep(runs, executor: str, dask_address: str | None, folder: Path) -> float:
+def time_sweep(
+    runs, executor: str, dask_address: str | None, folder: Path, scenario: SingleAgentScenario | None = None
+) -> float:
     options: dict[str, Any] = {"in-process": {}, "pool-2": {"workers": 2}, "dask-2": {"dask_address": dask_address}}[
         executor
     ]
-    episode = partial(single_agent_episode, SingleAgentScenario())
+    episode = partial(single_agent_episode, scenario if scenario is not None else SingleAgentScenario())
     started = time.perf_counter()
     result = run_sweep(episode, runs, folder / f"{executor}.csv", METRIC_COLUMNS, **options)
     seconds = time.perf_counter() - started
@@ -55,8 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--runs", type=int, default=2, help="seeds per lambda")
+    parser.add_argument(
+        "--max-time-s", type=float, default=None, help="episode time limit (default: the scenario's, 60 s)"
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
     args = parser.parse_args(argv)
+    scenario = SingleAgentScenario() if args.max_time_s is None else SingleAgentScenario(max_time_s=args.max_time_s)
     import distributed
 
     runs = plan_runs(SCENARIO_NAME, ["mppi"], list(LAMBDAS), runs=args.runs, seed=0, kind=ProblemKind.UNICYCLE_SINGLE)
@@ -71,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         for repeat in range(args.repeats):
             for name in EXECUTORS:
                 with tempfile.TemporaryDirectory() as folder:
-                    times[name].append(time_sweep(runs, name, cluster.scheduler_address, Path(folder)))
+                    times[name].append(time_sweep(runs, name, cluster.scheduler_address, Path(folder), scenario))
     finally:
         cluster.close()
     medians = {name: statistics.median(values) for name, values in times.items()}
@@ -81,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             "lambdas": list(LAMBDAS),
             "runs_per_lambda": args.runs,
             "total_runs": len(runs),
+            "max_time_s": scenario.max_time_s,
         },
         "machine": {
             "cpu": cpu_model(),

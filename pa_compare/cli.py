@@ -205,6 +205,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--fresh", action="store_true", help="delete DIR/results.csv first instead of resuming it")
     run.add_argument(
+        "--scenes",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="table-3 only: run on every CommonRoad scene (*.xml, with its .human.json if any) under DIR "
+        "instead of the held-out SUMO scenes",
+    )
+    run.add_argument(
         "--predictability",
         type=_name_list,
         default=["fixed"],
@@ -312,6 +320,10 @@ def _check_run_arguments(parser: argparse.ArgumentParser, args: argparse.Namespa
             parser.error(
                 "argument --workers: not with --dask (a Dask sweep runs on the cluster's workers); leave --workers at 1"
             )
+    if args.scenes is not None and args.scenario != "table-3":
+        parser.error(f"argument --scenes: only table-3 runs on a folder of scenes, not {args.scenario!r}")
+    if args.scenes is not None and not args.scenes.is_dir():
+        parser.error(f"argument --scenes: no such folder: {args.scenes}")
     if args.config is not None and not args.config.is_file():
         what = "is a folder, not a file" if args.config.is_dir() else "no such file"
         parser.error(f"argument --config: {what}: {args.config}")
@@ -346,6 +358,7 @@ def _run(args: argparse.Namespace) -> int:
         predictability=tuple(args.predictability),
         predictability_rho=args.predictability_rho,
         predictability_slack=args.predictability_slack,
+        scenes=args.scenes,
     )
     try:
         family = family_of(args.scenario)

@@ -30,6 +30,7 @@ class RunRequest:
         predictability_rho: adaptive's rho (None: ``DEFAULT_RHO``); only with the adaptive mode.
         predictability_slack: lexicographic's slack in (0, 1] (None: ``DEFAULT_SLACK``); only with
             the lexicographic mode.
+        scenes: ``table-3`` only: a folder of CommonRoad scenes to run instead of the held-out SUMO ones.
     """
 
     scenario: str
@@ -48,6 +49,7 @@ class RunRequest:
     predictability: Sequence[str] = ("fixed",)
     predictability_rho: float | None = None
     predictability_slack: float | None = None
+    scenes: Path | None = None
 
     def __post_init__(self) -> None:
         self.predictability_modes()  # raises naming the bad setting

@@ -69,6 +69,8 @@ ROAD = Family(
         "lane-merge": "a vehicle in an ending lane merges next to a main-lane vehicle (paper Table 2)",
         "t-junction-3": "the T-junction with oncoming traffic: the turning vehicle crosses one lane, merges into the other",
         "table-2": "t-junction and lane-merge together: the paper's Table 2",
+        "table-3": "the ego among replayed human-model (SUMO) traffic, learned predictor, human L2: the paper's "
+        "Table 3 (--scenes DIR: any folder of CommonRoad scenes)",
         "FILE.xml": "a CommonRoad scenario file (lanelets and planning problems; the commonroad extra)",
     },
     patterns=(r".+\.xml",),

@@ -44,6 +44,8 @@ from pa_compare.prediction.road import RoadPredictions
 WEIGHTS_FORMAT = "pa-compare-road-mlp-v2"
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "road_mlp.npz"
+#: A remembered state farther than this from a vehicle's current one (m) is not its history (see ``predict``).
+MAX_HISTORY_JUMP_M = 200.0
 
 
 class LearnedPredictorError(ValueError):
@@ -384,7 +386,12 @@ class LearnedRoadPredictor:
             history[..., 2],
         )
         valid = np.zeros((count, length), dtype=bool)
-        valid[:, -known:] = True
+        # A remembered state far from the current one is not this vehicle's past: a replayed vehicle that
+        # has just entered was parked at ``ABSENT_POSITION_M`` (10^6 m away) before. Only the run of
+        # plausible states up to now counts; the rest is continued backward at constant velocity (as at an
+        # episode's start). Without this its first second of predictions came from 10^6 m features.
+        near = np.linalg.norm(history[..., :2] - joint_state[:, None, :2], axis=-1) <= MAX_HISTORY_JUMP_M
+        valid[:, -known:] = np.cumprod(near[:, ::-1], axis=1)[:, ::-1].astype(bool)
         positions, speeds = pad_history(positions, speeds, headings, valid)
         return self.predict_from_history(positions, speeds, joint_state[:, 2])
 

@@ -398,7 +398,9 @@ class RuleBasedRoadPredictor:
 
 
 def _sigmoid(value: float) -> float:
-    return 1.0 / (1.0 + math.exp(-value))
+    # exp overflows beyond ~709: an absent (parked far away) vehicle gives such arguments. Capping at
+    # 700 changes nothing else (the result is then below 1e-304 either way).
+    return 1.0 / (1.0 + math.exp(min(-value, 700.0)))
 
 
 def _merge_two(

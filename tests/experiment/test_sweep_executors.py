@@ -5,6 +5,7 @@ import math
 import socket
 from functools import partial
 
+import dask
 import distributed
 import pytest
 import sweep_fakes  # noqa: E402
@@ -85,7 +86,8 @@ def test_workers_and_a_dask_address_together_are_rejected(tmp_path):
 def test_the_single_agent_episode_gives_the_same_rows_on_every_executor(tmp_path):
     """Same configuration and seed, same numbers: in process, on a spawn pool, on Dask worker processes."""
     scenario = SingleAgentScenario(max_time_s=1.0)
-    runs = plan_runs(SCENARIO_NAME, ["mppi"], [0.0, 10.0], runs=2, seed=3, kind=ProblemKind.UNICYCLE_SINGLE)
+    # One seed per lambda: two runs, so each pool and Dask worker process gets work; the lambdas differ.
+    runs = plan_runs(SCENARIO_NAME, ["mppi"], [0.0, 10.0], runs=1, seed=3, kind=ProblemKind.UNICYCLE_SINGLE)
     episode = partial(single_agent_episode, scenario)
 
     def sweep(name, **options):
@@ -109,8 +111,12 @@ def test_a_run_that_kills_its_dask_worker_becomes_a_failed_row(tmp_path):
     runs = plan_runs("fake", ["mppi"], [0.0], runs=3, seed=10, kind=ProblemKind.UNICYCLE_SINGLE)
     episode = partial(sweep_fakes.fake_episode, tmp_path / "calls.txt", crash_seeds={11})
     # Worker processes (the crash must take a process down); Dask retries the run on a restarted
-    # worker, then gives up with KilledWorker: that run fails, the others finish.
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    # worker, then gives up with KilledWorker: that run fails, the others finish. One retry instead of
+    # Dask's default three: each costs a worker restart, and one already shows the retry-then-give-up path.
+    with (
+        dask.config.set({"distributed.scheduler.allowed-failures": 1}),
+        distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+    ):
         result = run_sweep(
             episode, runs, tmp_path / "r.csv", sweep_fakes.METRIC_COLUMNS, dask_address=cluster.scheduler_address
         )

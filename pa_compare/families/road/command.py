@@ -1,4 +1,4 @@
-"""``pa-compare run t-junction|lane-merge|t-junction-3|table-2|FILE.xml``."""
+"""``pa-compare run t-junction|lane-merge|t-junction-3|table-2|table-3|FILE.xml``."""
 
 from __future__ import annotations
 
@@ -10,6 +10,12 @@ from pa_compare.families.road.scenario import DEFAULT_LAMBDAS, ROAD_SCENARIOS, m
 
 
 def run_command(request: RunRequest) -> ExperimentOutcome:
+    if request.scenario == "table-3":
+        from pa_compare.families.road.table3 import run_table_3_command
+
+        return run_table_3_command(request)
+    if request.scenes is not None:
+        raise ValueError(f"--scenes: only table-3 runs on a folder of scenes, not {request.scenario!r}")
     if request.kl_method is not None:
         raise ValueError("--kl-method: the road predictions are single Gaussians; there is no mixture KL to choose")
     names = ROAD_SCENARIOS if request.scenario == "table-2" else (request.scenario,)

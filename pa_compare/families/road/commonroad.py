@@ -159,13 +159,22 @@ def export_commonroad(scenario: RoadScenario, path: str | os.PathLike) -> Path:
 
 
 def load_commonroad(
-    path: str | os.PathLike, *, default_priority: bool = True, **scenario_overrides: Any
+    path: str | os.PathLike,
+    *,
+    default_priority: bool = True,
+    extra_replayed: Iterable[ReplayedVehicle] = (),
+    **scenario_overrides: Any,
 ) -> RoadScenario:
     """Read a CommonRoad 2020a or 2018b XML file (lanelets, planning problems, obstacles) as a ``RoadScenario``.
 
     Args:
         path: the ``.xml`` file.
         default_priority: ``has_priority`` of vehicles whose right of way no traffic sign settles.
+        extra_replayed: replayed vehicles the file cannot hold, added after its obstacles (one planning
+            problem only): e.g. the vehicles that enter a recorded scene after step 0 (CommonRoad 2020a wants
+            every dynamic obstacle at step 0; ``table3`` reads them from the scene's sidecar). Steps count
+            from the ego's initial step; one without a ``route`` is predicted along the lanes holding its
+            first state, like an obstacle.
         scenario_overrides: ``RoadScenario`` fields to set (``name``, ``dt_s``, ``max_time_s``, ``vehicle``,
             ``cost``...); ``network`` and ``vehicles`` come from the file.
 
@@ -185,7 +194,7 @@ def load_commonroad(
         raise CommonRoadError(f"{path}: commonroad-io cannot read it: {type(error).__name__}: {error}") from error
     settings = {"name": path.stem, "source": str(path), **scenario_overrides}
     try:
-        return _from_commonroad(cr_scenario, problems, names, settings, default_priority)
+        return _from_commonroad(cr_scenario, problems, names, settings, default_priority, tuple(extra_replayed))
     except CommonRoadError:
         raise
     except _CONTENT_ERRORS as error:  # the boundary: whatever the checks below missed still names the file
@@ -310,7 +319,12 @@ def _annotate_names(document: bytes, names: dict[int, str]) -> bytes:
 
 
 def _from_commonroad(
-    cr_scenario, problems, names: dict[int, str], settings: dict[str, Any], default_priority: bool
+    cr_scenario,
+    problems,
+    names: dict[int, str],
+    settings: dict[str, Any],
+    default_priority: bool,
+    extra_replayed: tuple[ReplayedVehicle, ...] = (),
 ) -> RoadScenario:
     """The ``RoadScenario`` of commonroad-io objects; ``settings`` holds ``name``, ``source`` and overrides."""
     source = settings["source"]
@@ -340,8 +354,15 @@ def _from_commonroad(
         sign_kinds.append(kind)
         last_goal_step = max(last_goal_step, goal_step - start_step)
     replayed = ()
+    if extra_replayed and not ego_mode:
+        raise CommonRoadError(f"{source}: extra replayed vehicles need a file with one planning problem (an ego)")
     if ego_mode:
-        replayed = _obstacles_from(cr_scenario, network, source, start_step)
+        replayed = _obstacles_from(cr_scenario, network, source, start_step) + tuple(
+            other
+            if other.route or other.static
+            else dataclasses.replace(other, route=_obstacle_route(network, other.states[0, :2], other.states[0, 2]))
+            for other in extra_replayed
+        )
         _check_ego_clear(vehicles[0], network, parameters, replayed, element)
     priorities = _priorities(sign_kinds, default_priority)
     vehicles = [dataclasses.replace(vehicle, has_priority=flag) for vehicle, flag in zip(vehicles, priorities)]

@@ -6,7 +6,7 @@ them: the headline metric (the deadlock rate) per planner against lambda, one pa
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -108,3 +108,57 @@ def _draw_speeds(axis, log: RoadEpisodeLog) -> None:
     axis.axhline(log.deadlock_speed_mps, color="0.5", linestyle=":", linewidth=1.0)
     axis.set(xlabel="time (s)", ylabel="speed (m/s)")
     axis.grid(alpha=0.3)
+
+
+def table_3_paths_figure(
+    scenes: Mapping[str, Sequence[tuple[float, RoadEpisodeLog, np.ndarray | None]]],
+    pooled: Mapping[float, tuple[float, float]],
+    path: Path,
+    title: str,
+) -> Path:
+    """Table 3's figure: per scene the ego's executed path per lambda over the human's (dashed) and the replayed
+    vehicles' tracks (grey); last panel: human L2 (m) and collisions (%) per lambda over all scenes.
+
+    Args:
+        scenes: scene -> ``(lambda, log, human positions or None)`` per variant.
+        pooled: lambda -> (mean human L2, collision share) over all scenes.
+    """
+    import math
+
+    count = len(scenes) + 1
+    columns = min(count, 3)
+    lines = math.ceil(count / columns)
+    figure, axes = plt.subplots(lines, columns, figsize=(5 * columns, 4 * lines), squeeze=False)
+    colours = plt.get_cmap("viridis")
+    lambdas = sorted({value for entries in scenes.values() for value, _, _ in entries})
+    for axis, (scene, entries) in zip(axes.flat, scenes.items()):
+        log, human = entries[0][1], entries[0][2]
+        for lane in log.network.lanes:
+            axis.plot(*lane.left.T, color="0.85", lw=0.6)
+            axis.plot(*lane.right.T, color="0.85", lw=0.6)
+        for j in range(log.replayed_states.shape[1]):
+            track = log.replayed_states[:, j, :2]
+            axis.plot(track[:, 0], track[:, 1], color="0.5", lw=0.8, alpha=0.7)
+        if human is not None:
+            axis.plot(human[:, 0], human[:, 1], "k--", lw=1.5, label="human", zorder=5)
+        for value, variant_log, _ in sorted(entries, key=lambda item: item[0]):
+            shade = colours(lambdas.index(value) / max(len(lambdas) - 1, 1))
+            positions = variant_log.states[:, 0, :2]
+            axis.plot(positions[:, 0], positions[:, 1], color=shade, lw=1.8, label=f"lambda={value:g}")
+        axis.set_title(scene, fontsize=9)
+        axis.set_aspect("equal", adjustable="datalim")
+        axis.legend(fontsize=7)
+    axis = axes.flat[len(scenes)]
+    xs = sorted(pooled)
+    axis.bar(np.arange(len(xs)) - 0.2, [pooled[x][0] for x in xs], 0.4, label="human L2 (m)")
+    axis.bar(np.arange(len(xs)) + 0.2, [100 * pooled[x][1] for x in xs], 0.4, label="collisions (%)")
+    axis.set_xticks(np.arange(len(xs)), [f"lambda={x:g}" for x in xs])
+    axis.legend(fontsize=8)
+    axis.set_title("all scenes")
+    for extra in list(axes.flat)[count:]:
+        extra.axis("off")
+    figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
