@@ -347,7 +347,11 @@ def test_the_checker_reports_an_upward_import_and_a_stray_rerun_import_even_insi
     [
         ({"pa_compare/experiment/runner.py": "from pa_compare.recording import stream\n"}, "layers", "independent"),
         ({"pa_compare/recording/stream.py": "import pa_compare.experiment.runner\n"}, "layers", "independent"),
-        ({"pa_compare/planning/registry.py": "from ..costs import road\nfrom ..experiment import config\n"}, "layers", "experiment"),
+        (
+            {"pa_compare/planning/registry.py": "from ..costs import road\nfrom ..experiment import config\n"},
+            "layers",
+            "experiment",
+        ),
         ({"pa_compare/core/kl.py": "import numba\n"}, "core dependencies", "numba"),
         ({"pa_compare/core/kl.py": "from casadi import SX\n"}, "core dependencies", "casadi"),
         ({"pa_compare/families/road/figure.py": "import rerun\n"}, "confined packages", "rerun"),
