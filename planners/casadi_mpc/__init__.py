@@ -9,5 +9,5 @@ CASADI_MPC = PlannerEntry(
         ProblemKind.UNICYCLE_GAME: "planners.casadi_mpc.planner:make_casadi_mpc",
         ProblemKind.BICYCLE_ROAD: "planners.casadi_mpc.road:make_road_casadi_mpc",
     },
-    description="gradient MPC (CasADi + IPOPT), closed-form KL",
+    description="gradient MPC (CasADi: IPOPT; fatrop on roads), closed-form KL",
 )

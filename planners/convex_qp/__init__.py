@@ -9,5 +9,5 @@ CONVEX_QP = PlannerEntry(
         ProblemKind.UNICYCLE_GAME: "planners.convex_qp.planner:make_convex_qp",
         ProblemKind.BICYCLE_ROAD: "planners.convex_qp.road:make_road_convex_qp",
     },
-    description="convex QP (cvxpy + OSQP) on the linearised unicycle",
+    description="convex QP (OSQP) on the linearised model; sequential convex programming on roads",
 )
