@@ -105,31 +105,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
                     # The weighted mean of samples that sit on a bound can pass it by a rounding error
                     # (weights summing to 1 +- 2 ulp): clip, so the executed control is inside the box.
                     self._nominal, last_ess = config.bounds.clip(nominal), ess
-        status = (
-            "ok"
-            if not failures
-            else (f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped")
-        )
-        controls = self._nominal.copy()
-        states = bicycle_rollout(problem.state, controls, config.dt_s, self.vehicle)
-        breakdown = road_cost_terms(states, controls, problem, self.cost, tables)
-        rollouts, rollout_weights = (
-            self._best_rollouts(problem.state)
-            if final_ok
-            else (np.zeros((0, config.horizon_steps + 1, 5)), np.zeros(0))
-        )
-        self._nominal = shift_one_step(self._nominal)
-        self._first_step = False
-        return Plan(
-            states=states,
-            controls=controls,
-            cost_breakdown={name: float(value) for name, value in breakdown.items()},
-            solve_time_s=time.perf_counter() - started,
-            status=status,
-            rollouts=rollouts,
-            rollout_weights=rollout_weights,
-            effective_sample_size=last_ess,
-        )
+        return self._finished_plan(problem, started, self.cost, tables, failures, iterations, final_ok, last_ess)
 
     # --- the non-fixed predictability modes (pa_compare.costs.predictability_modes) -----------------
 
@@ -157,6 +133,30 @@ class RoadMPPIPlanner(MPPIWarmStart):
                     failures += 1
                 else:
                     self._nominal, last_ess = config.bounds.clip(nominal), ess
+        # The predictability term with the weight the mode used (adaptive: the last lambda_t; lexicographic: 1).
+        scale = self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
+        return self._finished_plan(
+            problem, started, self._mode_cost, tables, failures, iterations, final_ok, last_ess, scale
+        )
+
+    def _finished_plan(
+        self,
+        problem: RoadPlanningProblem,
+        started: float,
+        cost: RoadCostConfig,
+        tables: RoadCostTables,
+        failures: int,
+        iterations: int,
+        final_ok: bool,
+        last_ess: float,
+        predictability_scale: float | None = None,
+    ) -> Plan:
+        """The plan of this step from the nominal sequence, then the warm-start shift (every mode).
+
+        ``predictability_scale`` rescales the reported predictability term when ``cost`` costed it at
+        lambda 1 (the non-fixed modes); ``None`` reports it as costed.
+        """
+        config = self.config
         status = (
             "ok"
             if not failures
@@ -164,11 +164,9 @@ class RoadMPPIPlanner(MPPIWarmStart):
         )
         controls = self._nominal.copy()
         states = bicycle_rollout(problem.state, controls, config.dt_s, self.vehicle)
-        breakdown = road_cost_terms(states, controls, problem, self._mode_cost, tables)
-        # The predictability term with the weight the mode used (adaptive: the last lambda_t; lexicographic: 1).
-        breakdown["predictability"] = breakdown["predictability"] * (
-            self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
-        )
+        breakdown = road_cost_terms(states, controls, problem, cost, tables)
+        if predictability_scale is not None:
+            breakdown["predictability"] = breakdown["predictability"] * predictability_scale
         rollouts, rollout_weights = (
             self._best_rollouts(problem.state)
             if final_ok
