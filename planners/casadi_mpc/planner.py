@@ -55,6 +55,28 @@ from pa_compare.planning.interface import PlannerSpec
 from planners.warm_start import SPEC_FIELDS, config_for_spec, initial_guess
 
 
+def ipopt_settings(config) -> tuple[dict, dict]:
+    """IPOPT's options for a cold and for a warm-started solve, from ``config``'s iteration limit and
+    tolerances (shared by the unicycle and the road MPC). The warm set starts near the previous
+    solution's barrier: pushing the shifted primal and multipliers back into the interior would undo it."""
+    cold = {
+        "print_level": 0,
+        "sb": "yes",
+        "max_iter": config.max_iterations,
+        "tol": config.tolerance,
+        "acceptable_tol": config.acceptable_tolerance,
+        "acceptable_iter": config.acceptable_iterations,
+    }
+    warm = {
+        **cold,
+        "warm_start_init_point": "yes",
+        "warm_start_bound_push": 1e-9,
+        "warm_start_mult_bound_push": 1e-9,
+        "mu_init": 1e-6,
+    }
+    return cold, warm
+
+
 @dataclass(frozen=True)
 class CasadiMPCConfig:
     """Settings of the gradient MPC.
@@ -164,21 +186,7 @@ class _NLP:
             kl = terms["predictability"]
             self.objective = task + mode_values[0] * kl if mode == "adaptive" else task
         problem = {"x": self.decision, "p": self.parameter_vector, "f": self.objective, "g": ca.vertcat(*defects)}
-        base = {
-            "print_level": 0,
-            "sb": "yes",
-            "max_iter": config.max_iterations,
-            "tol": config.tolerance,
-            "acceptable_tol": config.acceptable_tolerance,
-            "acceptable_iter": config.acceptable_iterations,
-        }
-        warm = {
-            **base,
-            "warm_start_init_point": "yes",
-            "warm_start_bound_push": 1e-9,
-            "warm_start_mult_bound_push": 1e-9,
-            "mu_init": 1e-6,
-        }
+        base, warm = ipopt_settings(config)
         options = {"print_time": False, "error_on_fail": False}
         self.cold = ca.nlpsol(
             "casadi_mpc_cold", "ipopt", problem, {**options, "ipopt": {**base, **config.ipopt_options}}

@@ -54,6 +54,7 @@ from pa_compare.costs.road_symbolic import (
     symbolic_road_cost_terms,
 )
 from pa_compare.planning.interface import RoadPlannerSpec
+from planners.casadi_mpc.planner import ipopt_settings
 
 ROAD_NLP_SOLVERS = ("fatrop", "ipopt")
 ROAD_SPEC_FIELDS = frozenset({"horizon_steps", "dt_s", "bounds", "vehicle"})
@@ -192,21 +193,7 @@ class _RoadNLP:
             pieces += [stage_states[k], stage_controls[k]]
         self.decision = ca.vertcat(*pieces, stage_states[horizon])
         problem = {"x": self.decision, "p": self.parameter_vector, "f": self.objective, "g": ca.vertcat(*defects)}
-        base = {
-            "print_level": 0,
-            "sb": "yes",
-            "max_iter": config.max_iterations,
-            "tol": config.tolerance,
-            "acceptable_tol": config.acceptable_tolerance,
-            "acceptable_iter": config.acceptable_iterations,
-        }
-        warm = {
-            **base,
-            "warm_start_init_point": "yes",
-            "warm_start_bound_push": 1e-9,
-            "warm_start_mult_bound_push": 1e-9,
-            "mu_init": 1e-6,
-        }
+        base, warm = ipopt_settings(config)
         # calc_lam_p off: the multipliers of the parameters would cost a Jacobian in ~700 parameters per solve.
         options = {"print_time": False, "error_on_fail": False, "calc_lam_p": False}
         if config.solver == "fatrop":
