@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from test_metrics import make_log
+from single_agent_fakes import make_log
 
 from pa_compare.families.single_agent import metrics
 
