@@ -25,8 +25,12 @@ The replayed problems
     median, 90th percentile and maximum are over the remaining calls of all rounds. Rounds alternate
     the order of the cases; the garbage collector is off while timing. ``failures`` counts plans whose status is not ``ok``.
 
+    ``--casadi-ad`` adds ``casadi_mpc[ad]``, casadi_mpc with CasADi's AD of the collision term
+    (``analytic_collision_derivatives=False``, the only derivatives before) in the same interleaved
+    loop; its rows also hold ``casadi_mpc_warm_median_ms`` and ``ratio_to_casadi_mpc`` (AD over closed form).
+
 How to run
-    ``python benchmarks/road_planners_step.py [--json PATH] [--rounds N] [--quick]``
+    ``python benchmarks/road_planners_step.py [--json PATH] [--rounds N] [--quick] [--casadi-ad]``
 
     ``--quick`` (CI smoke test): 2 s episodes and one round.
 """
@@ -55,6 +59,10 @@ from pa_compare.planning.interface import RoadPlannerSpec  # noqa: E402
 from pa_compare.planning.registry import make_planner  # noqa: E402
 
 PLANNERS = ("mppi", "casadi_mpc", "convex_qp")
+# ``--casadi-ad``: casadi_mpc with CasADi's AD of the collision term instead of its closed-form
+# derivatives (the default before), timed in the same interleaved loop.
+AD_VARIANT = "casadi_mpc[ad]"
+VARIANTS = {AD_VARIANT: ("casadi_mpc", {"analytic_collision_derivatives": False})}
 EPISODE_LAMBDA = 5.0
 EPISODE_SEED = 0
 LAMBDAS = (0.0, 5.0)
@@ -89,6 +97,7 @@ def replayed_problems(scenario: RoadScenario) -> list[RoadPlanningProblem]:
 
 
 def make_ego_planner(name: str, scenario: RoadScenario, predictability_weight: float):
+    name, extra = VARIANTS.get(name, (name, {}))
     spec = RoadPlannerSpec(
         cost=replace(scenario.cost, predictability_weight=predictability_weight),
         vehicle=scenario.vehicle,
@@ -96,17 +105,17 @@ def make_ego_planner(name: str, scenario: RoadScenario, predictability_weight: f
         dt_s=scenario.dt_s,
         seed=scenario.planner_seed(EPISODE_SEED, scenario.vehicle_names.index(EGO)),
     )
-    return make_planner(name, spec, **scenario.planner_options.get(name, {}))
+    return make_planner(name, spec, **{**scenario.planner_options.get(name, {}), **extra})
 
 
-def plan_sequences(scenario: RoadScenario, predictability_weight: float, problems, round_index: int):
-    """Seconds per ``plan`` call of a fresh planner of every kind over the problems in order (the first
-    is cold), interleaved step by step (the planners' order alternating), and each planner's failures."""
-    planners = {name: make_ego_planner(name, scenario, predictability_weight) for name in PLANNERS}
-    durations: dict[str, list[float]] = {name: [] for name in PLANNERS}
-    failures = dict.fromkeys(PLANNERS, 0)
+def plan_sequences(scenario: RoadScenario, predictability_weight: float, problems, round_index: int, names):
+    """Seconds per ``plan`` call of a fresh planner of every kind in ``names`` over the problems in order
+    (the first is cold), interleaved step by step (the planners' order alternating), and each one's failures."""
+    planners = {name: make_ego_planner(name, scenario, predictability_weight) for name in names}
+    durations: dict[str, list[float]] = {name: [] for name in names}
+    failures = dict.fromkeys(names, 0)
     for step, problem in enumerate(problems):
-        for name in PLANNERS if (round_index + step) % 2 == 0 else PLANNERS[::-1]:
+        for name in names if (round_index + step) % 2 == 0 else names[::-1]:
             started = time.perf_counter()
             plan = planners[name].plan(problem)
             durations[name].append(time.perf_counter() - started)
@@ -114,11 +123,11 @@ def plan_sequences(scenario: RoadScenario, predictability_weight: float, problem
     return durations, failures
 
 
-def run(rounds: int, max_time_s: float) -> dict[str, Any]:
+def run(rounds: int, max_time_s: float, names: tuple[str, ...] = PLANNERS) -> dict[str, Any]:
     replays = {others: (scenario_with(others, max_time_s),) for others in OTHERS}
     replays = {others: (scenario, replayed_problems(scenario)) for others, (scenario,) in replays.items()}
     cases = [(others, value) for others in OTHERS for value in LAMBDAS]
-    durations: dict[tuple, list[list[float]]] = {(p, *c): [] for p in PLANNERS for c in cases}
+    durations: dict[tuple, list[list[float]]] = {(p, *c): [] for p in names for c in cases}
     failures: dict[tuple, int] = dict.fromkeys(durations, 0)
     gc_was_enabled = gc.isenabled()
     gc.disable()
@@ -126,8 +135,8 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
         for round_index in range(rounds):
             for case in cases if round_index % 2 == 0 else cases[::-1]:
                 scenario, problems = replays[case[0]]
-                sequences, failed = plan_sequences(scenario, case[1], problems, round_index)
-                for name in PLANNERS:
+                sequences, failed = plan_sequences(scenario, case[1], problems, round_index, names)
+                for name in names:
                     durations[(name, *case)].append(sequences[name])
                     failures[(name, *case)] += failed[name]
     finally:
@@ -137,12 +146,16 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
     for others, value in cases:
         warm = {
             name: 1e3 * np.concatenate([sequence[1:] for sequence in durations[(name, others, value)]])
-            for name in PLANNERS
+            for name in names
         }
         mppi_median = float(np.median(warm["mppi"]))
-        for name in PLANNERS:
+        for name in names:
             median = float(np.median(warm[name]))
             ratio = median / mppi_median
+            variant = {}
+            if name == AD_VARIANT:  # both sides of the closed form's gain, same run
+                casadi_median = float(np.median(warm["casadi_mpc"]))
+                variant = {"casadi_mpc_warm_median_ms": casadi_median, "ratio_to_casadi_mpc": median / casadi_median}
             results.append(
                 {
                     "planner": name,
@@ -158,6 +171,7 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
                     "ratio_to_mppi": ratio,
                     "target_ratio": TARGET_RATIO,
                     "meets_target": ratio <= TARGET_RATIO,
+                    **variant,
                 }
             )
     return {"cases": results, "replayed_steps": {others + 1: len(replays[others][1]) for others in OTHERS}}
@@ -177,6 +191,15 @@ def print_table(report: dict[str, Any]) -> None:
             f"{case['mppi_warm_median_ms']:.2f} | {case['ratio_to_mppi']:.2f}x | <= {case['target_ratio']:g}x: {verdict} | "
             f"{case['failures']} |"
         )
+    variants = [case for case in report["cases"] if "ratio_to_casadi_mpc" in case]
+    if variants:
+        print(f"\n| other vehicles | lambda | {AD_VARIANT} warm median (ms) | casadi_mpc warm median (ms) | ratio |")
+        print("|---:|---:|---:|---:|---:|")
+        for case in variants:
+            print(
+                f"| {case['others']} | {case['lambda']:g} | {case['warm_median_ms']:.2f} | "
+                f"{case['casadi_mpc_warm_median_ms']:.2f} | {case['ratio_to_casadi_mpc']:.2f}x |"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -184,10 +207,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
     parser.add_argument("--rounds", type=int, default=3, help="times each planner plans each sequence (default 3)")
     parser.add_argument("--quick", action="store_true", help="2 s episodes and one round (CI smoke test)")
+    parser.add_argument(
+        "--casadi-ad",
+        action="store_true",
+        help=f"also time {AD_VARIANT}: casadi_mpc with AD collision derivatives (analytic_collision_derivatives=False)",
+    )
     args = parser.parse_args(argv)
     if args.rounds < 1:
         parser.error("--rounds: must be >= 1")
     rounds = 1 if args.quick else args.rounds
+    names = PLANNERS + ((AD_VARIANT,) if args.casadi_ad else ())
     max_time_s = 2.0 if args.quick else scenario_with(1, 15.0).max_time_s
     machine = {**describe(("numpy", "numba", "casadi", "osqp")), "load_average_start": load_average()}
     print(
@@ -197,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     report: dict[str, Any] = {
         "machine": machine,
         "settings": {
-            "planners": list(PLANNERS),
+            "planners": list(names),
             "horizon": 20,
             "dt_s": 0.1,
             "episodes": {
@@ -213,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             "target_ratio": TARGET_RATIO,
         },
     }
-    report.update(run(rounds, max_time_s))
+    report.update(run(rounds, max_time_s, names))
     machine["load_average_end"] = load_average()
     print(
         f"replayed steps per sequence: {report['replayed_steps']}; {rounds} round(s); load average at the end "

@@ -25,7 +25,15 @@ detected from the decision's layout; about twice as fast as IPOPT on these probl
 the oracle tests run both), or IPOPT (``solver="ipopt"``), which is also warm-started with the
 shifted multipliers. fatrop fails on some hard steps (stop-and-go in the merge, a third vehicle);
 such a step is retried with IPOPT from the same guess (``ipopt_fallback``) before it counts as failed. The NLP is built once per (other vehicles, circles) and kept; the Frenet
-segments, the collision constants and the KL's quadratic form are NLP parameters. A failed solve
+segments, the collision constants and the KL's quadratic form are NLP parameters.
+
+The collision term's derivatives are in closed form (``analytic_collision_derivatives``, default on;
+``collision_derivatives``): the solver's objective is the same twin expression, but its gradient and
+Hessian in the ego poses are written out (the overlaps' Gaussian derivatives chained through the ego
+circles and the smooth maximum's softmax) and handed to CasADi as ``custom_jacobian`` instead of its AD.
+AD of the smooth maximum over 3 x 3 circle pairs was 96% of the Lagrangian Hessian (83k instructions
+with two other vehicles, against 10k + 17k for the closed-form gradient and Hessian functions); the
+derivatives agree with AD to rounding (tested), so the iterates and plans are the same to ~1e-8. A failed solve
 (solver status other than success, an evaluation error, or a non-finite solution) is reported in
 ``Plan.status`` and the planner executes the shifted previous plan instead (the cold guess, holding
 speed and steering, if there is none); the closed loop goes on and ``planner_failures`` counts it.
@@ -81,6 +89,10 @@ class RoadCasadiMPCConfig:
             (``pa_compare.costs.road_symbolic``; 0: the exact, kinked max).
         ipopt_fallback: with fatrop, retry a failed solve with IPOPT (cold, same guess) before
             reporting a failure.
+        analytic_collision_derivatives: give the solver the collision term's gradient and Hessian in
+            closed form (``collision_derivatives``; the same NLP, the same values to rounding, about
+            2.5x fewer Hessian instructions) instead of CasADi's AD of it; only with other vehicles and
+            ``collision_smoothing > 0`` (the exact max is left to AD).
         ipopt_options: extra options of the chosen solver, applied last.
     """
 
@@ -98,6 +110,7 @@ class RoadCasadiMPCConfig:
     solver: str = "fatrop"
     ipopt_fallback: bool = True
     collision_smoothing: float = 0.005
+    analytic_collision_derivatives: bool = True
     ipopt_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -139,6 +152,132 @@ def bicycle_symbolic_step(x, u, dt_s: float, vehicle: BicycleParameters):
     )
 
 
+def collision_derivatives(position_yaw, row, offsets_m, tau: float):
+    """Gradient ``[3]`` and Hessian ``[3][3]`` in ``(p_x, p_y, yaw)`` of one (step, other vehicle) block of
+    the twin's collision term (unweighted), in closed form.
+
+    ``position_yaw``: the step's ``(p_x, p_y, yaw)`` (casadi); ``row``: its ``collision_rows`` row
+    (``[c_1x, c_1y, ..., S^-1_xx, S^-1_xy, S^-1_yy, scale]``, casadi); ``offsets_m``: the ego circles
+    along the body axis; ``tau > 0``: the smooth maximum's temperature. The block
+    (``pa_compare.costs.road_symbolic``) is ``m = peak + tau log sum_i exp((o_i - peak) / tau)`` over the
+    circle pairs ``i = (a, b)``, ``o_i = scale exp(-q_i / 2)``, ``q_i = g_i' S^-1 g_i``, ``g_i = e_a - c_b``,
+    with the ego circle ``e_a = (p_x + r_a cos yaw, p_y + r_a sin yaw)``. With ``v_i = S^-1 g_i``:
+
+        grad_e o_i = -o_i v_i,    hess_e o_i = o_i (v_i v_i' - S^-1),
+        d e_a / d(p_x, p_y, yaw) = J_a' with J_a = [I; t_a'],  t_a = r_a (-sin, cos),  d2e_a/dyaw2 = -r_a (cos, sin),
+
+    and with the softmax weights ``w_i = exp((o_i - peak) / tau) / sum_j exp((o_j - peak) / tau)`` (the
+    peak keeps the exponentials finite; it cancels from the derivatives):
+
+        grad m = sum_i w_i grad o_i = gbar,
+        hess m = sum_i w_i hess o_i + (sum_i w_i grad o_i grad o_i' - gbar gbar') / tau.
+
+    Both sums are gathered per ego circle in the circle's frame first (``U_a = sum_b w o v``,
+    ``P_ab = w o v v'``, ``N_a = sum_b P_ab (1 + o / tau) - (sum_b w o) S^-1``) and mapped once by ``J_a``:
+    the pairs of one circle share ``t_a``, so this is about 60% of the instructions per pair.
+    """
+    cos, sin = ca.cos(position_yaw[2]), ca.sin(position_yaw[2])
+    count = (row.numel() - 4) // 2
+    i_xx, i_xy, i_yy, scale = row[2 * count], row[2 * count + 1], row[2 * count + 2], row[2 * count + 3]
+    circles, overlaps = [], []
+    for offset in offsets_m:
+        ex, ey = position_yaw[0] + offset * cos, position_yaw[1] + offset * sin
+        pairs = []
+        for b in range(count):
+            gx, gy = ex - row[2 * b], ey - row[2 * b + 1]
+            vx, vy = i_xx * gx + i_xy * gy, i_xy * gx + i_yy * gy
+            overlap = scale * ca.exp(-0.5 * (gx * vx + gy * vy))
+            overlaps.append(overlap)
+            pairs.append((overlap, vx, vy))
+        circles.append((offset, pairs))
+    values = ca.vertcat(*overlaps)
+    exponentials = ca.exp((values - ca.mmax(values)) / tau)
+    weights = exponentials / ca.sum1(exponentials)
+    gradient = [0.0, 0.0, 0.0]
+    hessian = [0.0] * 6  # xx, xy, xt, yy, yt, tt
+    index = 0
+    for offset, pairs in circles:
+        ux = uy = wo_sum = nxx = nxy = nyy = 0.0
+        for overlap, vx, vy in pairs:
+            wo = weights[index] * overlap
+            index += 1
+            wx, wy = wo * vx, wo * vy  # -w grad_e o
+            factor = 1.0 + overlap / tau  # hess_e part (v v') and the outer product (o v)(o v)' / tau
+            ux, uy, wo_sum = ux + wx, uy + wy, wo_sum + wo
+            nxx, nxy, nyy = nxx + factor * wx * vx, nxy + factor * wx * vy, nyy + factor * wy * vy
+        nxx, nxy, nyy = nxx - wo_sum * i_xx, nxy - wo_sum * i_xy, nyy - wo_sum * i_yy
+        tx, ty = -offset * sin, offset * cos
+        nxt, nyt = nxx * tx + nxy * ty, nxy * tx + nyy * ty
+        gradient = [gradient[0] - ux, gradient[1] - uy, gradient[2] - (ux * tx + uy * ty)]
+        curvature = offset * (ux * cos + uy * sin)  # (sum_b w grad_e o) . d2e/dyaw2
+        entries = (nxx, nxy, nxt, nyy, nyt, nxt * tx + nyt * ty + curvature)
+        hessian = [h + n for h, n in zip(hessian, entries)]
+    gx, gy, gt = gradient
+    hessian = [
+        h - a * b / tau for h, (a, b) in zip(hessian, ((gx, gx), (gx, gy), (gx, gt), (gy, gy), (gy, gt), (gt, gt)))
+    ]
+    xx, xy, xt, yy, yt, tt = hessian
+    return gradient, [[xx, xy, xt], [xy, yy, yt], [xt, yt, tt]]
+
+
+def collision_function(value, position_yaw, rows, others: int, offsets_m, weight: float, tau: float) -> ca.Function:
+    """``collision(position_yaw[3 H], rows[H O R]) -> value``, whose first and second derivatives in
+    ``position_yaw`` are the closed form of ``collision_derivatives`` (``custom_jacobian``) instead of AD.
+
+    ``value``: the twin's (weighted) collision term, an SX expression in ``position_yaw`` (the symbols
+    ``(p_x, p_y, yaw)`` of ``x_1..x_H``) and ``rows`` (the ``collision_rows`` parameters, step-major,
+    ``R = 2 Cb + 4`` per other vehicle), which are not differentiated. Called in an expression, the
+    function stays one call node (``never_inline``).
+    """
+    horizon, row_size = position_yaw.numel() // 3, rows.numel() // (position_yaw.numel() // 3 * others)
+    block_state, block_row = ca.SX.sym("position_yaw", 3), ca.SX.sym("row", row_size)
+    block_gradient, block_hessian = collision_derivatives(block_state, block_row, offsets_m, tau)
+    # One (step, vehicle) block, inlined below at every block (cheaper to build than 40 Python-level copies).
+    block = ca.Function(
+        "collision_block_derivatives",
+        [block_state, block_row],
+        [ca.vertcat(*block_gradient), ca.blockcat(block_hessian)],
+    )
+    gradient, hessian = [], []
+    for k in range(horizon):
+        step_gradient, step_hessian = 0, 0
+        for o in range(others):
+            start = (k * others + o) * row_size
+            row_gradient, row_hessian = block(position_yaw[3 * k : 3 * k + 3], rows[start : start + row_size])
+            step_gradient, step_hessian = step_gradient + row_gradient, step_hessian + row_hessian
+        gradient.append(weight * step_gradient)
+        hessian.append(weight * step_hessian)
+    size, parameters = 3 * horizon, rows.numel()
+    custom = {"jac_penalty": 0, "never_inline": True, "enable_forward": False, "enable_reverse": False}
+    # Derivative functions take the nominal outputs as inputs: declared structurally empty (they are not
+    # read), so the solver's derivative functions never evaluate the value or the gradient to pass them.
+    value_out, gradient_out, rows_out = (
+        ca.SX.sym("value", ca.Sparsity(1, 1)),
+        ca.SX.sym("gradient", ca.Sparsity(1, size)),
+        ca.SX.sym("zero", ca.Sparsity(1, parameters)),
+    )
+    # The Jacobian of ``jac_collision``'s outputs (the gradient row, the rows' zero row) by its inputs.
+    hessian_function = ca.Function(
+        "jac_jac_collision",
+        [position_yaw, rows, value_out, gradient_out, rows_out],
+        [ca.diagcat(*hessian), ca.SX(size, parameters), ca.SX(size, 1)]
+        + [ca.SX(parameters, size), ca.SX(parameters, parameters), ca.SX(parameters, 1)],
+        {"is_diff_in": [True, False, False, False, False]},
+    )
+    jacobian_function = ca.Function(
+        "jac_collision",
+        [position_yaw, rows, value_out],
+        [ca.vertcat(*gradient).T, ca.SX(1, parameters)],
+        {**custom, "is_diff_in": [True, False, False], "custom_jacobian": hessian_function},
+    )
+    return ca.Function(
+        "collision",
+        [position_yaw, rows],
+        [value],
+        {**custom, "is_diff_in": [True, False], "custom_jacobian": jacobian_function},
+    )
+
+
 @dataclass(frozen=True)
 class _Structure:
     others: int  # O
@@ -161,6 +300,7 @@ class _RoadNLP:
         collision = ca.SX.sym("collision", horizon * structure.others * row)
         kl = ca.SX.sym("kl", horizon * 7)
         self.parameter_vector = ca.vertcat(frenet, collision, kl)
+        self.collision_parameters, self.horizon = collision, horizon
         states = ca.horzcat(*stage_states).T
         controls = ca.horzcat(*stage_controls).T
         defects = [
@@ -192,7 +332,13 @@ class _RoadNLP:
         for k in range(horizon):
             pieces += [stage_states[k], stage_controls[k]]
         self.decision = ca.vertcat(*pieces, stage_states[horizon])
-        problem = {"x": self.decision, "p": self.parameter_vector, "f": self.objective, "g": ca.vertcat(*defects)}
+        self.analytic = bool(
+            config.analytic_collision_derivatives and collision_table is not None and config.collision_smoothing > 0
+        )
+        if self.analytic:
+            problem = self._problem_with_collision_derivatives(terms, stage_states, defects, footprint, cost, config)
+        else:
+            problem = {"x": self.decision, "p": self.parameter_vector, "f": self.objective, "g": ca.vertcat(*defects)}
         base, warm = ipopt_settings(config)
         # calc_lam_p off: the multipliers of the parameters would cost a Jacobian in ~700 parameters per solve.
         options = {"print_time": False, "error_on_fail": False, "calc_lam_p": False}
@@ -224,6 +370,45 @@ class _RoadNLP:
         self.control_low = np.asarray(config.bounds.low, float)
         self.control_high = np.asarray(config.bounds.high, float)
         self.horizon = horizon
+        # The bounds but x_0's, the same at every call (copied and completed by ``bounds``).
+        self._bounds_low = np.concatenate(
+            (np.tile(np.concatenate((self.state_low, self.control_low)), horizon), self.state_low)
+        )
+        self._bounds_high = np.concatenate(
+            (np.tile(np.concatenate((self.state_high, self.control_high)), horizon), self.state_high)
+        )
+
+    def _problem_with_collision_derivatives(self, terms, stage_states, defects, footprint, cost, config) -> dict:
+        """The same NLP (``terms``: the twin's terms), as an MX oracle whose collision term is a call of
+        ``collision_function``: its value is the twin's expression, its gradient and Hessian the closed
+        form (``collision_derivatives``); every other term and the dynamics are differentiated by AD.
+
+        Why: AD of the collision term's smooth maximum was 96% of the Lagrangian Hessian's instructions
+        (nlp_hess_l: 83.0k instructions with two other vehicles, 79.5k of them the collision term's); the
+        closed form's gradient and Hessian functions have 10.3k and 17.3k.
+        """
+        horizon = self.horizon
+        position_yaw = ca.vertcat(*(stage_states[k][i] for k in range(1, horizon + 1) for i in range(3)))
+        collision = collision_function(
+            terms["collision"],
+            position_yaw,
+            self.collision_parameters,
+            self.structure.others,
+            list(footprint.offsets_m),
+            cost.collision_weight,
+            config.collision_smoothing,
+        )
+        rest = sum(value for name, value in terms.items() if name != "collision")
+        rest_function = ca.Function("road_rest", [self.decision, self.parameter_vector], [rest])
+        dynamics = ca.Function("road_dynamics", [self.decision], [ca.vertcat(*defects)])
+        w, p = ca.MX.sym("w", self.decision.numel()), ca.MX.sym("p", self.parameter_vector.numel())
+        # (p_x, p_y, yaw) of x_1..x_H in the stage-ordered decision; the collision rows follow the frenet rows.
+        start = (horizon + 1) * FRENET_COLUMNS
+        rows = p[start : start + self.collision_parameters.numel()]
+        objective = rest_function(w, p) + collision(
+            w[[7 * k + i for k in range(1, horizon + 1) for i in range(3)]], rows
+        )
+        return {"x": w, "p": p, "f": objective, "g": dynamics(w)}
 
     def fallback(self):
         """IPOPT on the same NLP (cold options), built on first use: the retry after a failed fatrop solve."""
@@ -233,9 +418,7 @@ class _RoadNLP:
 
     def bounds(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``lbx, ubx``: x_0 fixed at ``state``, the control box, the speed and steering limits."""
-        horizon = self.horizon
-        low = np.concatenate((np.tile(np.concatenate((self.state_low, self.control_low)), horizon), self.state_low))
-        high = np.concatenate((np.tile(np.concatenate((self.state_high, self.control_high)), horizon), self.state_high))
+        low, high = self._bounds_low.copy(), self._bounds_high.copy()
         low[:5] = high[:5] = state
         return low, high
 
@@ -287,12 +470,12 @@ class RoadCasadiMPCPlanner:
         status, solved = "ok", False
         segments = None
         for _ in range(rounds):
-            positions = bicycle_rollout(problem.state, controls, config.dt_s, vehicle)[:, :2]
-            frenet = frenet_segments(problem.reference, positions)
+            rollout = bicycle_rollout(problem.state, controls, config.dt_s, vehicle)
+            frenet = frenet_segments(problem.reference, rollout[:, :2])
             if segments is not None and np.array_equal(frenet, segments):
                 break  # the solution lies on the segments it was solved on
             segments = frenet
-            status, solution, multipliers = self._solve(nlp, problem, frenet, tables, controls, multipliers)
+            status, solution, multipliers = self._solve(nlp, problem, frenet, tables, rollout, controls, multipliers)
             if solution is None:
                 break
             controls, solved = solution, True
@@ -316,11 +499,12 @@ class RoadCasadiMPCPlanner:
             rollout_weights=np.zeros(0),
         )
 
-    def _solve(self, nlp: _RoadNLP, problem, frenet, tables, controls, multipliers):
-        """``("ok", controls, (lam_x, lam_g))`` or ``("failed: ...", None, None)``."""
+    def _solve(self, nlp: _RoadNLP, problem, frenet, tables, states, controls, multipliers):
+        """``("ok", controls, (lam_x, lam_g) or None)`` or ``("failed: ...", None, None)``, from the guess
+        ``controls`` and their rollout ``states``."""
         lbx, ubx = nlp.bounds(problem.state)
         arguments = {
-            "x0": nlp.pack(self._states_of(problem, controls), controls),
+            "x0": nlp.pack(states, controls),
             "p": nlp.parameters(problem, frenet, tables, self.config.horizon_steps),
             "lbx": lbx,
             "ubx": ubx,
@@ -352,10 +536,9 @@ class RoadCasadiMPCPlanner:
         if not np.all(np.isfinite(decision)):
             return f"failed: {label} returned a non-finite solution", None, None
         solved = self.config.bounds.clip(nlp.unpack_controls(decision))
+        if not nlp.warm_multipliers:
+            return "ok", solved, None  # fatrop is warm-started from the primal guess only
         return "ok", solved, (np.asarray(solution["lam_x"]).ravel(), np.asarray(solution["lam_g"]).ravel())
-
-    def _states_of(self, problem: RoadPlanningProblem, controls: np.ndarray) -> np.ndarray:
-        return bicycle_rollout(problem.state, controls, self.config.dt_s, self.config.vehicle)
 
     def _guess_controls(self) -> np.ndarray:
         if self._previous_controls is not None:
