@@ -10,26 +10,47 @@ sample ``m`` and ``J_m`` its task cost (every other term):
 
 - ``fixed``: ``J_m + lambda K_m``, the paper's cost; lambda from ``--lambdas``. Bit-identical to
   the planners before this module existed (the planners do not even call it).
-- ``adaptive``: ``J_m + lambda_t K_m`` with, at every MPPI iteration,
-  ``lambda_t = rho * IQR_m(J) / IQR_m(K) * (1 + conflict_gain * closeness)``: the KL's spread over
-  the step's samples is held at a fixed fraction ``rho`` of the task's spread, so lambda_t is
-  scale-free (multiply the task cost by c and lambda_t is multiplied by c), and it is raised when
-  another agent's predicted disc is close to the nominal plan (``closeness`` in [0, 1], 1 inside the
+- ``adaptive``: ``J_m + lambda_t K_m``, lambda_t chosen at every MPPI iteration by the rule
+  ``adaptive_rule``:
+
+  * ``weight_shift`` (default): lambda_t is the smallest lambda at which the predictability term
+    moves a share ``rho`` of the importance weight mass, ``TV(w(J + lambda K), w(J)) = rho``, with
+    ``w(C)`` the planner's own softmax of costs ``C`` (its temperature rule included) and TV the
+    total variation distance; found by bisection on ``log lambda`` in ``[1e-4, 100] * IQR(J) /
+    IQR(K)``. When even the upper end moves less than ``rho`` (the KL ranks the samples like the task
+    does, so a larger weight costs the task nothing), lambda_t is that upper end. It is scale-free
+    (multiply ``J`` and the temperature by c and lambda_t is multiplied by c) and, unlike a ratio of
+    spreads, it sees how far the KL *changes the decision*: where K and J are strongly correlated
+    (swap-sym) a large lambda changes little, where they disagree (single agent) a small one does.
+  * ``spread`` (the rule of before): ``lambda_t = rho * IQR_m(J) / IQR_m(K)``: the KL's spread over
+    the step's samples held at a fraction ``rho`` of the task's spread (issue 13's first design;
+    ``docs/design.md``, "Predictability modes", why it was replaced).
+
+  Either way lambda_t is then multiplied by ``1 + conflict_gain * closeness``, raised when another
+  agent's predicted disc is close to the nominal plan (``closeness`` in [0, 1], 1 inside the
   collision radius), when a surprise costs most (Bastarache et al.'s "legibility matters when
   close", Dragan & Srinivasa's arbitration raised with the stakes). No oracle: J, K and the others'
   predictions are what the agent plans with. ``rho`` is the run's ``lambda`` column.
 - ``lexicographic``: among the samples whose task cost is within a relative slack of this step's
   best, ``J_m <= min J + slack * (median J - min J)``, the most predictable: importance weights
-  ``exp(-(K_m - min_F K) / T_K)`` on that feasible set ``F`` (0 outside), with the temperature
-  ``T_K = temperature_fraction * (median_F K - min_F K)`` relative to the KL spread on ``F`` (so no
-  magnitude is tuned). ``slack = 1`` keeps the better half of the samples (those at or below the
-  median task cost); ``slack -> 0`` keeps only the best, i.e. plain task-only MPPI's argmin. When
-  the KL does not vary on ``F`` (no prediction) the weights fall back to the task cost's MPPI weights
-  on ``F``. ``slack`` is the run's ``lambda`` column.
+  ``exp(-(K_m - min_F K) / T_K)`` on that feasible set ``F`` (0 outside). The KL temperature
+  ``T_K`` by the rule ``lexicographic_temperature``:
+
+  * ``ess`` (default): the ``T_K`` at which the weights' effective sample size
+    ``ESS = 1 / sum_m w_m^2`` is ``ess_fraction * |F|`` (bisection; the ESS of a softmax rises
+    monotonically with its temperature, from the number of ties at the minimum to ``|F|``), so the
+    plan is an average over a fixed share of the feasible set whatever the KL's scale or spread.
+  * ``spread`` (the rule of before): ``T_K = temperature_fraction * (median_F K - min_F K)``,
+    which measured ESS about 1 (docs/design.md): the plan jumped to one sample per step.
+
+  ``slack = 1`` keeps the better half of the samples (those at or below the median task cost);
+  ``slack -> 0`` keeps only the best, i.e. plain task-only MPPI's argmin. When the KL does not vary
+  on ``F`` (no prediction) the weights fall back to the task cost's MPPI weights on ``F``.
+  ``slack`` is the run's ``lambda`` column.
 
 One setting for all experiments (no per-task tuning): ``DEFAULT_RHO``, ``DEFAULT_CONFLICT_GAIN``,
-``DEFAULT_SLACK``, ``DEFAULT_TEMPERATURE_FRACTION`` below, the same in the single-agent, swapping
-and road experiments.
+``DEFAULT_SLACK``, ``DEFAULT_ESS_FRACTION`` below (and the default rules), the same in the
+single-agent, swapping and road experiments.
 
 Everything here is plain numpy over the per-sample arrays, so every sampling planner (unicycle and
 road MPPI) calls the same helpers: ``mode_sample_weights``.
@@ -38,20 +59,35 @@ road MPPI) calls the same helpers: ``mode_sample_weights``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 MODE_KINDS: tuple[str, ...] = ("fixed", "adaptive", "lexicographic")
+#: How the adaptive mode picks lambda_t (the first is the default).
+ADAPTIVE_RULES: tuple[str, ...] = ("weight_shift", "spread")
+#: How the lexicographic mode picks its KL temperature (the first is the default).
+LEXICOGRAPHIC_TEMPERATURES: tuple[str, ...] = ("ess", "spread")
 
-#: adaptive: the KL's spread over the samples as a fraction of the task cost's spread.
-DEFAULT_RHO = 0.5
+#: adaptive (``weight_shift``): the share of the importance weight mass (total variation) the KL moves.
+DEFAULT_RHO = 0.3
+#: adaptive (``spread``, the rule of before): the KL's spread as a fraction of the task's; its old default.
+SPREAD_RULE_RHO = 0.5
+#: adaptive (``weight_shift``): the bisection's bracket on lambda, in units of ``IQR(J) / IQR(K)``. The
+#: upper end is lambda_t when the KL cannot move ``rho`` of the mass (it agrees with the task): there
+#: the KL's spread is 100 times the task's, beyond which the task terms (collisions) would be noise.
+WEIGHT_SHIFT_BRACKET: tuple[float, float] = (1e-4, 100.0)
+#: adaptive (``weight_shift``): the bisection stops when its bracket is this ratio wide (1 %).
+WEIGHT_SHIFT_RESOLUTION = 1.01
 #: adaptive: lambda_t is multiplied by up to 1 + this when another agent is within its collision radius.
 DEFAULT_CONFLICT_GAIN = 1.0
 #: lexicographic: relative slack on the task cost, in (0, 1].
 DEFAULT_SLACK = 0.2
-#: lexicographic: the KL softmax temperature as a fraction of the KL's spread on the feasible set.
+#: lexicographic (``spread``, the rule of before): the KL temperature as a fraction of its spread on F.
 DEFAULT_TEMPERATURE_FRACTION = 0.1
+#: lexicographic (``ess``): the weights' effective sample size as a fraction of the feasible set's size.
+DEFAULT_ESS_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -60,10 +96,15 @@ class PredictabilityMode:
 
     Attributes:
         kind: ``fixed``, ``adaptive`` or ``lexicographic``.
-        rho: adaptive only: the target ratio of the KL's spread to the task's spread (>= 0).
+        rho: adaptive only: the rule's target; ``weight_shift``: the share of the weight mass the KL
+            moves, in [0, 1]; ``spread``: the ratio of the KL's spread to the task's (>= 0).
         conflict_gain: adaptive only: how much closeness to another agent raises lambda_t (>= 0).
         slack: lexicographic only: relative slack on the task cost, in (0, 1].
-        temperature_fraction: lexicographic only: the KL temperature relative to its spread (> 0).
+        temperature_fraction: lexicographic ``spread`` rule only: the KL temperature relative to its
+            spread (> 0).
+        adaptive_rule: ``weight_shift`` (default) or ``spread`` (``ADAPTIVE_RULES``).
+        lexicographic_temperature: ``ess`` (default) or ``spread`` (``LEXICOGRAPHIC_TEMPERATURES``).
+        ess_fraction: lexicographic ``ess`` rule only: the target ESS over ``|F|``, in (0, 1).
     """
 
     kind: str = "fixed"
@@ -71,11 +112,27 @@ class PredictabilityMode:
     conflict_gain: float = DEFAULT_CONFLICT_GAIN
     slack: float = DEFAULT_SLACK
     temperature_fraction: float = DEFAULT_TEMPERATURE_FRACTION
+    adaptive_rule: str = ADAPTIVE_RULES[0]
+    lexicographic_temperature: str = LEXICOGRAPHIC_TEMPERATURES[0]
+    ess_fraction: float = DEFAULT_ESS_FRACTION
 
     def __post_init__(self) -> None:
         check_mode_kind(self.kind)
+        if self.adaptive_rule not in ADAPTIVE_RULES:
+            raise ValueError(
+                f"predictability_adaptive_rule: unknown rule {self.adaptive_rule!r}; valid: {', '.join(ADAPTIVE_RULES)}"
+            )
+        if self.lexicographic_temperature not in LEXICOGRAPHIC_TEMPERATURES:
+            raise ValueError(
+                f"predictability_lexicographic_temperature: unknown rule {self.lexicographic_temperature!r}; "
+                f"valid: {', '.join(LEXICOGRAPHIC_TEMPERATURES)}"
+            )
         if not (math.isfinite(self.rho) and self.rho >= 0):
             raise ValueError(f"predictability_rho: must be finite and >= 0, got {self.rho}")
+        if self.adaptive_rule == "weight_shift" and self.rho > 1:
+            raise ValueError(f"predictability_rho: a share of the weight mass, must be in [0, 1], got {self.rho}")
+        if not (math.isfinite(self.ess_fraction) and 0 < self.ess_fraction < 1):
+            raise ValueError(f"predictability_ess_fraction: must be in (0, 1), got {self.ess_fraction}")
         if not (math.isfinite(self.conflict_gain) and self.conflict_gain >= 0):
             raise ValueError(f"predictability_conflict_gain: must be finite and >= 0, got {self.conflict_gain}")
         check_slack(self.slack)
@@ -154,12 +211,89 @@ def conflict_closeness(positions: np.ndarray, centres: np.ndarray | None, radii:
     return float(np.max(radii / np.maximum(distances, np.maximum(radii, 1e-9))))
 
 
-def adaptive_lambda(mode: PredictabilityMode, task_costs: np.ndarray, kl_costs: np.ndarray, closeness: float) -> float:
-    """``lambda_t = rho * spread(J) / spread(K) * (1 + conflict_gain * closeness)``; 0 if K has no spread."""
+def effective_sample_size(weights: np.ndarray) -> float:
+    """``1 / sum_m w_m^2`` of normalised ``(M,)`` weights (0 if every weight is 0): how many samples
+    the weighted mean effectively averages (M for uniform weights, 1 for one sample)."""
+    squares = float(np.dot(weights, weights))
+    return 1.0 / squares if squares > 0 else 0.0
+
+
+def spread_lambda(rho: float, task_costs: np.ndarray, kl_costs: np.ndarray) -> float:
+    """``rho * IQR(J) / IQR(K)`` (``robust_spread``), 0 if K has no spread: the ``spread`` rule."""
     kl_spread = robust_spread(kl_costs)
     if kl_spread <= 0:
         return 0.0
-    return mode.rho * robust_spread(task_costs) / kl_spread * (1.0 + mode.conflict_gain * closeness)
+    return rho * robust_spread(task_costs) / kl_spread
+
+
+def weight_shift(
+    task_costs: np.ndarray, kl_costs: np.ndarray, weight: float, temperature_of: Callable[[np.ndarray], float]
+) -> float:
+    """``TV(w(J + weight K), w(J))`` in [0, 1]: the share of the importance mass the KL moves at
+    ``weight``; ``w(C) = softmax_weights(C, temperature_of(C))`` (finite samples of both only)."""
+    finite = np.isfinite(task_costs) & np.isfinite(kl_costs)
+    task, kl = task_costs[finite], kl_costs[finite]
+    return _shift(task, kl, softmax_weights(task, temperature_of(task)), weight, temperature_of)
+
+
+def _shift(task: np.ndarray, kl: np.ndarray, base: np.ndarray, weight: float, temperature_of) -> float:
+    """``weight_shift`` on finite ``task`` and ``kl`` with the task's weights ``base`` computed once."""
+    combined = task + weight * kl
+    return 0.5 * float(np.abs(softmax_weights(combined, temperature_of(combined)) - base).sum())
+
+
+def weight_shift_lambda(
+    rho: float, task_costs: np.ndarray, kl_costs: np.ndarray, temperature_of: Callable[[np.ndarray], float]
+) -> float:
+    """The ``weight_shift`` rule: the smallest lambda (to ``WEIGHT_SHIFT_RESOLUTION``) with
+    ``weight_shift(J, K, lambda) >= rho``, by bisection on ``log lambda`` over
+    ``WEIGHT_SHIFT_BRACKET * IQR(J) / IQR(K)``; the bracket's upper end if even it moves less than
+    ``rho``; 0 if K has no spread or ``rho`` is 0. ``temperature_of`` maps ``(M,)`` costs to the
+    planner's softmax temperature for them (absolute, or relative to their spread).
+
+    Bisection assumes the shift grows with lambda (it does for the measured steps; where it does
+    not, the result is still a lambda at which the shift crosses ``rho``)."""
+    finite = np.isfinite(task_costs) & np.isfinite(kl_costs)
+    kl_spread = robust_spread(kl_costs[finite])
+    if kl_spread <= 0 or rho <= 0:
+        return 0.0
+    task_spread = robust_spread(task_costs[finite])
+    # The bracket's unit: the spread ratio, or (a task cost without spread) temperature over K's spread.
+    unit = (task_spread if task_spread > 0 else temperature_of(task_costs[finite])) / kl_spread
+    low, high = WEIGHT_SHIFT_BRACKET[0] * unit, WEIGHT_SHIFT_BRACKET[1] * unit
+    task, kl = task_costs[finite], kl_costs[finite]
+    base = softmax_weights(task, temperature_of(task))
+    if _shift(task, kl, base, high, temperature_of) < rho:
+        return high
+    if _shift(task, kl, base, low, temperature_of) >= rho:
+        return low
+    while high / low > WEIGHT_SHIFT_RESOLUTION:  # invariant: shift(low) < rho <= shift(high)
+        middle = math.sqrt(low * high)
+        if _shift(task, kl, base, middle, temperature_of) >= rho:
+            high = middle
+        else:
+            low = middle
+    return high
+
+
+def adaptive_lambda(
+    mode: PredictabilityMode,
+    task_costs: np.ndarray,
+    kl_costs: np.ndarray,
+    closeness: float,
+    temperature_of: Callable[[np.ndarray], float] | None = None,
+) -> float:
+    """lambda_t of the adaptive ``mode`` over one set of samples: its rule's lambda (``weight_shift_lambda``
+    or ``spread_lambda``) times ``1 + conflict_gain * closeness``. ``task_costs`` and ``kl_costs``
+    ``(M,)``; ``temperature_of`` (``weight_shift`` only, required there): the softmax temperature of
+    ``(M,)`` costs."""
+    if mode.adaptive_rule == "spread":
+        base = spread_lambda(mode.rho, task_costs, kl_costs)
+    else:
+        if temperature_of is None:
+            raise ValueError("adaptive_lambda: the weight_shift rule needs the planner's temperature_of")
+        base = weight_shift_lambda(mode.rho, task_costs, kl_costs, temperature_of)
+    return base * (1.0 + mode.conflict_gain * closeness)
 
 
 def lexicographic_feasible(task_costs: np.ndarray, slack: float) -> np.ndarray:
@@ -172,19 +306,56 @@ def lexicographic_feasible(task_costs: np.ndarray, slack: float) -> np.ndarray:
     return finite & (task_costs <= best + slack * (median - best))
 
 
+def ess_temperature(excess: np.ndarray, fraction: float) -> float:
+    """The temperature ``T`` at which ``w = softmax(-excess / T)`` has ``effective_sample_size(w) =
+    fraction * n`` (``excess`` ``(n,)`` finite, >= 0, min 0, not all 0), by bisection on ``log T``.
+
+    The ESS of a softmax grows monotonically with its temperature, from the number of zeros of
+    ``excess`` (T -> 0) to ``n`` (T -> inf); if the zeros alone reach the target the smallest
+    bracketed temperature is returned (the weights are then uniform on the zeros, to rounding).
+    """
+    count = excess.size
+    target = fraction * count
+    scale = float(excess.max())
+    low, high = 1e-6 * scale, 1e6 * scale
+
+    def ess_at(temperature: float) -> float:
+        values = np.exp(-excess / temperature)
+        return float(values.sum() ** 2 / np.dot(values, values))
+
+    if ess_at(low) >= target:
+        return low
+    # 1e6 times the range: every weight is within 1e-6 of the others, ESS ~ n > target (fraction < 1).
+    for _ in range(200):  # ~45 halvings of the 12 decades reach the float resolution; 200 is a guard
+        middle = math.sqrt(low * high)
+        if ess_at(middle) >= target:
+            high = middle
+        else:
+            low = middle
+        if high / low <= 1.0 + 1e-12:
+            break
+    return high
+
+
 def lexicographic_weights(
     mode: PredictabilityMode, task_costs: np.ndarray, kl_costs: np.ndarray, task_temperature: float
 ) -> np.ndarray:
-    """Normalised ``(M,)`` importance weights of the lexicographic mode (all 0 if no cost is finite)."""
+    """Normalised ``(M,)`` importance weights of the lexicographic mode (all 0 if no cost is finite):
+    the KL softmax on the feasible set, its temperature by ``mode.lexicographic_temperature``."""
     feasible = lexicographic_feasible(task_costs, mode.slack) & np.isfinite(kl_costs)
     weights = np.zeros(task_costs.shape[0])
     if not feasible.any():
         return weights
     kl = kl_costs[feasible]
-    best_kl = float(kl.min())
-    spread = float(np.median(kl) - best_kl)
+    excess = kl - float(kl.min())
+    if mode.lexicographic_temperature == "spread":
+        spread = float(np.median(kl) - kl.min())
+        temperature = mode.temperature_fraction * spread
+    else:
+        spread = float(excess.max())
+        temperature = ess_temperature(excess, mode.ess_fraction) if spread > 0 else 0.0
     if spread > 0:
-        exponent = -(kl - best_kl) / (mode.temperature_fraction * spread)
+        exponent = -excess / temperature
     else:  # the KL does not rank the feasible samples: rank them by the task cost
         task = task_costs[feasible]
         exponent = -(task - task.min()) / task_temperature
@@ -197,22 +368,24 @@ def mode_sample_weights(
     mode: PredictabilityMode,
     task_costs: np.ndarray,
     kl_costs: np.ndarray,
-    temperature: float,
+    temperature: float | Callable[[np.ndarray], float],
     closeness: float = 0.0,
 ) -> tuple[np.ndarray, float]:
     """The importance weights of one sampling iteration under a non-fixed ``mode``, and the lambda used.
 
     For a planner whose kernel returns the task cost ``J`` ``(M,)`` and the predictability cost
     ``K`` ``(M,)`` (``sum_k gamma^k KL_k``, lambda = 1) separately. ``temperature`` is the MPPI
-    softmax temperature of the task (adaptive: of ``J + lambda_t K``). Returns normalised weights
-    (all zero when no sample is finite) and lambda_t (adaptive), or ``nan`` (lexicographic).
+    softmax temperature, a number or a function of the ``(M,)`` costs it weights (a temperature
+    relative to their spread). Returns normalised weights (all zero when no sample is finite) and
+    lambda_t (adaptive), or ``nan`` (lexicographic).
     """
+    temperature_of = temperature if callable(temperature) else (lambda _costs: float(temperature))
     if mode.kind == "adaptive":
-        weight = adaptive_lambda(mode, task_costs, kl_costs, closeness)
+        weight = adaptive_lambda(mode, task_costs, kl_costs, closeness, temperature_of)
         costs = task_costs + weight * kl_costs if weight > 0 else task_costs
-        return softmax_weights(costs, temperature), weight
+        return softmax_weights(costs, temperature_of(costs)), weight
     if mode.kind == "lexicographic":
-        return lexicographic_weights(mode, task_costs, kl_costs, temperature), float("nan")
+        return lexicographic_weights(mode, task_costs, kl_costs, temperature_of(task_costs)), float("nan")
     raise ValueError("mode_sample_weights: the fixed mode is the planner's own weighting")
 
 
@@ -254,6 +427,31 @@ def mixture_prediction_kl(
     smallest = np.min(np.where(weights > 0, mode_kls, np.inf), axis=1)
     total = np.sum(np.where(weights > 0, weights * np.exp(smallest[:, None] - mode_kls), 0.0), axis=1)
     return smallest - np.log(total)
+
+
+#: The probe cloud of the gradient planners' non-fixed modes (they sample nothing of their own): its
+#: size, the perturbation covariance on ``[v, omega]`` (the unicycle MPPI's default noise) and the
+#: seed of its generator (each planner restarts it in ``reset``).
+PROBE_SAMPLES = 64
+PROBE_COVARIANCE = ((0.3, 0.0), (0.0, 0.3))
+PROBE_SEED = 0
+
+
+def probe_cloud_costs(problem, controls: np.ndarray, cost, bounds, dt_s: float, rng: np.random.Generator):
+    """``(J, K)`` ``(PROBE_SAMPLES,)`` over a cloud around ``controls`` ``(H, 2)``: ``controls`` itself
+    (sample 0) and ``PROBE_SAMPLES - 1`` perturbations ``N(0, PROBE_COVARIANCE)`` drawn from ``rng``,
+    clipped into ``bounds``, rolled out with the unicycle and costed by the numpy evaluator with
+    ``cost`` (a ``CostConfig`` with the KL at lambda = 1): ``J`` every term but the KL, ``K`` the KL."""
+    # Imported here: the CLI imports this module, and the rollouts load numba.
+    from pa_compare.compiled.rollouts import unicycle_rollout
+    from pa_compare.costs.unicycle import evaluate_cost_terms
+
+    noise = rng.multivariate_normal(np.zeros(2), np.asarray(PROBE_COVARIANCE), (PROBE_SAMPLES - 1, controls.shape[0]))
+    cloud = np.concatenate((controls[None], bounds.clip(controls[None] + noise)))
+    states = unicycle_rollout(problem.state, cloud, dt_s)
+    terms = evaluate_cost_terms(states, cloud, problem, cost)
+    kl = np.asarray(terms.pop("predictability"), dtype=float)
+    return np.sum([np.asarray(value, dtype=float) for value in terms.values()], axis=0), kl
 
 
 def mode_planner_options(options: dict, kind: str, parameter: float) -> dict:

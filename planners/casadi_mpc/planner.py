@@ -15,13 +15,16 @@ executes the shifted previous plan instead; the closed loop goes on and counts t
 
 Predictability modes (issue 13, ``CasadiMPCConfig.predictability``; ``pa_compare.costs.predictability_modes``).
 ``fixed`` is the NLP above, unchanged. With ``J`` every term but the KL and ``K = sum_k gamma^k KL_k``
-(lambda = 1), and a *probe cloud*: ``PROBE_SAMPLES`` control sequences around a reference plan (the
+(lambda = 1), and a *probe cloud* (``pa_compare.costs.predictability_modes.probe_cloud_costs``, shared
+with the convex QP): ``PROBE_SAMPLES`` control sequences around a reference plan (the
 plan itself and perturbations ``N(0, PROBE_COVARIANCE)``, clipped into the bounds; the unicycle MPPI's
 noise), costed with the numpy evaluator, so the scale-free rules of the MPPI modes apply unchanged:
 
-- ``adaptive``: one solve of ``J + lambda_t K`` with ``lambda_t = adaptive_lambda(rho, J, K, closeness)``
+- ``adaptive``: one solve of ``J + lambda_t K`` with ``lambda_t = adaptive_lambda(mode, J, K, closeness)``
   over the cloud around the warm start (the shifted previous plan), ``closeness`` of that plan to the
-  other agents' predicted discs, the same function as MPPI's.
+  other agents' predicted discs, the same function as MPPI's, always with the ``spread`` rule
+  (``rho * IQR(J) / IQR(K)``): MPPI's default ``weight_shift`` rule measures how far the KL moves
+  importance weights, and a gradient planner has none (docs/design.md, "Predictability modes").
 - ``lexicographic`` (the epsilon-constraint): two solves. First ``J* = min J``; then ``min K`` subject
   to ``J <= J* + slack * (median J - min J)``, the spread over the cloud around the task optimum
   ``U*`` (which is in the cloud): MPPI's feasible set ``J_m <= min J + slack (median J - min J)``
@@ -45,9 +48,11 @@ from pa_compare.core.types import Plan, PlanningProblem
 from pa_compare.core.validation import check_positive, check_positive_int
 from pa_compare.costs.predictability_modes import (
     FIXED,
+    PROBE_SEED,
     PredictabilityMode,
     adaptive_lambda,
     conflict_closeness,
+    probe_cloud_costs,
 )
 from pa_compare.costs.symbolic import check_closed_form_method, symbolic_cost_terms
 from pa_compare.costs.unicycle import CostConfig, check_problem_horizon, evaluate_cost_terms
@@ -351,15 +356,9 @@ class CasadiMPCPlanner:
     def _probe_costs(self, problem: PlanningProblem, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(J, K)`` ``(PROBE_SAMPLES,)`` over the probe cloud around ``controls`` (the first sample is
         ``controls`` itself), by the numpy evaluator with the KL at lambda = 1."""
-        bounds = self.config.bounds
-        noise = self._probe_rng.multivariate_normal(
-            np.zeros(2), np.asarray(PROBE_COVARIANCE), (PROBE_SAMPLES - 1, controls.shape[0])
+        return probe_cloud_costs(
+            problem, controls, self._build_cost, self.config.bounds, self.config.dt_s, self._probe_rng
         )
-        cloud = np.concatenate((controls[None], bounds.clip(controls[None] + noise)))
-        states = unicycle_rollout(problem.state, cloud, self.config.dt_s)
-        terms = evaluate_cost_terms(states, cloud, problem, self._build_cost)
-        kl = np.asarray(terms.pop("predictability"), dtype=float)
-        return np.sum([np.asarray(value, dtype=float) for value in terms.values()], axis=0), kl
 
     def _adaptive_lambda(self, problem: PlanningProblem, guess: np.ndarray, structure: _Structure) -> float:
         if not structure.modes:
@@ -369,7 +368,10 @@ class CasadiMPCPlanner:
         if problem.obstacles is not None:
             positions = unicycle_rollout(problem.state, guess, self.config.dt_s)[1:, :2]
             closeness = conflict_closeness(positions, problem.obstacles.centres, problem.obstacles.radii)
-        return adaptive_lambda(self._mode, task, kl, closeness)
+        # The spread rule, whatever the mode's adaptive_rule: a gradient planner has no importance
+        # weights for the weight_shift rule to shift (over the probe cloud with a borrowed relative
+        # softmax temperature the single agent never reached B; docs/design.md).
+        return adaptive_lambda(replace(self._mode, adaptive_rule="spread"), task, kl, closeness)
 
     def _solve_lexicographic(
         self, problem: PlanningProblem, nlp: _NLP, arguments: dict, task_optimum: np.ndarray, horizon: int
@@ -415,13 +417,6 @@ class CasadiMPCPlanner:
         if structure not in self._nlps:
             self._nlps[structure] = _NLP(structure, self.config, self._build_cost)
         return self._nlps[structure]
-
-
-#: The probe cloud of the non-fixed modes: its size, the perturbation covariance on ``[v, omega]``
-#: (the unicycle MPPI's default noise) and the seed of its generator (restarted by ``reset``).
-PROBE_SAMPLES = 64
-PROBE_COVARIANCE = ((0.3, 0.0), (0.0, 0.3))
-PROBE_SEED = 0
 
 
 def shift_bound_multipliers(values: np.ndarray, horizon: int) -> np.ndarray:

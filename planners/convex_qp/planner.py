@@ -31,13 +31,24 @@ dynamics and the ``weighted`` KL the problem is convex and that point is its opt
 of the QP's controls, costed by the numpy evaluator, and never costs more than the shifted previous
 plan. The QP is written with ``cvxpy.Parameter`` only (DPP), so cvxpy compiles it once per number of
 obstacles and re-solves it warm.
+
+Predictability modes (issue 13, ``ConvexQPConfig.predictability``; ``pa_compare.costs.predictability_modes``):
+``fixed`` is the programme above, unchanged. ``adaptive``: at every call lambda_t is chosen first, by
+the gradient MPC's rule (the ``spread`` rule ``rho * IQR(J) / IQR(K) * (1 + conflict_gain *
+closeness)`` over the same probe cloud around the warm start, ``probe_cloud_costs``), and the call is
+then the fixed programme at lambda = lambda_t (lambda enters only the numeric parameters, so no QP is
+recompiled). ``lexicographic`` is refused: per SCP iteration the epsilon-constraint ``min K`` s.t.
+``J_model <= J*_model + slack`` is a convex QCQP (the convexified ``J`` is convex in the controls and
+the weighted KL a convex quadratic), but it would be a second solver stage (a quadratic constraint,
+not OSQP's QP) and it bounds the model about the reference, not the exact task cost
+(docs/design.md, "Predictability modes").
 """
 
 from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cvxpy as cp
@@ -48,6 +59,14 @@ from pa_compare.compiled.rollouts import unicycle_rollout
 from pa_compare.core.dynamics import ControlBounds
 from pa_compare.core.types import Plan, PlanningProblem
 from pa_compare.core.validation import check_integer, check_non_negative, check_positive, check_positive_int
+from pa_compare.costs.predictability_modes import (
+    FIXED,
+    PROBE_SEED,
+    PredictabilityMode,
+    adaptive_lambda,
+    conflict_closeness,
+    probe_cloud_costs,
+)
 from pa_compare.costs.symbolic import check_closed_form_method
 from pa_compare.costs.unicycle import (
     CostConfig,
@@ -80,6 +99,9 @@ class ConvexQPConfig:
         proximal_weight: ``rho`` of the proximal term ``rho ||u - u_ref||^2`` on the controls.
         osqp_tolerance: OSQP's ``eps_abs`` and ``eps_rel``; solutions are polished.
         osqp_max_iterations: OSQP's iteration cap per QP.
+        predictability: ``fixed`` (default: lambda is ``cost.predictability_weight``, the programme of
+            before issue 13) or ``adaptive`` (lambda_t per call, the module docstring); not
+            ``lexicographic``.
     """
 
     horizon_steps: int = 20
@@ -96,8 +118,16 @@ class ConvexQPConfig:
     proximal_weight: float = 0.05
     osqp_tolerance: float = 1e-4
     osqp_max_iterations: int = 10_000
+    predictability: PredictabilityMode = FIXED
 
     def __post_init__(self) -> None:
+        if not isinstance(self.predictability, PredictabilityMode):
+            raise ValueError(f"predictability: expected a PredictabilityMode, got {self.predictability!r}")
+        if self.predictability.kind == "lexicographic":
+            raise ValueError(
+                "predictability: the convex QP has no lexicographic mode (its epsilon-constraint is a QCQP, "
+                "not a QP; docs/design.md); use fixed or adaptive, or mppi / casadi_mpc"
+            )
         check_positive_int("horizon_steps", self.horizon_steps)
         check_positive("dt_s", self.dt_s)
         check_positive_int("first_step_iterations", self.first_step_iterations)
@@ -177,12 +207,17 @@ class ConvexQPPlanner:
     _qps: dict[int, _QP] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        self._mode = self.config.predictability
+        #: the predictability weight of the last plan (adaptive: lambda_t).
+        self.predictability_lambda = float(self.cost.predictability_weight)
         self._check_cost()
         self.reset()
 
     def _check_cost(self) -> None:
         """Validate the cost and drop QPs compiled for another one (the collision weight is baked in)."""
-        if self.cost.predictability_weight > 0:
+        # adaptive: the KL at lambda = 1 (K), the mode weighting it per call.
+        self._mode_cost = self.cost if self._mode.is_fixed else replace(self.cost, predictability_weight=1.0)
+        if self._mode_cost.predictability_weight > 0:
             check_closed_form_method(self.cost.kl_method)
         if self.cost.stage_terms:
             names = ", ".join(term.name for term in self.cost.stage_terms)
@@ -195,6 +230,7 @@ class ConvexQPPlanner:
 
     def reset(self) -> None:
         self._previous_controls: np.ndarray | None = None
+        self._probe_rng = np.random.default_rng(PROBE_SEED)
 
     def plan(self, problem: PlanningProblem) -> Plan:
         started = time.perf_counter()
@@ -202,14 +238,18 @@ class ConvexQPPlanner:
         check_problem_horizon(problem, config.horizon_steps)
         if self.cost is not self._qp_cost:
             self._check_cost()
-        tables = self._tables(problem)
         qp = self._qp(0 if problem.obstacles is None else int(problem.obstacles.radii.size))
         iterations = config.first_step_iterations if self._previous_controls is None else config.iterations_per_step
         controls = self._guess_controls()
-        best_cost = self._true_cost(problem, controls, tables)
+        cost = self.cost
+        if not self._mode.is_fixed:  # adaptive: this call is the fixed programme at lambda_t
+            self.predictability_lambda = self._adaptive_lambda(problem, controls)
+            cost = replace(self._mode_cost, predictability_weight=self.predictability_lambda)
+        tables = self._tables(problem, cost)
+        best_cost = self._true_cost(problem, controls, tables, cost)
         status, accepted, rejected, trust_scale = "ok", 0, 0, 1.0
         while accepted < iterations:
-            candidate, solve_status, predicted_decrease = self._solve(qp, problem, controls, tables, trust_scale)
+            candidate, solve_status, predicted_decrease = self._solve(qp, problem, controls, tables, trust_scale, cost)
             if candidate is None:
                 if accepted == 0:  # nothing improved: report it; the shifted previous plan is executed
                     status = solve_status
@@ -219,7 +259,7 @@ class ConvexQPPlanner:
                 # are below the error of the linearised dynamics (second order in the heading
                 # change), and the exact cost would reject step after step.
                 break
-            candidate_cost = self._true_cost(problem, candidate, tables)
+            candidate_cost = self._true_cost(problem, candidate, tables, cost)
             step = np.max(np.abs(candidate - controls))
             if candidate_cost < best_cost or not np.isfinite(best_cost):
                 controls, best_cost = candidate, candidate_cost
@@ -235,7 +275,7 @@ class ConvexQPPlanner:
                 if rejected > config.max_rejections:
                     break
         states = unicycle_rollout(problem.state, controls, config.dt_s)
-        breakdown = evaluate_cost_terms(states, controls, problem, self.cost, tables=tables)
+        breakdown = evaluate_cost_terms(states, controls, problem, cost, tables=tables)
         self._previous_controls = controls
         return Plan(
             states=states,
@@ -255,13 +295,14 @@ class ConvexQPPlanner:
         reference: np.ndarray,
         tables: PredictabilityTables | None,
         trust_scale: float,
+        cost: CostConfig,
     ):
-        """One QP about ``reference`` controls.
+        """One QP about ``reference`` controls, for ``cost`` (``self.cost``, or adaptive's at lambda_t).
 
         Returns ``(controls, "ok", predicted_decrease)`` (the model's value at ``du = 0`` minus at the
         solution, >= 0) or ``(None, "failed: ...", 0.0)``.
         """
-        self._set_parameters(qp, problem, reference, tables)
+        self._set_parameters(qp, problem, reference, tables, cost)
         qp.parameters["control_trust"].value = trust_scale * qp.control_trust
         qp.parameters["heading_trust"].value = trust_scale * qp.heading_trust
         try:
@@ -283,16 +324,18 @@ class ConvexQPPlanner:
             return None, f"failed: {error}".splitlines()[0], 0.0
         if qp.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return None, f"failed: OSQP {qp.problem.status}", 0.0
-        predicted_decrease = qp.model_at_reference(self.cost.collision_weight) - float(qp.problem.value)
+        predicted_decrease = qp.model_at_reference(cost.collision_weight) - float(qp.problem.value)
         return self.config.bounds.clip(qp.controls(reference)), "ok", predicted_decrease
 
-    def _set_parameters(self, qp: _QP, problem: PlanningProblem, reference: np.ndarray, tables) -> None:
-        config, cost = self.config, self.cost
+    def _set_parameters(
+        self, qp: _QP, problem: PlanningProblem, reference: np.ndarray, tables, cost: CostConfig | None = None
+    ) -> None:
+        config, cost = self.config, self.cost if cost is None else cost
         horizon = config.horizon_steps
         states = unicycle_rollout(problem.state, reference, config.dt_s)
         positions = states[1:, :2]
         jacobian = _position_jacobian(states, reference, config.dt_s)  # (H, 2, 2H)
-        hessians, gradients = self._position_quadratics(problem, positions, tables)
+        hessians, gradients = self._position_quadratics(problem, positions, tables, cost)
         # The model in du: 0.5 du^T H_u du + g_u^T du (+ const).
         position_gradient = np.einsum("hij,hj->hi", hessians, positions) + gradients
         effort = np.repeat(np.asarray(cost.control_effort_weights, float), horizon)
@@ -318,13 +361,16 @@ class ConvexQPPlanner:
             p["clearance_rows"].value = np.einsum("hoi,hia->hoa", normals, jacobian).reshape(-1, 2 * horizon)
             p["clearance_needed"].value = (problem.obstacles.radii - np.sum(normals * away, axis=-1)).ravel()
 
-    def _position_quadratics(self, problem: PlanningProblem, positions: np.ndarray, tables):
-        """The convex model of the position terms about ``positions`` ``(H, 2)``.
+    def _position_quadratics(
+        self, problem: PlanningProblem, positions: np.ndarray, tables, cost: CostConfig | None = None
+    ):
+        """The convex model of the position terms of ``cost`` (default ``self.cost``) about
+        ``positions`` ``(H, 2)``.
 
         Returns per step ``(H, 2, 2)`` Hessians ``Q_k`` and ``(H, 2)`` linear terms ``q_k`` of
         ``0.5 p^T Q_k p + q_k^T p``.
         """
-        cost = self.cost
+        cost = self.cost if cost is None else cost
         horizon = positions.shape[0]
         hessians = np.zeros((horizon, 2, 2))
         gradients = np.zeros((horizon, 2))
@@ -350,14 +396,27 @@ class ConvexQPPlanner:
             gradients -= np.einsum("hgij,hgj->hi", scaled, tables.means)
         return hessians, gradients
 
-    def _tables(self, problem: PlanningProblem) -> PredictabilityTables | None:
-        if problem.ego_prediction is None or self.cost.predictability_weight == 0:
+    def _tables(self, problem: PlanningProblem, cost: CostConfig) -> PredictabilityTables | None:
+        if problem.ego_prediction is None or cost.predictability_weight == 0:
             return None
-        return PredictabilityTables.build(problem.ego_prediction, self.cost, self.config.horizon_steps)
+        return PredictabilityTables.build(problem.ego_prediction, cost, self.config.horizon_steps)
 
-    def _true_cost(self, problem: PlanningProblem, controls: np.ndarray, tables) -> float:
+    def _true_cost(self, problem: PlanningProblem, controls: np.ndarray, tables, cost: CostConfig) -> float:
         states = unicycle_rollout(problem.state, controls, self.config.dt_s)
-        return float(total_cost(evaluate_cost_terms(states, controls, problem, self.cost, tables=tables)))
+        return float(total_cost(evaluate_cost_terms(states, controls, problem, cost, tables=tables)))
+
+    def _adaptive_lambda(self, problem: PlanningProblem, guess: np.ndarray) -> float:
+        """lambda_t by the spread rule over the probe cloud around ``guess`` (as the gradient MPC's):
+        0 without a prediction."""
+        if problem.ego_prediction is None:
+            return 0.0
+        config = self.config
+        task, kl = probe_cloud_costs(problem, guess, self._mode_cost, config.bounds, config.dt_s, self._probe_rng)
+        closeness = 0.0
+        if problem.obstacles is not None:
+            positions = unicycle_rollout(problem.state, guess, config.dt_s)[1:, :2]
+            closeness = conflict_closeness(positions, problem.obstacles.centres, problem.obstacles.radii)
+        return adaptive_lambda(replace(self._mode, adaptive_rule="spread"), task, kl, closeness)
 
     def _guess_controls(self) -> np.ndarray:
         return initial_guess(self._previous_controls, self.config.bounds, self.config.horizon_steps)

@@ -529,9 +529,10 @@ def mode_importance_step(
     """``importance_step`` under a non-fixed predictability ``mode`` (every MPPI planner's one copy):
     from the task cost ``task`` ``(M,)`` and the KL ``kl`` ``(M,)`` (lambda = 1) of the same samples,
     the new nominal, the effective sample size and the lambda used (adaptive: lambda_t;
-    lexicographic: nan). ``weights_out`` ``(M,)`` is written."""
+    lexicographic: nan). ``weights_out`` ``(M,)`` is written. The adaptive rule measures the KL's
+    shift of the weights with this planner's own temperature rule (``softmax_temperature``)."""
     if mode.kind == "adaptive":
-        weight = adaptive_lambda(mode, task, kl, closeness)
+        weight = adaptive_lambda(mode, task, kl, closeness, lambda costs: softmax_temperature(config, costs))
         costs = task + weight * kl if weight > 0 else task.copy()
         nominal, ess = importance_step(config, costs, controls, weights_out)
         return nominal, ess, weight

@@ -7,11 +7,21 @@ import pytest
 
 from pa_compare.cli import main
 from pa_compare.costs.predictability_modes import (
+    DEFAULT_RHO,
+    WEIGHT_SHIFT_BRACKET,
+    WEIGHT_SHIFT_RESOLUTION,
     PredictabilityMode,
     adaptive_lambda,
+    effective_sample_size,
+    ess_temperature,
     lexicographic_feasible,
     lexicographic_weights,
     mixture_prediction_kl,
+    mode_sample_weights,
+    robust_spread,
+    softmax_weights,
+    weight_shift,
+    weight_shift_lambda,
 )
 from pa_compare.experiment.request import RunRequest
 from pa_compare.experiment.sweep import Run, plan_runs
@@ -43,13 +53,132 @@ def test_lexicographic_without_kl_spread_falls_back_to_the_task():
 
 
 @pytest.mark.parametrize("scale", [0.01, 3.0, 1000.0])
-def test_adaptive_lambda_is_scale_free(scale):
+def test_the_spread_rule_is_scale_free(scale):
     task, kl = _samples(1)
-    mode = PredictabilityMode("adaptive", rho=0.5)
+    mode = PredictabilityMode("adaptive", rho=0.5, adaptive_rule="spread")
     base = adaptive_lambda(mode, task, kl, closeness=0.3)
+    assert np.isclose(base, 0.5 * robust_spread(task) / robust_spread(kl) * 1.3)
     assert np.isclose(adaptive_lambda(mode, scale * task, kl, 0.3), scale * base)
     assert np.isclose(adaptive_lambda(mode, task, scale * kl, 0.3), base / scale)
     assert adaptive_lambda(mode, task, kl, 1.0) > base  # raised in conflict
+
+
+def test_effective_sample_size_by_hand():
+    assert effective_sample_size(np.array([0.5, 0.5])) == 2.0
+    assert effective_sample_size(np.array([1.0, 0.0, 0.0])) == 1.0
+    assert np.isclose(effective_sample_size(np.array([0.5, 0.25, 0.25])), 1.0 / 0.375)
+    assert np.isclose(effective_sample_size(np.full(7, 1.0 / 7.0)), 7.0)
+    assert effective_sample_size(np.zeros(3)) == 0.0
+
+
+def test_ess_temperature_of_two_samples_in_closed_form():
+    # w = (1, e) / (1 + e), e = exp(-d / T): ESS = (1 + e)^2 / (1 + e^2) = 1.5 at e = 2 - sqrt(3).
+    gap = 3.7
+    temperature = ess_temperature(np.array([0.0, gap]), 0.75)
+    assert np.isclose(temperature, gap / np.log(2.0 + np.sqrt(3.0)), rtol=1e-9)
+
+
+@pytest.mark.parametrize("fraction", [0.05, 0.3, 0.5, 0.9])
+def test_ess_temperature_meets_its_target(fraction):
+    _, kl = _samples(2, count=57)
+    excess = kl - kl.min()
+    weights = softmax_weights(excess, ess_temperature(excess, fraction))
+    assert np.isclose(effective_sample_size(weights), fraction * excess.size, rtol=1e-6)
+
+
+def test_ess_temperature_when_the_ties_alone_reach_the_target():
+    # three of four samples tie at the minimum: ESS >= 3 at any temperature, above 0.5 * 4
+    excess = np.array([0.0, 0.0, 0.0, 2.0])
+    weights = softmax_weights(excess, ess_temperature(excess, 0.5))
+    np.testing.assert_allclose(weights, [1 / 3, 1 / 3, 1 / 3, 0.0], atol=1e-12)
+
+
+def test_lexicographic_ess_weights_hold_the_target_share_of_the_feasible_set():
+    task, kl = _samples(3)
+    mode = PredictabilityMode("lexicographic", slack=0.5)
+    feasible = lexicographic_feasible(task, 0.5)
+    weights = lexicographic_weights(mode, task, kl, task_temperature=1.0)
+    assert np.isclose(effective_sample_size(weights), mode.ess_fraction * feasible.sum(), rtol=1e-6)
+    assert np.all(weights[~feasible] == 0)
+    # the weights fall with the KL on the feasible set (a softmax of -K)
+    order = np.argsort(kl[feasible])
+    assert np.all(np.diff(weights[feasible][order]) <= 0)
+    # the rule of before: temperature 0.1 of the KL's median - min on F, by hand
+    before = PredictabilityMode("lexicographic", slack=0.5, lexicographic_temperature="spread")
+    on_f = kl[feasible]
+    expected = np.zeros_like(kl)
+    expected[feasible] = softmax_weights(on_f - on_f.min(), 0.1 * (np.median(on_f) - on_f.min()))
+    np.testing.assert_allclose(lexicographic_weights(before, task, kl, 1.0), expected, rtol=1e-12)
+
+
+def _two_sample_shift_lambda(a, b, temperature, rho):
+    """J = (0, a), K = (b, 0) at an absolute temperature: w_0(lambda) = sigmoid((a - lambda b) / T), and
+    the shift is w_0(0) - w_0(lambda) = rho at lambda = (a - T logit(w_0(0) - rho)) / b."""
+    first = 1.0 / (1.0 + np.exp(-a / temperature)) - rho
+    return (a - temperature * np.log(first / (1.0 - first))) / b
+
+
+@pytest.mark.parametrize("rho", [0.05, 0.3, 0.6])
+def test_weight_shift_lambda_in_closed_form(rho):
+    a, b, temperature = 2.0, 5.0, 1.5
+    task, kl = np.array([0.0, a]), np.array([b, 0.0])
+    found = weight_shift_lambda(rho, task, kl, lambda _costs: temperature)
+    exact = _two_sample_shift_lambda(a, b, temperature, rho)
+    assert exact <= found <= exact * WEIGHT_SHIFT_RESOLUTION * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("relative", [False, True])
+def test_weight_shift_lambda_is_the_smallest_that_moves_rho_of_the_mass(relative):
+    task, kl = _samples(4)
+
+    def temperature_of(costs):
+        return 0.2 * (np.median(costs) - costs.min()) if relative else 3.0
+
+    found = weight_shift_lambda(DEFAULT_RHO, task, kl, temperature_of)
+    assert weight_shift(task, kl, found, temperature_of) >= DEFAULT_RHO
+    assert weight_shift(task, kl, found / WEIGHT_SHIFT_RESOLUTION, temperature_of) < DEFAULT_RHO
+
+
+@pytest.mark.parametrize("scale", [0.01, 1000.0])
+def test_weight_shift_lambda_is_scale_free(scale):
+    task, kl = _samples(5)
+    mode = PredictabilityMode("adaptive")
+    base = adaptive_lambda(mode, task, kl, 0.3, lambda _costs: 3.0)
+    # the task cost and the temperature in other units: lambda_t in those units
+    assert np.isclose(
+        adaptive_lambda(mode, scale * task, kl, 0.3, lambda _costs: 3.0 * scale), scale * base, rtol=0.011
+    )
+    assert np.isclose(adaptive_lambda(mode, task, scale * kl, 0.3, lambda _costs: 3.0), base / scale, rtol=0.011)
+    assert np.isclose(adaptive_lambda(mode, task, kl, 1.0, lambda _costs: 3.0), base * 2.0 / 1.3)  # conflict
+
+
+def test_weight_shift_lambda_saturates_at_the_bracket_when_the_kl_agrees_with_the_task():
+    # K proportional to J under a spread-relative temperature: no lambda changes the weights.
+    task, _ = _samples(6)
+    kl = 2.0 * task
+
+    def temperature_of(costs):
+        return 0.2 * (np.median(costs) - costs.min())
+
+    assert weight_shift(task, kl, 50.0, temperature_of) < 1e-9
+    found = weight_shift_lambda(0.3, task, kl, temperature_of)
+    assert np.isclose(found, WEIGHT_SHIFT_BRACKET[1] * robust_spread(task) / robust_spread(kl))
+
+
+def test_weight_shift_lambda_without_kl_spread_or_target_is_zero():
+    task, kl = _samples(7)
+    assert weight_shift_lambda(0.3, task, np.full_like(task, 2.0), lambda _costs: 1.0) == 0.0
+    assert weight_shift_lambda(0.0, task, kl, lambda _costs: 1.0) == 0.0
+    with pytest.raises(ValueError, match="temperature_of"):
+        adaptive_lambda(PredictabilityMode("adaptive"), task, kl, 0.0)
+
+
+def test_mode_sample_weights_adaptive_is_the_softmax_at_lambda_t():
+    task, kl = _samples(8)
+    mode = PredictabilityMode("adaptive")
+    weights, weight = mode_sample_weights(mode, task, kl, 3.0)
+    assert weight == weight_shift_lambda(mode.rho, task, kl, lambda _costs: 3.0)
+    np.testing.assert_allclose(weights, softmax_weights(task + weight * kl, 3.0))
 
 
 def test_mode_usage_errors_name_the_setting():
@@ -62,6 +191,17 @@ def test_mode_usage_errors_name_the_setting():
         RunRequest("single-agent", predictability=("fixed",), predictability_slack=0.5)
     with pytest.raises(ValueError, match="predictability_rho"):
         RunRequest("single-agent", predictability=("fixed", "lexicographic"), predictability_rho=0.5)
+    for rho in (-0.1, 1.5, float("nan")):  # a share of the weight mass
+        with pytest.raises(ValueError, match="predictability_rho"):
+            PredictabilityMode("adaptive", rho=rho)
+    assert PredictabilityMode("adaptive", rho=1.5, adaptive_rule="spread").rho == 1.5  # a ratio there
+    with pytest.raises(ValueError, match="predictability_adaptive_rule"):
+        PredictabilityMode("adaptive", adaptive_rule="iqr")
+    with pytest.raises(ValueError, match="predictability_lexicographic_temperature"):
+        PredictabilityMode("lexicographic", lexicographic_temperature="hot")
+    for fraction in (0.0, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="predictability_ess_fraction"):
+            PredictabilityMode("lexicographic", ess_fraction=fraction)
 
 
 @pytest.mark.parametrize(
@@ -85,7 +225,7 @@ def test_plan_runs_fixed_sweeps_lambda_and_the_modes_run_once():
     assert [(run.predictability, run.predictability_weight) for run in runs] == [
         ("fixed", 0.0),
         ("fixed", 5.0),
-        ("adaptive", 0.5),
+        ("adaptive", DEFAULT_RHO),
         ("lexicographic", 0.2),
     ]
     assert Run("s", "mppi", 1.0, 0, 0).key() == ("s", "mppi", 1.0, 0, "fixed")

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from pa_compare.costs.predictability_modes import DEFAULT_RHO
 from pa_compare.experiment.sweep import Run
 from pa_compare.families.single_agent.episode import single_agent_episode
 from pa_compare.families.single_agent.scenario import SingleAgentScenario
@@ -21,14 +22,14 @@ def _short_single_agent():
     return replace(scenario, planner_options=options)
 
 
-@pytest.mark.parametrize("kind, parameter", [("fixed", 5.0), ("adaptive", 0.5), ("lexicographic", 0.2)])
+@pytest.mark.parametrize("kind, parameter", [("fixed", 5.0), ("adaptive", DEFAULT_RHO), ("lexicographic", 0.2)])
 def test_single_agent_each_mode(kind, parameter):
     metrics, log = single_agent_episode(_short_single_agent(), Run("single-agent", "mppi", parameter, 0, 0, kind))
     assert np.all(np.isfinite(log.states))
     assert np.isfinite(metrics["mean_prediction_kl"]) and metrics["mean_prediction_kl"] >= 0
 
 
-@pytest.mark.parametrize("kind, parameter", [("fixed", 2.5), ("adaptive", 0.5), ("lexicographic", 0.2)])
+@pytest.mark.parametrize("kind, parameter", [("fixed", 2.5), ("adaptive", DEFAULT_RHO), ("lexicographic", 0.2)])
 def test_swapping_each_mode(kind, parameter):
     scenario = replace(make_swap_scenario("swap-sym"), max_time_s=2.0)
     metrics, log = run_multi_agent_episode(Run("swap-sym", "mppi", parameter, 0, 0, kind), {"swap-sym": scenario})
@@ -59,23 +60,24 @@ def test_mppi_modes_log_lambda_t_and_fixed_keeps_lambda():
     )
     plan = adaptive.plan(problem)
     assert adaptive.predictability_lambda > 0 and np.all(np.isfinite(plan.states))
-    # multiplying the task cost (goal weight) by c multiplies lambda_t by about c (same samples)
+    # Multiplying the task cost (goal weight) and the softmax temperature by c (the same problem in
+    # other units, the same samples) multiplies lambda_t by c, to the bisection's 1 % resolution.
     scaled_scenario = replace(scenario, cost=replace(scenario.cost, goal_weight=10.0))
     scaled = make_planner(
         "mppi",
         scaled_scenario.planner_spec(1.0, 0),
-        **scenario.planner_options["mppi"],
-        predictability=PredictabilityMode("adaptive", rho=0.5),
+        **{**scenario.planner_options["mppi"], "temperature": 10.0 * scenario.planner_options["mppi"]["temperature"]},
+        predictability=PredictabilityMode("adaptive"),
     )
     scaled.config = replace(scaled.config, warmup_iterations=1)
     adaptive.reset()
     adaptive.config = replace(adaptive.config, warmup_iterations=1)
     adaptive.plan(problem)
     scaled.plan(problem)
-    assert np.isclose(scaled.predictability_lambda, 10.0 * adaptive.predictability_lambda)
+    assert np.isclose(scaled.predictability_lambda, 10.0 * adaptive.predictability_lambda, rtol=0.011)
 
 
-@pytest.mark.parametrize("kind, parameter", [("fixed", 5.0), ("adaptive", 0.5), ("lexicographic", 0.2)])
+@pytest.mark.parametrize("kind, parameter", [("fixed", 5.0), ("adaptive", DEFAULT_RHO), ("lexicographic", 0.2)])
 def test_single_agent_log_holds_each_plans_lambda(kind, parameter):
     _, log = single_agent_episode(_short_single_agent(), Run("single-agent", "mppi", parameter, 0, 0, kind))
     lambdas = log.predictability_lambdas
@@ -93,7 +95,9 @@ def test_swapping_log_holds_each_plans_lambda_and_nan_while_parked():
     _, fixed = run_multi_agent_episode(Run("swap-sym", "mppi", 2.5, 0, 0, "fixed"), {"swap-sym": scenario})
     assert fixed.predictability_lambdas.shape == (fixed.num_steps, fixed.num_agents)
     np.testing.assert_array_equal(fixed.predictability_lambdas, 2.5)
-    _, adaptive = run_multi_agent_episode(Run("swap-sym", "mppi", 0.5, 0, 0, "adaptive"), {"swap-sym": scenario})
+    _, adaptive = run_multi_agent_episode(
+        Run("swap-sym", "mppi", DEFAULT_RHO, 0, 0, "adaptive"), {"swap-sym": scenario}
+    )
     assert np.all(np.isfinite(adaptive.predictability_lambdas))
 
 

@@ -51,6 +51,25 @@ def test_adaptive_solves_with_a_finite_positive_lambda_t():
     assert np.isfinite(planner.predictability_lambda) and planner.predictability_lambda > 0
 
 
+def test_adaptive_lambda_t_is_the_spread_rule_over_the_probe_cloud():
+    """Oracle: the rule recomputed by hand on the same cloud (a fresh planner draws the same one):
+    ``rho * IQR(J) / IQR(K)``, for the default mode (MPPI's weight_shift rule has no weights to shift
+    here) and the explicit spread rule; no other agents, so no closeness factor."""
+    from pa_compare.costs.predictability_modes import SPREAD_RULE_RHO, robust_spread
+
+    scenario, problem = _problem()
+    spec = scenario.planner_spec(1.0, 0)
+    for mode in (
+        PredictabilityMode("adaptive"),
+        PredictabilityMode("adaptive", SPREAD_RULE_RHO, adaptive_rule="spread"),
+    ):
+        planner = make_casadi_mpc(spec, predictability=mode)
+        planner.plan(problem)
+        oracle = make_casadi_mpc(spec, predictability=mode)
+        task, kl = oracle._probe_costs(problem, oracle._guess_controls())
+        assert np.isclose(planner.predictability_lambda, mode.rho * robust_spread(task) / robust_spread(kl), rtol=1e-12)
+
+
 def test_lexicographic_is_at_least_as_predictable_as_the_task_optimum_within_the_slack():
     scenario, problem = _problem()
     spec = scenario.planner_spec(1.0, 0)

@@ -12,7 +12,7 @@ second call only runs what is missing)::
 
 Figures: ``<experiment>_pareto.png`` (two panels: task metric against mean_prediction_kl, and against
 PE; copied to ``docs/images/predictability_modes_<experiment>.png``), and ``summary.md`` (the means per
-variant). Every experiment runs at the modes' one set of defaults (rho 0.5, slack 0.2).
+variant). Every experiment runs at the modes' one set of defaults (rho 0.3, slack 0.2; ``pa_compare.costs.predictability_modes``).
 """
 
 from __future__ import annotations
