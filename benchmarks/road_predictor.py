@@ -2,13 +2,16 @@
 
 What is measured
     The wall-clock time of one ``predict(joint_state)`` call of each model on the same replayed states: a
-    seeded ``t-junction-3`` closed-loop episode (3 vehicles, seed 0, lambda 1) and, for more vehicles, the
-    same states with the vehicles duplicated on their own lanes 40 m behind (6 vehicles). The learned model
-    is the shipped one (``pa_compare/prediction/weights/road_mlp.npz``), run in numpy with its one-second
-    history; the rule-based model is the scenario's. Rounds alternate the models so that a slow spell of
-    the shared machine falls on each alike; the garbage collector is off while timing. The table gives
-    median, 90th percentile and maximum, and both sides of the ratio (learned / rule-based medians).
-    The issue's target: the learned model within 2 ms per step.
+    seeded ``t-junction`` closed-loop episode (2 vehicles, seed 0, lambda 1), a ``t-junction-3`` one (3
+    vehicles) and, for more vehicles, the latter's states with the vehicles duplicated on their own lanes
+    40 m behind (6 vehicles). The learned model is the shipped one
+    (``pa_compare/prediction/weights/road_mlp.npz``), run in numpy with its one-second history, every
+    vehicle of the step in one batch; the rule-based model is the scenario's. Rounds alternate the models so
+    that a slow spell of the shared machine falls on each alike; the garbage collector is off while timing.
+    The table gives median, 90th percentile and maximum wall time, the median CPU time of the process (less
+    sensitive to other processes on a loaded machine, though not immune: shared caches and cores), and both
+    sides of the ratio (learned / rule-based medians). The issue's target: the learned model within 2 ms
+    per step.
 
 How to run
     ``python benchmarks/road_predictor.py [--json PATH] [--rounds N]``
@@ -40,8 +43,12 @@ from pa_compare.prediction.road import ConstantVelocityRoadPredictor, RuleBasedR
 TARGET_MS = 2.0
 
 
-def replayed_states(duplicate: bool):
-    scenario = make_road_scenario("t-junction-3")
+#: (scenario, duplicated 40 m behind): 2, 3 and 6 vehicles.
+CASES = (("t-junction", False), ("t-junction-3", False), ("t-junction-3", True))
+
+
+def replayed_states(duplicate: bool, name: str = "t-junction-3"):
+    scenario = make_road_scenario(name)
     states = simulate_road(scenario, make_vehicle_planners(scenario, "mppi", 1.0, 0), scenario.initial_states(0)).states
     references = list(scenario.references)
     priorities = [vehicle.has_priority for vehicle in scenario.vehicles]
@@ -71,20 +78,23 @@ def models(scenario, references: list[ReferencePath], priorities):
     }
 
 
-def time_case(states, predictors, rounds: int) -> dict[str, list[float]]:
+def time_case(states, predictors, rounds: int) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Per model the wall and the process CPU milliseconds of every ``predict`` call."""
     times = {name: [] for name in predictors}
+    cpu = {name: [] for name in predictors}
     gc.disable()
     try:
         for _ in range(rounds):
             for name, predictor in predictors.items():
                 predictor.reset()
                 for state in states:
-                    started = time.perf_counter()
+                    started, started_cpu = time.perf_counter(), time.process_time()
                     predictor.predict(state)
                     times[name].append(1e3 * (time.perf_counter() - started))
+                    cpu[name].append(1e3 * (time.process_time() - started_cpu))
     finally:
         gc.enable()
-    return times
+    return times, cpu
 
 
 def main() -> int:
@@ -94,17 +104,18 @@ def main() -> int:
     args = parser.parse_args()
     load_before = load_average()
     cases = []
-    for duplicate in (False, True):
-        scenario, states, references, priorities = replayed_states(duplicate)
-        times = time_case(states, models(scenario, references, priorities), args.rounds)
+    for name, duplicate in CASES:
+        scenario, states, references, priorities = replayed_states(duplicate, name)
+        times, cpu = time_case(states, models(scenario, references, priorities), args.rounds)
         summary = {
-            name: {
+            model: {
                 "median_ms": float(np.median(t)),
                 "p90_ms": float(np.percentile(t, 90)),
                 "max_ms": float(np.max(t)),
+                "cpu_median_ms": float(np.median(cpu[model])),
                 "calls": len(t),
             }
-            for name, t in times.items()
+            for model, t in times.items()
         }
         cases.append(
             {
@@ -116,11 +127,12 @@ def main() -> int:
                 "learned_within_target": summary["learned"]["median_ms"] <= TARGET_MS,
             }
         )
-    print(f"{'vehicles':>8} {'model':<18} {'median ms':>10} {'p90 ms':>8} {'max ms':>8}")
+    print(f"{'vehicles':>8} {'model':<18} {'median ms':>10} {'p90 ms':>8} {'max ms':>8} {'cpu median ms':>14}")
     for case in cases:
         for name, row in case["models"].items():
             print(
                 f"{case['vehicles']:>8} {name:<18} {row['median_ms']:10.3f} {row['p90_ms']:8.3f} {row['max_ms']:8.3f}"
+                f" {row['cpu_median_ms']:14.3f}"
             )
         print(
             f"{case['vehicles']:>8} learned / rule-based = {case['learned_median_ms']:.3f} / "

@@ -25,7 +25,9 @@ config setting) and what is valid, before anything runs (no output folder is cre
 whole numbers (``--runs``, ``--workers`` >= 1, ``--seed`` >= 0); ``--lambdas`` and ``--planners`` are
 comma-separated lists with no empty entries (``1,,2`` is refused as a likely typo rather than read as
 ``1,2``) and no repeats, and every lambda is a finite number >= 0; ``--dask`` runs on the cluster's
-workers, so it cannot be combined with ``--workers``.
+workers, so it cannot be combined with ``--workers``. A run whose scenes were all skipped (a CommonRoad
+``FILE.xml`` whose ego cannot be placed) writes ``DIR/summary.md`` with the reason, prints one line and
+exits with status 3.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from pa_compare.families.road.traffic import TRAFFIC_SCENARIOS
 from pa_compare.planning.registry import available_planners, check_planners_solve, planner_entry
 
 EXIT_USAGE = 2
+EXIT_SKIPPED = 3  # nothing ran: every scene was skipped (the reason is printed and in summary.md)
 EXIT_INTERRUPTED = 130
 
 #: What a run reports as a usage error (exit 2) instead of a traceback: bad names, numbers or files,
@@ -389,7 +392,12 @@ def _usage_error(error: Exception) -> int:
 
 
 def _report(outcome) -> int:
-    """Print an experiment's summary and files; the exit status says whether it was interrupted."""
+    """Print an experiment's summary and files; the exit status says whether it was interrupted or skipped."""
+    skipped = getattr(outcome, "skipped", ())
+    if skipped:  # one line per skipped scene, nothing else: nothing ran
+        for scene in skipped:
+            print(f"skipped {scene.name}: {scene.reason} (see {outcome.files['summary']})", file=sys.stderr)
+        return EXIT_SKIPPED
     print(outcome.summary_markdown)
     for label, path in outcome.files.items():
         print(f"{label}: {path}")

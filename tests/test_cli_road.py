@@ -159,3 +159,58 @@ def test_a_broken_commonroad_file_is_a_usage_error_naming_the_file(tmp_path, cap
     assert str(path) in capsys.readouterr().err
     assert cli.main(["export", "no-such-scenario", str(tmp_path / "x.xml")]) == 2
     assert "unknown road scenario 'no-such-scenario'" in capsys.readouterr().err
+
+
+def _ego_moved(tmp_path, name: str, old: str, new: str):
+    """The benchmark fixture (one ego among recorded obstacles) with one value of its planning problem changed."""
+    from pathlib import Path
+
+    source = (Path(__file__).parent / "data" / "commonroad" / "ego-obstacles-2020a.xml").read_text()
+    start = source.index("<planningProblem")
+    assert old in source[start:]
+    path = tmp_path / name
+    path.write_text(source[:start] + source[start:].replace(old, new, 1))
+    return path
+
+
+def test_a_commonroad_scene_whose_ego_cannot_be_placed_is_skipped_with_its_reason(tmp_path, capsys):
+    import commonroad  # noqa: F401  (the dev extra installs commonroad-io: missing, this fails)
+
+    # Ego start x = 20 m -> 46 m: on obstacle 100 (x = 45 m, same lane) at the first step.
+    overlap = _ego_moved(tmp_path, "overlap.xml", "<x>20.0</x>", "<x>46.0</x>")
+    # Ego start y = -1.75 m -> 30 m: on no lanelet (the road spans y in [-3.5, 3.5] m).
+    offroad = _ego_moved(tmp_path, "offroad.xml", "<y>-1.75</y>", "<y>30.0</y>")
+    for path, reason in ((overlap, "its start overlaps obstacle_100"), (offroad, "is on no lanelet")):
+        out = tmp_path / path.stem
+        assert cli.main(["run", str(path), "--out", str(out)]) == cli.EXIT_SKIPPED == 3
+        captured = capsys.readouterr()
+        assert captured.out == ""
+        (line,) = captured.err.splitlines()  # one line: what was skipped and why
+        assert line.startswith(f"skipped {path.stem}: planning problem 300") and reason in line, line
+        assert str(out / "summary.md") in line
+        summary = (out / "summary.md").read_text()
+        assert "## Skipped scenes" in summary and f"| {path.stem} | planning problem 300" in summary
+        assert reason in summary
+        assert sorted(p.name for p in out.iterdir()) == ["summary.md"]  # nothing ran: no results, no recording
+    # The same file with the ego where the fixture has it runs (the skip is about the placement, not the file).
+    fine = _ego_moved(tmp_path, "fine.xml", "<x>20.0</x>", "<x>20.0</x>")
+    config = tmp_path / "short.toml"
+    config.write_text(SHORT)
+    args = ["run", str(fine), "--lambdas", "0", "--config", str(config), "--out", str(tmp_path / "fine"), "--no-record"]
+    assert cli.main(args) == 0
+    assert [row["status"] for row in read_results(tmp_path / "fine" / "results.csv")] == ["ok"]
+    capsys.readouterr()
+
+
+def test_a_missing_commonroad_file_and_a_bad_config_stay_usage_errors(tmp_path, capsys):
+    import commonroad  # noqa: F401  (the dev extra installs commonroad-io: missing, this fails)
+
+    missing = tmp_path / "missing.xml"
+    assert cli.main(["run", str(missing), "--out", str(tmp_path / "out")]) == 2
+    assert str(missing) in capsys.readouterr().err
+    overlap = _ego_moved(tmp_path, "overlap.xml", "<x>20.0</x>", "<x>46.0</x>")
+    config = tmp_path / "bad.toml"
+    config.write_text("max_time_s = [\n")
+    assert cli.main(["run", str(overlap), "--config", str(config), "--out", str(tmp_path / "o")]) == 2
+    assert "--config" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -26,6 +26,7 @@ mixture's mean distance) and "yield" (the others), ``go_weights`` the go group's
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import zipfile
@@ -98,14 +99,76 @@ def pad_history(positions: np.ndarray, speeds: np.ndarray, headings: np.ndarray,
     contiguous (true from some index on)."""
     positions, speeds = positions.copy(), speeds.copy()
     count, length = valid.shape
-    first = length - np.sum(valid, axis=1)  # index of the earliest valid entry
-    for i in np.nonzero(first > 0)[0]:
-        k0 = first[i]
-        v, h = speeds[i, k0], headings[i, k0]
-        back = (k0 - np.arange(k0))[:, None] * v * 0.1  # steps before the first valid one, dt = 0.1 s
-        positions[i, :k0] = positions[i, k0] - back * np.array([math.cos(h), math.sin(h)])
-        speeds[i, :k0] = v
+    first = length - np.sum(valid, axis=1)  # (N,) index of the earliest valid entry
+    if not np.any(first > 0):
+        return positions, speeds
+    rows = np.arange(count)
+    v, h = speeds[rows, first], headings[rows, first]  # (N,) at the earliest valid entry
+    steps_back = first[:, None] - np.arange(length)  # (N, L) steps before the first valid one (dt = 0.1 s)
+    before = steps_back > 0
+    back = steps_back * v[:, None] * 0.1
+    direction = np.array([[math.cos(value), math.sin(value)] for value in h])  # math's, as before: to the bit
+    continued = positions[rows, first][:, None] - back[..., None] * direction[:, None]
+    positions[before] = continued[before]
+    speeds[before] = np.broadcast_to(v[:, None], (count, length))[before]
     return positions, speeds
+
+
+@dataclass(frozen=True)
+class RouteBatch:
+    """Every vehicle's lane (route centre line) ready for one step's features of every vehicle at once.
+
+    ``project`` is the compiled global projection (``pa_compare.compiled.projection.project``, to the bit
+    ``Polyline.project``); ``points_at`` is ``Polyline.pose_at``'s arithmetic on padded arrays: ``R`` routes of
+    up to ``P`` vertices, pads repeating the last vertex with arc length ``inf`` (never <= s).
+    """
+
+    routes: tuple[Polyline, ...]
+    vertices: np.ndarray  # (R, P, 2)
+    arcs: np.ndarray  # (R, P) arc length of every vertex, pads inf
+    segments: np.ndarray  # (R,) number of segments of each route
+
+    @classmethod
+    def of(cls, routes: Sequence[Polyline]) -> RouteBatch:
+        routes = tuple(routes)
+        most = max((len(route.vertices) for route in routes), default=2)
+        vertices = np.empty((len(routes), most, 2))
+        arcs = np.full((len(routes), most), np.inf)
+        for r, route in enumerate(routes):
+            count = len(route.vertices)
+            vertices[r, :count] = route.vertices
+            vertices[r, count:] = route.vertices[-1]
+            arcs[r, :count] = route.arc_lengths
+        segments = np.array([len(route.vertices) - 1 for route in routes], dtype=int)
+        return cls(routes, vertices, arcs, segments)
+
+    def __len__(self) -> int:
+        return len(self.routes)
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(s, d)`` of ``(N, 2)`` points on every route: ``(R, N)`` each (non-finite points: numpy's
+        ``Polyline.project``, which the compiled one does not cover)."""
+        from pa_compare.compiled.projection import project
+
+        compiled = bool(np.all(np.isfinite(points)))
+        s, d = np.empty((len(self.routes), len(points))), np.empty((len(self.routes), len(points)))
+        for r, route in enumerate(self.routes):
+            s[r], d[r] = project(points, route.vertices, route.arc_lengths) if compiled else route.project(points)
+        return s, d
+
+    def points_at(self, s: np.ndarray) -> np.ndarray:
+        """``(R, K, 2)`` positions at arc lengths ``s`` ``(R, K)`` along each route (``Polyline.pose_at``)."""
+        found = np.stack(
+            [np.searchsorted(route.arc_lengths, s[r], side="right") for r, route in enumerate(self.routes)]
+        )
+        segment = np.clip(found - 1, 0, self.segments[:, None] - 1)
+        rows = np.arange(len(self.routes))[:, None]
+        start = self.vertices[rows, segment]
+        direction = self.vertices[rows, segment + 1] - start
+        first = self.arcs[rows, segment]
+        length = self.arcs[rows, segment + 1] - first
+        fraction = (s - first) / length
+        return start + fraction[..., None] * direction
 
 
 def encode(
@@ -113,46 +176,60 @@ def encode(
     positions: np.ndarray,
     speeds: np.ndarray,
     headings: np.ndarray,
-    routes: Sequence[Polyline],
+    routes: Sequence[Polyline] | RouteBatch,
     present: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``(N, F)`` features of every vehicle of one step.
+    """``(N, F)`` features of every vehicle of one step, all vehicles at once.
 
     Args:
         positions: ``(N, L, 2)`` positions, oldest first, the current one last (``L = history_steps + 1``).
         speeds: ``(N, L)`` speeds; headings: ``(N,)`` current headings.
-        routes: each vehicle's lane (route centre line, continued past its ends).
+        routes: each vehicle's lane (route centre line, continued past its ends), or their ``RouteBatch``
+            (built once per set of routes by the predictor).
         present: ``(N,)`` which vehicles exist now (absent ones are no one's neighbour); default all.
     """
     count = len(positions)
+    batch = routes if isinstance(routes, RouteBatch) else RouteBatch.of(routes)
     present = np.ones(count, dtype=bool) if present is None else np.asarray(present, dtype=bool)
     scale = settings.position_scale_m
     origin = positions[:, -1]
     c, s = np.cos(headings), np.sin(headings)
     rotation = np.stack((np.stack((c, s), -1), np.stack((-s, c), -1)), -2)  # world -> frame, (N, 2, 2)
+    transposed = np.swapaxes(rotation, -1, -2)
     history = np.einsum("nij,nlj->nli", rotation, positions[:, :-1] - origin[:, None]) / scale
-    lanes = np.empty((count, len(settings.lane_arcs_m), 2))
-    lateral = np.empty(count)
-    neighbour_features = np.zeros((count, settings.neighbours, 9))
     velocity = speeds[:, -1, None] * np.stack((c, s), -1)
     arcs = np.asarray(settings.lane_arcs_m)
-    for i, route in enumerate(routes):
-        along, offsets = route.project(origin)  # every vehicle on vehicle i's lane
-        lateral[i] = offsets[i]
-        points, _ = route.pose_at(along[i] + arcs)
-        lanes[i] = (points - origin[i]) @ rotation[i].T / scale
-        distance = np.linalg.norm(origin - origin[i], axis=1)
-        candidates = np.nonzero(present & (distance < settings.neighbour_radius_m) & (np.arange(count) != i))[0]
-        nearest = candidates[np.argsort(distance[candidates], kind="stable")][: settings.neighbours]
-        if len(nearest):
-            slots = neighbour_features[i, : len(nearest)]
-            slots[:, 0:2] = (origin[nearest] - origin[i]) @ rotation[i].T / scale
-            slots[:, 2:4] = (velocity[nearest] - velocity[i]) @ rotation[i].T / scale
-            dh = headings[nearest] - headings[i]
-            slots[:, 4], slots[:, 5] = np.cos(dh), np.sin(dh)
-            slots[:, 6] = np.minimum(np.maximum((along[nearest] - along[i]) / scale, -5.0), 5.0)
-            slots[:, 7] = np.minimum(np.maximum(offsets[nearest] / 5.0, -2.0), 2.0)
-            slots[:, 8] = 1.0
+    rows = np.arange(count)
+    # (N, N): every vehicle on vehicle i's lane (row i). Compiled: the numpy projection of N points on N
+    # lanes of ~600 segments each was half of a step's time.
+    along, offsets = batch.project(origin)
+    lateral = offsets[rows, rows]
+    points = batch.points_at(along[rows, rows, None] + arcs)  # (N, A, 2)
+    # Row vectors times each rotation's transpose, batched: the same products, to the bit, as one vehicle's
+    # ``(points - origin[i]) @ rotation[i].T`` (numpy's matmul; an einsum or written-out sums round
+    # differently, and the closed loop amplifies 1e-16 differences into other runs).
+    lanes = np.matmul(points - origin[:, None], transposed) / scale
+    # The nearest present others within the radius, nearest first (ties: the lower index).
+    distance = np.linalg.norm(origin[None, :, :] - origin[:, None, :], axis=-1)  # (N, N), row i: from i
+    candidate = present[None, :] & (distance < settings.neighbour_radius_m) & ~np.eye(count, dtype=bool)
+    order = np.argsort(np.where(candidate, distance, np.inf), axis=1, kind="stable")[:, : settings.neighbours]
+    used = candidate[rows[:, None], order]  # (N, K) slot holds a neighbour
+    neighbour_features = np.zeros((count, settings.neighbours, 9))
+    if order.shape[1]:
+        slots = np.zeros((count, order.shape[1], 9))
+        found = used.sum(axis=1)  # neighbours are the first slots, so the rows 0 .. found - 1
+        for k in np.unique(found[found > 0]):  # matmul of k-row matrices: k = 1 rounds otherwise than k > 1
+            group = np.nonzero(found == k)[0]
+            chosen = order[group, :k]
+            slots[group, :k, 0:2] = np.matmul(origin[chosen] - origin[group, None], transposed[group]) / scale
+            slots[group, :k, 2:4] = np.matmul(velocity[chosen] - velocity[group, None], transposed[group]) / scale
+        dh = headings[order] - headings[:, None]
+        slots[..., 4], slots[..., 5] = np.cos(dh), np.sin(dh)
+        own_along = along[rows, rows][:, None]
+        slots[..., 6] = np.minimum(np.maximum((along[rows[:, None], order] - own_along) / scale, -5.0), 5.0)
+        slots[..., 7] = np.minimum(np.maximum(offsets[rows[:, None], order] / 5.0, -2.0), 2.0)
+        slots[..., 8] = 1.0
+        neighbour_features[:, : order.shape[1]] = np.where(used[..., None], slots, 0.0)
     return np.concatenate(
         (
             history.reshape(count, -1),
@@ -303,6 +380,54 @@ def moment_match(weights: np.ndarray, means: np.ndarray, covariances: np.ndarray
     return mean, 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
 
 
+#: ``gaussians`` skips ``Prediction``'s checks only for covariances this far inside what they accept: an
+#: eigenvalue ratio below 1e10 (``MAX_COVARIANCE_CONDITION`` is 1e12), so rounding cannot flip the verdict.
+_CLEARLY_CONDITIONED = 1e10
+#: The fields ``gaussians`` fills; if ``Prediction`` ever has others, it uses the constructor instead.
+_PREDICTION_FIELDS = ("weights", "means", "covariances")
+
+
+def gaussians(means: np.ndarray, covariances: np.ndarray) -> tuple[Prediction, ...]:
+    """``Prediction.gaussian(means[i], covariances[i])`` for every vehicle ``i`` of ``(N, H, 2)`` means and
+    ``(N, H, 2, 2)`` covariances, checked once for the whole step.
+
+    ``Prediction``'s own checks (finite, symmetric, positive definite, condition number, with ``eigvalsh``)
+    run per object and took half of a step's time. Here all covariances are checked at once in closed
+    form (a symmetric 2x2 block's eigenvalues); when every value is finite, every block exactly symmetric
+    and its eigenvalues positive with a ratio below ``_CLEARLY_CONDITIONED``, ``Prediction`` would accept
+    each, and each is filled as its constructor fills it (weights 1, read-only C-ordered float arrays).
+    Anything else goes through the constructor, so a bad prediction raises ``Prediction``'s own error.
+    """
+    means = np.asarray(means, dtype=float)
+    covariances = np.asarray(covariances, dtype=float)
+    a, b, c = covariances[..., 0, 0], covariances[..., 0, 1], covariances[..., 1, 1]
+    half_trace, half_gap = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+    low, high = half_trace - half_gap, half_trace + half_gap
+    clear = (
+        tuple(f.name for f in dataclasses.fields(Prediction)) == _PREDICTION_FIELDS
+        and means.ndim == 3
+        and covariances.shape == means.shape + (2,)
+        and bool(np.all(np.isfinite(means)))
+        and bool(np.all(np.isfinite(covariances)))
+        and bool(np.all(b == covariances[..., 1, 0]))
+        and bool(np.all(low * _CLEARLY_CONDITIONED > high))
+        and bool(np.all(high > 0.0))
+    )
+    if not clear:
+        return tuple(Prediction.gaussian(m, c) for m, c in zip(means, covariances))
+    weights = np.ones((means.shape[1], 1))
+    weights.flags.writeable = False
+    predictions = []
+    for mean, covariance in zip(means, covariances):
+        prediction = object.__new__(Prediction)  # checked above: filled as Prediction.__post_init__ fills it
+        for name, value in (("weights", weights), ("means", mean[:, None, :]), ("covariances", covariance[:, None])):
+            value = np.array(value, dtype=float, order="C")
+            value.flags.writeable = False
+            object.__setattr__(prediction, name, value)
+        predictions.append(prediction)
+    return tuple(predictions)
+
+
 @dataclass(frozen=True)
 class LearnedRoadPredictions(RoadPredictions):
     """``RoadPredictions`` with the network's modes: ``mode_weights`` ``(N, M)``, ``all_mode_means``
@@ -354,6 +479,7 @@ class LearnedRoadPredictor:
         self.network = weights if isinstance(weights, RoadMLP) else load_weights(weights)
         settings = self.network.settings
         self.routes = tuple(routes)
+        self._batch = RouteBatch.of(self.routes)  # the lanes as padded arrays, built once
         self.horizon_steps = int(horizon_steps)
         check_positive("dt_s", dt_s)
         if abs(dt_s - settings.dt_s) > 1e-9:
@@ -400,14 +526,14 @@ class LearnedRoadPredictor:
     ) -> LearnedRoadPredictions:
         """Predictions from padded histories (``encode``'s arguments)."""
         settings, horizon = self.network.settings, self.horizon_steps
-        features = encode(settings, positions, speeds, headings, self.routes, present)
+        features = encode(settings, positions, speeds, headings, self._batch, present)
         weights, means, chol = self.network.predict_frame(features, speeds[:, -1])
         origin = positions[:, -1]
         world_means, covariances = to_world(means[:, :, :horizon], chol[:, :, :horizon], origin, headings)
         mean, covariance = moment_match(weights, world_means, covariances)
         go_weights, groups = _go_yield(weights, world_means, origin)
         return LearnedRoadPredictions(
-            predictions=tuple(Prediction.gaussian(mean[i], covariance[i]) for i in range(len(mean))),
+            predictions=gaussians(mean, covariance),
             headings=_headings_along(origin, mean, headings),
             go_weights=go_weights,
             mode_means=groups,

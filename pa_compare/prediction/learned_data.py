@@ -26,7 +26,13 @@ import numpy as np
 
 from pa_compare.core.roads import Polyline
 from pa_compare.costs.road import ReferencePath
-from pa_compare.prediction.learned import LearnedPredictorError, LearnedRoadPredictor, LearnedSettings, encode
+from pa_compare.prediction.learned import (
+    LearnedPredictorError,
+    LearnedRoadPredictor,
+    LearnedSettings,
+    RouteBatch,
+    encode,
+)
 from pa_compare.prediction.learned import pad_history as _pad
 from pa_compare.prediction.road import RoadPredictorConfig, RuleBasedRoadPredictor
 
@@ -35,8 +41,10 @@ SCENES_FORMAT = "pa-compare-road-scenes-v1"
 #: Where absent vehicles are put when a model needs every vehicle's state (far from every road).
 ABSENT_M = np.array([1.0e4, 1.0e4])
 DT_S = 0.1
-#: The SUMO recorder's sidecar format (``pa_compare/families/road/traffic/export.py``).
-SIDECAR_FORMAT = "pa-compare human reference 1"
+#: The SUMO recorder's sidecar formats (``pa_compare/families/road/traffic/export.py``): 2 (the XML holds every
+#: vehicle but the ego; ``not_in_xml``: those recorded at one step) and 1 (``entering``: the vehicles entering
+#: after time 0, which the XML of that format left out).
+SIDECAR_FORMATS = ("pa-compare human reference 2", "pa-compare human reference 1")
 
 
 @dataclass(frozen=True)
@@ -231,15 +239,17 @@ def read_commonroad_scene(path: str | Path) -> Scene | None:
 
 
 def _sidecar_tracks(path: Path) -> list:
-    """The vehicles the SUMO recorder keeps beside the XML (``scene_III.human.json``: the ego, and the vehicles
-    entering after time 0, which the 2020a schema cannot hold as dynamic obstacles), as tracks."""
+    """The vehicles the SUMO recorder keeps beside the XML (``scene_III.human.json``: the ego, and in format 1
+    the vehicles entering after time 0), as tracks; a vehicle recorded at one step only is no track."""
     sidecar = path.with_suffix(".human.json")
     if not sidecar.is_file():
         return []
     data = json.loads(sidecar.read_text())
-    if data.get("format") != SIDECAR_FORMAT:
-        raise LearnedPredictorError(f"{sidecar}: sidecar of format {data.get('format')!r}, expected {SIDECAR_FORMAT!r}")
-    vehicles = [data["ego"], *data.get("entering", {}).values()]
+    if data.get("format") not in SIDECAR_FORMATS:
+        raise LearnedPredictorError(
+            f"{sidecar}: sidecar of format {data.get('format')!r}, expected one of {', '.join(map(repr, SIDECAR_FORMATS))}"
+        )
+    vehicles = [data["ego"], *data.get("entering", {}).values(), *data.get("not_in_xml", {}).values()]
     return [
         (
             np.asarray(v["time_step"], dtype=int),
@@ -345,13 +355,14 @@ def make_samples(scenes: Sequence[Scene], settings: LearnedSettings, stride: int
     horizon = settings.horizon_steps
     features, targets, speeds, owners = [], [], [], []
     for index, scene in enumerate(scenes):
+        routes = RouteBatch.of(scene.routes)  # once per scene, not per step
         for step in range(0, scene.num_steps - horizon, stride):
             full = future_mask(scene, step, horizon)
             if not full.any():
                 continue
             positions, hist_speeds, heading = history_at(scene, step, settings)
             present = scene.present[step]
-            x = encode(settings, positions, hist_speeds, heading, scene.routes, present)
+            x = encode(settings, positions, hist_speeds, heading, routes, present)
             origin = positions[:, -1]
             c, s = np.cos(heading), np.sin(heading)
             rotation = np.stack((np.stack((c, s), -1), np.stack((-s, c), -1)), -2)

@@ -7,7 +7,6 @@ metadata); the closed form of a moment-matched mixture.
 """
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -206,25 +205,6 @@ def test_a_shorter_horizon_is_the_prefix_and_other_time_steps_are_refused():
         LearnedRoadPredictor(routes, 20, 0.2)
     with pytest.raises(ValueError, match="horizon_steps"):
         LearnedRoadPredictor(routes, 25, 0.1)
-
-
-def test_predicting_all_vehicles_of_a_step_takes_at_most_2_ms():
-    """2 ms on an idle machine; on the loaded shared 2-core machines only the ratio to the rule-based model
-    timed in the same rounds is comparable, so either bound passes (benchmarks/road_predictor.py reports both)."""
-    count = 4
-    paths = [Polyline(np.column_stack((np.linspace(-50, 400, 901), np.full(901, 3.5 * i)))) for i in range(count)]
-    references = [ReferencePath(path, np.ones(901), np.ones(901), 0.5) for path in paths]
-    learned = LearnedRoadPredictor(paths, 20, 0.1)
-    rule = RuleBasedRoadPredictor(references, [True] + [False] * (count - 1), 4.5, 20, 0.1)
-    states = joint_states(np.random.default_rng(5), count, 60)
-    times = {"learned": [], "rule": []}
-    for state in states:
-        for name, model in (("learned", learned), ("rule", rule)):
-            started = time.perf_counter()
-            model.predict(state)
-            times[name].append(time.perf_counter() - started)
-    learned_s, rule_s = np.median(times["learned"][5:]), np.median(times["rule"][5:])
-    assert learned_s < max(2e-3, rule_s), (learned_s, rule_s)
 
 
 def test_the_model_choice_builds_each_model():

@@ -13,8 +13,10 @@ Two kinds of files
 - One planning problem: a benchmark scenario, an ego among recorded obstacles. The ego is planned (mapping
   below; its steps count from its initial time step). Every dynamic obstacle becomes a ``ReplayedVehicle``
   (non-reactive: its recorded initial state and trajectory, ``(position, orientation, velocity)``, a missing
-  velocity read as 0; absent after its last state, as CommonRoad defines; states before the ego's initial
-  time step dropped; a trajectory whose time steps are not consecutive is refused), every static obstacle a
+  velocity read as 0; present from its initial state's time step, which may be after the ego's first one
+  (a vehicle entering the recorded scene late: ``ReplayedVehicle.first_step``), to its last state's, absent
+  before and after, as CommonRoad defines; states before the ego's initial time step dropped; a trajectory
+  whose time steps are not consecutive is refused), every static obstacle a
   static one. Shapes: rectangles (an ``origin_x_shift`` moves the box centre) and circles (a box of the
   diameter); other shapes are refused naming the obstacle. Obstacles are named ``obstacle_<id>`` and
   predicted along the lanes holding their first state (each lane's first successor), or straight along
@@ -22,8 +24,10 @@ Two kinds of files
   intervals): the route then runs from the start's lanelet along each lanelet's first successor (file
   order; up to ``ROUTE_ALONG_SUCCESSORS_M``), and the ego has arrived at the first step inside the goal's
   time window at which it is on that route (``VehicleSpec.goal_window_steps``); velocity and orientation
-  intervals are not checked. An ego that cannot be placed (on no lanelet, its footprint overlapping an
-  obstacle at the first step) is refused naming the file and the planning problem.
+  intervals are not checked. An ego that cannot be placed (its start on no lanelet or against the
+  lanelets' direction, its footprint off the road or overlapping an obstacle present at the first step)
+  raises ``EgoPlacementError`` (a ``CommonRoadError``) naming the file and the planning problem: the file is
+  sound but the scene cannot be run, so ``pa-compare run FILE.xml`` and ``table-3`` skip it with that reason.
 
 Mapping (pa-compare -> CommonRoad -> pa-compare)
 ------------------------------------------------
@@ -76,7 +80,9 @@ Errors
 ------
 Everything ``load_commonroad`` rejects raises ``CommonRoadError`` (a ``RoadError``, so a ``ValueError``) whose
 message starts with the file name and names the element: a file that is not XML, broken XML, a document
-that does not follow the CommonRoad 2020a schema (with the line), a lanelet whose geometry ``Lane`` rejects
+that does not follow the CommonRoad 2020a schema (with the line; one deviation is accepted: a dynamic
+obstacle's initial state at a time step after 0, which CommonRoad's dataset converters write and
+commonroad-io reads, though the XSD it ships fixes that time at 0), a lanelet whose geometry ``Lane`` rejects
 (``lanelet ID``), a planning problem whose start is on no lanelet, whose goal cannot be reached along
 successors, whose reference path leaves the road or whose vehicle is spawned off-road (``planning problem
 ID``), a lanelet longer than ``MAX_LANELET_LENGTH_M``; and, at the boundary, whatever numpy or commonroad-io
@@ -121,6 +127,13 @@ _CONTENT_ERRORS = (ValueError, TypeError, ArithmeticError, LookupError, Attribut
 
 class CommonRoadError(RoadError):
     """A CommonRoad file that cannot be used; the message starts with the file name and names the element."""
+
+
+class EgoPlacementError(CommonRoadError):
+    """A benchmark scenario (one planning problem) whose ego cannot be placed: its start is on no lanelet,
+    against every lanelet's direction there, its footprint leaves the road, or it overlaps an obstacle
+    present at the first step. The file itself is sound: ``pa-compare run FILE.xml`` and ``table-3`` skip
+    such a scene with this message as the reason, where a broken file is a usage error."""
 
 
 # --- public API -------------------------------------------------------------------------------------
@@ -170,11 +183,12 @@ def load_commonroad(
     Args:
         path: the ``.xml`` file.
         default_priority: ``has_priority`` of vehicles whose right of way no traffic sign settles.
-        extra_replayed: replayed vehicles the file cannot hold, added after its obstacles (one planning
-            problem only): e.g. the vehicles that enter a recorded scene after step 0 (CommonRoad 2020a wants
-            every dynamic obstacle at step 0; ``table3`` reads them from the scene's sidecar). Steps count
-            from the ego's initial step; one without a ``route`` is predicted along the lanes holding its
-            first state, like an obstacle.
+        extra_replayed: replayed vehicles the file does not hold, added after its obstacles (one planning
+            problem only): e.g. those of a recorded scene kept in its sidecar (``table3`` reads them: the
+            vehicles recorded at one step of a SUMO scene, or, in scenes recorded before the exporter wrote
+            late obstacles into the XML, the vehicles entering after step 0). Steps count from the ego's
+            initial step; one without a ``route`` is predicted along the lanes holding its first state, like
+            an obstacle.
         scenario_overrides: ``RoadScenario`` fields to set (``name``, ``dt_s``, ``max_time_s``, ``vehicle``,
             ``cost``...); ``network`` and ``vehicles`` come from the file.
 
@@ -344,7 +358,15 @@ def _from_commonroad(
             if ego_mode:
                 start_step = int(problem.initial_state.time_step)
             vehicle, kind, goal_step = _vehicle_from(
-                problem, network, name, element, parameters, signs, positionless=ego_mode, start_step=start_step
+                problem,
+                network,
+                name,
+                element,
+                parameters,
+                signs,
+                positionless=ego_mode,
+                start_step=start_step,
+                placement=EgoPlacementError if ego_mode else CommonRoadError,
             )
         except CommonRoadError:
             raise
@@ -447,11 +469,13 @@ def _vehicle_from(
     signs: dict[int, str],
     positionless: bool = False,
     start_step: int = 0,
+    placement: type[CommonRoadError] = CommonRoadError,
 ) -> tuple[VehicleSpec, str | None, int]:
     """``(VehicleSpec with has_priority unset, first sign kind on the route, last goal time step)``.
 
     With ``positionless`` a goal without a position is taken (the route runs along successors from the
-    start, success is being on it inside the goal's time window, relative to ``start_step``)."""
+    start, success is being on it inside the goal's time window, relative to ``start_step``). A start
+    that cannot be placed (on no lanelet, against the lanelets, off the road) raises ``placement``."""
     initial = problem.initial_state
     start = np.asarray(initial.position, dtype=float).reshape(-1)
     if start.shape != (2,) or not np.all(np.isfinite(start)):
@@ -459,7 +483,8 @@ def _vehicle_from(
     window = None
     if positionless and not _has_goal_position(problem):
         state = problem.goal.state_list[0]
-        route = _route_along_successors(network, _start_lanes(network, start, float(initial.orientation), element))
+        starts = _start_lanes(network, start, float(initial.orientation), element, placement)
+        route = _route_along_successors(network, starts)
         reference = _reference_path(network, route, element)
         start_progress = float(reference.path.project(start)[0])
         goal_progress = float(network.route_centre(route).length_m)
@@ -471,7 +496,7 @@ def _vehicle_from(
     else:
         goal_state, goal_lanes = _goal_position(problem, element)
         goal = np.array(goal_state.position.center.coords[0], dtype=float)
-        route = _find_route(network, start, float(initial.orientation), goal, goal_lanes, element)
+        route = _find_route(network, start, float(initial.orientation), goal, goal_lanes, element, placement)
         reference = _reference_path(network, route, element)
         # Progress is arc length on the reference path (the resampled centre line), as RoadScenario uses it.
         start_progress, goal_progress = (float(s) for s in reference.path.project(np.stack((start, goal)))[0])
@@ -486,7 +511,7 @@ def _vehicle_from(
     speed = float(initial.velocity)
     if not (math.isfinite(speed) and speed >= 0.0):
         raise CommonRoadError(f"{element}: the initial velocity must be a finite number >= 0, got {speed}")
-    _check_spawn(network, reference, start_progress, parameters, element)
+    _check_spawn(network, reference, start_progress, parameters, element, placement)
     kind = next((signs[lane_id] for lane_id in route if lane_id in signs), None)
     try:
         vehicle = VehicleSpec(
@@ -507,16 +532,23 @@ def _has_goal_position(problem) -> bool:
     return any(getattr(state, "position", None) is not None for state in problem.goal.state_list)
 
 
-def _start_lanes(network: RoadNetwork, start: np.ndarray, orientation: float, element: str) -> list[int]:
-    """The lanes holding ``start`` whose driving direction is within 90 degrees of ``orientation``."""
+def _start_lanes(
+    network: RoadNetwork,
+    start: np.ndarray,
+    orientation: float,
+    element: str,
+    placement: type[CommonRoadError] = CommonRoadError,
+) -> list[int]:
+    """The lanes holding ``start`` whose driving direction is within 90 degrees of ``orientation`` (else
+    ``placement`` is raised)."""
     holding = [lane.lane_id for lane in network.lanes if lane.contains(start, margin_m=1e-3)]
     if not holding:
-        raise CommonRoadError(
+        raise placement(
             f"{element}: spawned off-road: the initial position ({start[0]:.2f}, {start[1]:.2f}) m is on no lanelet"
         )
     starts = [lane_id for lane_id in holding if _along(network.lane(lane_id), start, orientation)]
     if not starts:
-        raise CommonRoadError(
+        raise placement(
             f"{element}: the initial orientation {orientation:.3f} rad opposes the driving "
             f"direction of every lanelet at the start ({sorted(holding)})"
         )
@@ -633,7 +665,7 @@ def _check_ego_clear(
             continue
         x, y, yaw, _ = other.states[0]
         if bool(box_overlap(corners, other.footprint.corners(np.array([x, y]), yaw))):
-            raise CommonRoadError(
+            raise EgoPlacementError(
                 f"{element}: the ego cannot be placed: its start overlaps {other.name} "
                 f"(at ({x:.2f}, {y:.2f}) m at the first step)"
             )
@@ -662,20 +694,12 @@ def _find_route(
     goal: np.ndarray,
     goal_lanes: tuple[int, ...] | None,
     element: str,
+    placement: type[CommonRoadError] = CommonRoadError,
 ) -> tuple[int, ...]:
     """The chain of successors with the fewest lanes from a lane holding ``start`` (driving direction
-    within 90 degrees of ``orientation``) to a goal lane; ties go to the file's lanelet order."""
-    holding = [lane.lane_id for lane in network.lanes if lane.contains(start, margin_m=1e-3)]
-    if not holding:
-        raise CommonRoadError(
-            f"{element}: spawned off-road: the initial position ({start[0]:.2f}, {start[1]:.2f}) m is on no lanelet"
-        )
-    starts = [lane_id for lane_id in holding if _along(network.lane(lane_id), start, orientation)]
-    if not starts:
-        raise CommonRoadError(
-            f"{element}: the initial orientation {orientation:.3f} rad opposes the driving "
-            f"direction of every lanelet at the start ({sorted(holding)})"
-        )
+    within 90 degrees of ``orientation``; else ``placement`` is raised) to a goal lane; ties go to the
+    file's lanelet order."""
+    starts = _start_lanes(network, start, orientation, element, placement)
     if goal_lanes is None:
         goal_lanes = tuple(lane.lane_id for lane in network.lanes if lane.contains(goal, margin_m=1e-3))
         if not goal_lanes:
@@ -724,14 +748,20 @@ def _reference_path(network: RoadNetwork, route: tuple[int, ...], element: str) 
 
 
 def _check_spawn(
-    network: RoadNetwork, reference: ReferencePath, start_progress: float, parameters: BicycleParameters, element: str
+    network: RoadNetwork,
+    reference: ReferencePath,
+    start_progress: float,
+    parameters: BicycleParameters,
+    element: str,
+    placement: type[CommonRoadError] = CommonRoadError,
 ) -> None:
-    """``RoadScenario``'s spawn check, run here so that the message names the planning problem."""
+    """``RoadScenario``'s spawn check, run here so that the message names the planning problem (raises
+    ``placement``)."""
     position, heading = reference.path.pose_at(np.array(start_progress))
     try:
         check_on_road(network, Footprint.of(parameters).corners(position, heading), element)
     except RoadError as error:
-        raise CommonRoadError(str(error)) from error
+        raise placement(str(error)) from error
 
 
 # --- files ------------------------------------------------------------------------------------------
@@ -774,11 +804,17 @@ def _read_names(document: bytes, path: Path) -> dict[int, str]:
 
 def _schema_errors(document: bytes, path: Path) -> None:
     """Raise ``CommonRoadError`` with the first violation of the CommonRoad 2020a XML schema, naming the
-    line and the top-level element (``lanelet 3``, ``planningProblem 12``) that holds it."""
+    line and the top-level element (``lanelet 3``, ``planningProblem 12``) that holds it.
+
+    One deviation is accepted: a dynamic obstacle's initial state at a time step after 0 (a whole number).
+    The XSD commonroad-io ships fixes that time at 0, but CommonRoad defines an obstacle as present from its
+    initial state's time step on, commonroad-io reads and writes later ones, and CommonRoad's own dataset
+    converters write them for vehicles that enter a recorded scene late (their default)."""
     from lxml import etree
 
     schema = _schema()
     root = etree.fromstring(document, _parser())
+    _zero_late_obstacle_starts(root, path)
     if schema.validate(root.getroottree()):
         return
     error = next(iter(schema.error_log))
@@ -787,6 +823,22 @@ def _schema_errors(document: bytes, path: Path) -> None:
     raise CommonRoadError(
         f"{path}: does not follow the CommonRoad 2020a XML schema: line {error.line}{where}: {error.message}"
     )
+
+
+def _zero_late_obstacle_starts(root, path: Path) -> None:
+    """Set every dynamic obstacle's initial time step to 0 in the parsed ``root`` (in place, for the schema
+    check only) if it is a whole number >= 0; anything else is refused naming the obstacle and the line."""
+    for time in root.iterfind("dynamicObstacle/initialState/time/exact"):
+        text = (time.text or "").strip()
+        if text == "0":
+            continue
+        if not re.fullmatch(r"\+?[0-9]+", text):  # xs:nonNegativeInteger's lexical form
+            obstacle = time.getparent().getparent().getparent()
+            raise CommonRoadError(
+                f"{path}: does not follow the CommonRoad 2020a XML schema: line {time.sourceline} (in "
+                f"dynamicObstacle {obstacle.get('id')}): its initial time step {text!r} is not a whole number >= 0"
+            )
+        time.text = "0"
 
 
 _SCHEMA = None

@@ -11,8 +11,10 @@ and the L2 distance to the human driver. Here:
 - the ego: the scene's one planning problem, starting exactly at its recorded state (no start perturbation:
   runs differ by MPPI's seed only, as the paper's 30 iterations did); episodes are capped at
   ``TABLE_3_MAX_TIME_S`` (the human reference covers them);
-- the others: replayed, non-reactive: the vehicles present at step 0 (the XML's obstacles) and the ones that
-  enter later (the sidecar's ``entering``), each absent before its first and after its last recorded step;
+- the others: replayed, non-reactive: the XML's dynamic obstacles (every vehicle of the scene, each with its
+  own time window) and the few the sidecar keeps (recorded at one step only; in scenes recorded before the
+  XML held late vehicles, the sidecar's ``entering``), each absent before its first and after its last
+  recorded step;
 - the predictor: the learned one (``[predictor] model = "learned"``), unless ``--config`` picks another;
 - lambda: ``TABLE_3_LAMBDAS``, set the paper's way (its footnote: "the large lambda values respond to the
   magnitude of the planning cost function and the prediction model"): ``calibrate_lambda`` measures, at
@@ -191,17 +193,27 @@ def read_sidecar(xml: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+#: Sidecar keys of vehicles that are not in the XML, and the prefix of their names: format 1's vehicles
+#: entering after step 0, format 2's vehicles recorded at one step of the scene (``traffic.export``).
+SIDECAR_VEHICLES = {"entering": "entering_", "not_in_xml": "sidecar_"}
+
+
 def entering_vehicles(sidecar: Mapping, length_m: float = 4.5, width_m: float = 1.8) -> tuple[ReplayedVehicle, ...]:
-    """The sidecar's vehicles that enter after step 0, as replayed vehicles absent before their first step
-    (4.5 m x 1.8 m, SUMO's car; ``traffic.demand.VEHICLE_LENGTH_M``)."""
+    """The sidecar's vehicles that are not in the XML (``SIDECAR_VEHICLES``), as replayed vehicles absent
+    before their first and after their last step (4.5 m x 1.8 m, SUMO's car; ``traffic.demand.VEHICLE_LENGTH_M``)."""
     replayed = []
-    for sumo_id, track in sidecar.get("entering", {}).items():
+    tracks = [
+        (prefix, sumo_id, track)
+        for key, prefix in SIDECAR_VEHICLES.items()
+        for sumo_id, track in sidecar.get(key, {}).items()
+    ]
+    for prefix, sumo_id, track in tracks:
         steps = np.asarray(track["time_step"], dtype=int)
         if steps.size == 0:
             continue
         keep = np.concatenate(([True], np.diff(steps) == 1)).cumprod().astype(bool)  # the consecutive run
         states = np.column_stack([np.asarray(track[key], dtype=float) for key in ("x", "y", "yaw", "v")])[keep]
-        name = "entering_" + _SAFE.sub("_", str(sumo_id))
+        name = prefix + _SAFE.sub("_", str(sumo_id))
         replayed.append(ReplayedVehicle(name, length_m, width_m, states, first_step=int(steps[0])))
     return tuple(replayed)
 
@@ -446,13 +458,19 @@ def table_3_markdown(rows: Sequence[Mapping[str, object]], title: str, skipped: 
             if entries:
                 parts.append(f"## {scenario}, {planner}\n")
                 parts.append(_layout(entries))
-    parts.append("## Skipped scenes\n")
-    if skipped:
-        parts.append("| scene | reason |\n|---|---|")
-        parts.extend(f"| {s.name} | {s.reason.replace('|', '/')} |" for s in skipped)
-    else:
-        parts.append("none")
+    parts.append(skipped_markdown(skipped))
     return "\n".join(parts) + "\n"
+
+
+def skipped_markdown(skipped: Sequence[SkippedScene]) -> str:
+    """The "Skipped scenes" block of a summary: a table of scene and reason, or "none"."""
+    lines = ["## Skipped scenes\n"]
+    if skipped:
+        lines.append("| scene | reason |\n|---|---|")
+        lines.extend(f"| {s.name} | {s.reason.replace('|', '/')} |" for s in skipped)
+    else:
+        lines.append("none")
+    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------------------- figure, recording

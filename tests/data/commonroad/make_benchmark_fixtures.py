@@ -13,6 +13,9 @@ Run from the repository root (needs the ``commonroad`` extra)::
   velocity interval [0, 20] m/s (no position).
 - ``ego-obstacles-2018b.xml``: the first file's content in the 2018b format, written as text here
   (commonroad-io writes 2020a only).
+- ``ego-late-obstacle-2020a.xml``: the first file plus obstacle 103 (``LATE``), which enters the left lane at
+  x = 0 at time step 12 (its initial state's time step) at 10 m/s and is recorded for 30 steps (to step 41):
+  a vehicle entering and leaving a recorded scene, as CommonRoad's dataset converters write one.
 """
 
 from __future__ import annotations
@@ -48,6 +51,8 @@ LANELETS = (  # id, x0, x1, y right bound, successor, predecessor
 #: id, x, y, speed (m/s), number of recorded states (initial state included)
 DYNAMIC = ((100, 45.0, -W / 2, 5.0, 61), (101, 10.0, W / 2, 9.0, 61), (102, 60.0, W / 2, 6.0, 16))
 STATIC = ((200, 150.0, -W / 2),)
+#: id, x, y, speed (m/s), first time step, number of recorded states (initial state included)
+LATE = (103, 0.0, W / 2, 10.0, 12, 30)
 EGO = (20.0, -W / 2, 8.0)
 GOAL_X = 180.0
 
@@ -56,7 +61,13 @@ def _states(x: float, y: float, v: float, count: int) -> list[tuple[int, float, 
     return [(k, round(x + v * DT * k, 6), y, v) for k in range(count)]
 
 
-def _scenario(time_goal: bool) -> tuple[Scenario, PlanningProblemSet]:
+def late_states() -> list[tuple[int, float, float, float]]:
+    """``LATE``'s recorded states: ``(time step, x, y, speed)``."""
+    _, x, y, v, first, count = LATE
+    return [(first + k, sx, sy, sv) for k, sx, sy, sv in _states(x, y, v, count)]
+
+
+def _scenario(time_goal: bool, late: bool = False) -> tuple[Scenario, PlanningProblemSet]:
     scenario = Scenario(dt=DT, scenario_id=ScenarioID(map_name="EgoObstacles", map_id=1))
     for lane_id, x0, x1, y, succ, pred in LANELETS:
         left = np.array([[x0, y + W], [x1, y + W]])
@@ -88,6 +99,22 @@ def _scenario(time_goal: bool) -> tuple[Scenario, PlanningProblemSet]:
         scenario.add_objects(
             DynamicObstacle(obstacle_id, ObstacleType.CAR, shape, initial, TrajectoryPrediction(trajectory, shape))
         )
+    if late:
+        (k0, x0, y0, v0), *rest = late_states()
+        shape = RectObstacleShape(width=1.8, length=4.5)
+        initial = InitialState(
+            position=np.array([x0, y0]), orientation=0.0, velocity=v0, time_step=k0, yaw_rate=0.0, slip_angle=0.0
+        )
+        trajectory = Trajectory(
+            rest[0][0],
+            [
+                CustomState(position=np.array([sx, sy]), orientation=0.0, velocity=sv, time_step=k)
+                for k, sx, sy, sv in rest
+            ],
+        )
+        scenario.add_objects(
+            DynamicObstacle(LATE[0], ObstacleType.CAR, shape, initial, TrajectoryPrediction(trajectory, shape))
+        )
     for obstacle_id, x, y in STATIC:
         initial = InitialState(
             position=np.array([x, y]), orientation=0.0, velocity=0.0, time_step=0, yaw_rate=0.0, slip_angle=0.0
@@ -107,8 +134,8 @@ def _scenario(time_goal: bool) -> tuple[Scenario, PlanningProblemSet]:
     return scenario, problems
 
 
-def write_2020a(path: Path, time_goal: bool) -> None:
-    scenario, problems = _scenario(time_goal)
+def write_2020a(path: Path, time_goal: bool, late: bool = False) -> None:
+    scenario, problems = _scenario(time_goal, late)
     writer = CommonRoadFileWriter(
         scenario,
         problems,
@@ -178,3 +205,4 @@ if __name__ == "__main__":
     write_2020a(HERE / "ego-obstacles-2020a.xml", time_goal=False)
     write_2020a(HERE / "ego-time-goal-2020a.xml", time_goal=True)
     write_2018b(HERE / "ego-obstacles-2018b.xml")
+    write_2020a(HERE / "ego-late-obstacle-2020a.xml", time_goal=False, late=True)

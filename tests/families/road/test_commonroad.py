@@ -16,7 +16,13 @@ import pytest
 from lxml import etree  # noqa: E402  (commonroad-io depends on lxml)
 
 from pa_compare.core.roads import RoadError  # noqa: E402
-from pa_compare.families.road.commonroad import CommonRoadError, _priorities, export_commonroad, load_commonroad
+from pa_compare.families.road.commonroad import (
+    CommonRoadError,
+    EgoPlacementError,
+    _priorities,
+    export_commonroad,
+    load_commonroad,
+)
 from pa_compare.families.road.scenario import ROAD_SCENARIOS, RoadScenario, make_road_scenario  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "commonroad"
@@ -273,6 +279,10 @@ def test_vehicle_spawned_off_road(tmp_path):
     path = broken(tmp_path, "<x>90</x><y>4</y>", "<x>90</x><y>9</y>")
     message = load_error(path)
     assert "planning problem 11" in message and "spawned off-road" in message
+    # Several planning problems: a vehicle that cannot be placed is a broken file, as before (no skip).
+    with pytest.raises(CommonRoadError) as caught:
+        load_commonroad(path)
+    assert not isinstance(caught.value, EgoPlacementError)
 
 
 def test_footprint_off_road_on_a_too_narrow_lanelet(tmp_path):

@@ -16,6 +16,7 @@ import pytest
 
 pytest.importorskip("commonroad", reason="the CommonRoad tests need the extra: pip install -e '.[dev,commonroad]'")
 
+from pa_compare.core.dynamics import BicycleParameters  # noqa: E402
 from pa_compare.costs.road import RoadCostConfig, RoadPlanningProblem, road_cost_terms  # noqa: E402
 from pa_compare.families.road.closed_loop import (  # noqa: E402
     arrival_steps,
@@ -23,7 +24,7 @@ from pa_compare.families.road.closed_loop import (  # noqa: E402
     others_for,
     simulate_road,
 )
-from pa_compare.families.road.commonroad import CommonRoadError, load_commonroad  # noqa: E402
+from pa_compare.families.road.commonroad import CommonRoadError, EgoPlacementError, load_commonroad  # noqa: E402
 from pa_compare.families.road.episode import make_vehicle_planners  # noqa: E402
 from pa_compare.families.road.metrics import collision, collision_steps, min_gap_m  # noqa: E402
 from pa_compare.families.road.scenario import ABSENT_POSITION_M  # noqa: E402
@@ -32,6 +33,7 @@ DATA = Path(__file__).resolve().parents[2] / "data" / "commonroad"
 OBSTACLES_2020A = DATA / "ego-obstacles-2020a.xml"
 TIME_GOAL_2020A = DATA / "ego-time-goal-2020a.xml"
 OBSTACLES_2018B = DATA / "ego-obstacles-2018b.xml"
+LATE_2020A = DATA / "ego-late-obstacle-2020a.xml"
 _spec = importlib.util.spec_from_file_location("make_benchmark_fixtures", DATA / "make_benchmark_fixtures.py")
 FIXTURE = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(FIXTURE)
@@ -208,7 +210,7 @@ def test_an_ego_overlapping_an_obstacle_is_a_clear_error(tmp_path: Path) -> None
     assert x0 in tail
     path = tmp_path / "overlap.xml"
     path.write_text(head + tail.replace(x0, "<x>46.0</x>", 1))  # on obstacle 100 (x = 45 m)
-    with pytest.raises(CommonRoadError, match=r"overlap\.xml: planning problem 300.*overlaps obstacle_100"):
+    with pytest.raises(EgoPlacementError, match=r"overlap\.xml: planning problem 300.*overlaps obstacle_100"):
         load_commonroad(path)
 
 
@@ -220,7 +222,7 @@ def test_an_ego_on_no_lane_is_a_clear_error(tmp_path: Path) -> None:
     assert y0 in tail
     path = tmp_path / "offroad.xml"
     path.write_text(head + tail.replace(y0, "<y>30.0</y>", 1))
-    with pytest.raises(CommonRoadError, match=r"offroad\.xml: planning problem 300.*on no lanelet"):
+    with pytest.raises(EgoPlacementError, match=r"offroad\.xml: planning problem 300.*on no lanelet"):
         load_commonroad(path)
 
 
@@ -232,3 +234,80 @@ def test_a_trajectory_with_a_gap_is_refused(tmp_path: Path) -> None:
     path.write_text(broken)
     with pytest.raises(CommonRoadError, match=r"hole\.xml: obstacle \d+: its trajectory's time steps"):
         load_commonroad(path)
+
+
+def test_what_cannot_place_the_ego_and_what_is_a_broken_scene(tmp_path: Path) -> None:
+    """Placement (skipped by ``run FILE.xml`` and ``table-3``) against other content errors (usage errors)."""
+    source = OBSTACLES_2020A.read_text()
+    start = source.index("<planningProblem")
+    head, tail = source[:start], source[start:]
+
+    def edited(name: str, old: str, new: str) -> Path:
+        assert old in tail
+        path = tmp_path / name
+        path.write_text(head + tail.replace(old, new, 1))
+        return path
+
+    turned = edited(
+        "turned.xml", "<orientation>\n        <exact>0.0</exact>", "<orientation>\n        <exact>3.14159</exact>"
+    )
+    with pytest.raises(EgoPlacementError, match=r"turned\.xml: planning problem 300.*opposes the driving direction"):
+        load_commonroad(turned)
+    # A car 4 m wide on the 3.5 m right lane's centre line overhangs the road's right edge (y = -3.5 m).
+    with pytest.raises(EgoPlacementError, match=r"planning problem 300.*spawned off-road: footprint"):
+        load_commonroad(OBSTACLES_2020A, vehicle=BicycleParameters(width_m=4.0))
+    # A goal on the left lane is unreachable from the right one: the scene is broken, not unplaceable.
+    goal = edited(
+        "goal.xml",
+        f"<x>{FIXTURE.GOAL_X}</x>\n            <y>{-1.75}</y>",
+        f"<x>{FIXTURE.GOAL_X}</x>\n            <y>1.75</y>",
+    )
+    with pytest.raises(CommonRoadError, match="no chain of successors") as caught:
+        load_commonroad(goal)
+    assert not isinstance(caught.value, EgoPlacementError)
+
+
+def test_an_obstacle_entering_late_is_absent_before_its_initial_time_step() -> None:
+    """CommonRoad's definition, through commonroad-io (the oracle): an obstacle occupies space from its initial
+    state's time step to its last state's; the loader and the closed loop honour both ends."""
+    from commonroad.common.file_reader import CommonRoadFileReader
+
+    obstacle_id, _, _, _, first, count = FIXTURE.LATE
+    cr_scenario, _ = CommonRoadFileReader(str(LATE_2020A)).open()
+    recorded = cr_scenario.obstacle_by_id(obstacle_id)
+    assert recorded.initial_state.time_step == first
+    occupied = [k for k in range(80) if recorded.occupancy_at_time(k) is not None]
+    assert occupied == list(range(first, first + count))
+    scenario, log = _run(LATE_2020A, max_time_s=5.0)
+    j = [other.name for other in scenario.replayed].index(f"obstacle_{obstacle_id}")
+    late = scenario.replayed[j]
+    assert (late.first_step, late.last_step) == (first, first + count - 1)
+    expected = np.array([(x, y, 0.0, v) for _, x, y, v in FIXTURE.late_states()])
+    np.testing.assert_allclose(late.states, expected, atol=1e-9)
+    steps = np.arange(log.num_steps + 1)
+    np.testing.assert_array_equal(np.flatnonzero(late.present(steps)), occupied)
+    np.testing.assert_array_equal(log.replayed_present[:, j], late.present(steps))
+    np.testing.assert_array_equal(log.replayed_states[first : first + count, j, :4], expected)
+    assert np.isnan(log.replayed_states[:first, j]).all() and np.isnan(log.replayed_states[first + count :, j]).all()
+    # Before it enters, the ego's collision term sees it parked far away, not at its first recorded state.
+    table, present = scenario.replay_table()
+    assert not present[first - 1, j] and present[first, j]
+    assert np.linalg.norm(table[first - 1, j, :2] - expected[0, :2]) > 1e5
+    # The other obstacles are unchanged by the late one.
+    base = load_commonroad(OBSTACLES_2020A)
+    for a, b in zip(base.replayed, [other for other in scenario.replayed if other.name != late.name]):
+        assert a.name == b.name and a.first_step == b.first_step
+        np.testing.assert_array_equal(a.states, b.states)
+
+
+def test_an_obstacle_initial_time_step_that_is_no_whole_number_is_refused(tmp_path: Path) -> None:
+    text = LATE_2020A.read_text()
+    obstacle = text.index(f'<dynamicObstacle id="{FIXTURE.LATE[0]}">')
+    first = f"<exact>{FIXTURE.LATE[4]}</exact>"
+    assert first in text[obstacle:]
+    for bad in ("-3", "2.5", "x"):
+        path = tmp_path / "bad-start.xml"
+        path.write_text(text[:obstacle] + text[obstacle:].replace(first, f"<exact>{bad}</exact>", 1))
+        with pytest.raises(CommonRoadError, match=r"bad-start\.xml: .*line \d+ \(in dynamicObstacle 103\)") as caught:
+            load_commonroad(path)
+        assert repr(bad) in str(caught.value), caught.value

@@ -10,16 +10,24 @@ was first recorded (``time_offset_step`` in the sidecar) and the scene ends at i
   state (centre position, orientation, velocity, yaw rate and slip angle 0) at time step 0. Goal: a
   rectangle ``GOAL_LENGTH_M`` long along the ego's final heading and as wide as its final lane, centred
   on its final recorded position, within time steps ``[0, last + GOAL_SLACK_STEPS]``.
-- every other vehicle in the network at time step 0 (and still at step 1): a dynamic obstacle (``car``,
-  4.5 m x 1.8 m) with ids after the lanelets', its initial state at time step 0 and the rest of its time
-  in the scene as a ``TrajectoryPrediction`` (positions of the middle of the car, orientation, velocity).
-  The CommonRoad 2020a schema requires every dynamic obstacle's initial state at time step 0, so vehicles
-  that enter the network during the scene (at a network boundary, 50 m or more from the junction) cannot
-  be obstacles of a valid file: they are in the sidecar's ``entering``, with their trajectories.
-- ``FILE.human.json``: the ego's recorded trajectory (time step, x, y, yaw, v, SUMO lane, lanelet id: the
-  human reference), the SUMO id / driver type / route of the ego and of every obstacle, the entering
-  vehicles with their trajectories, the lanelet -> SUMO lane map, the seeds and SUMO's version, and the
-  collisions SUMO reported.
+- every other vehicle recorded during the scene, for at least two of its steps: a dynamic obstacle
+  (``car``, 4.5 m x 1.8 m) with ids after the lanelets' (in the order of first recorded step, then SUMO
+  id), with its own time window: its initial state at its first step in the scene (0 for the vehicles
+  already in the network, later for those entering it at a boundary) and the rest of its time in the scene
+  as a ``TrajectoryPrediction`` (positions of the middle of the car, orientation, velocity) up to its last
+  step there (earlier than the scene's end for the vehicles leaving). CommonRoad defines a dynamic obstacle
+  as present from its initial state's time step to its trajectory's last one; commonroad-io writes and
+  reads later initial time steps, and CommonRoad's own dataset converters write them (their
+  ``obstacle_start_at_zero`` option, off by default). The 2020a XSD that commonroad-io ships fixes an
+  initial state's time at 0, so the file follows that schema but for those initial times, which
+  ``commonroad.load_commonroad`` accepts (docs/design.md, "Human-model traffic (SUMO)").
+- ``FILE.human.json`` (format ``SIDECAR_FORMAT``): what CommonRoad has no place for: the ego's recorded
+  trajectory (time step, x, y, yaw, v, SUMO lane, lanelet id: the human reference), the SUMO id / driver
+  type / route of the ego and of every obstacle, the vehicles recorded at only one step of the scene
+  (``not_in_xml``, with that state: a CommonRoad trajectory needs a state after the initial one), the
+  lanelet -> SUMO lane map, the seeds and SUMO's version, and the collisions SUMO reported. Format 1
+  sidecars (scenes recorded before) held the vehicles entering after time 0 in ``entering`` instead, their
+  XML only the vehicles present at time 0; the readers take both.
 
 Numbers in the XML have ``DECIMALS`` decimals; the sidecar keeps full precision.
 """
@@ -39,6 +47,8 @@ from pa_compare.families.road.traffic.demand import COMMON_TYPE, DRIVER_TYPES, V
 from pa_compare.families.road.traffic.record import Recording, SumoLane, Track
 
 DECIMALS = 6
+#: The sidecar's format; 1: the XML held only the vehicles present at time 0, the others were in ``entering``.
+SIDECAR_FORMAT = "pa-compare human reference 2"
 GOAL_LENGTH_M = 4.0
 GOAL_SLACK_STEPS = 20
 SIDECAR_SUFFIX = ".human.json"
@@ -110,23 +120,30 @@ def scene_window(recording: Recording) -> tuple[int, int]:
     return ego.first_step, ego.last_step
 
 
-def scene_obstacles(recording: Recording) -> list[tuple[Track, np.ndarray]]:
-    """The obstacles of the scene, with the indices of their states inside it: every other vehicle in the
-    network at the scene's first step and still there at the next (CommonRoad 2020a wants every dynamic
-    obstacle's initial state at time step 0)."""
+def _inside(recording: Recording, track: Track) -> np.ndarray:
+    """The indices of ``track``'s states inside the scene's window."""
     first, last = scene_window(recording)
+    return np.flatnonzero((track.steps >= first) & (track.steps <= last))
+
+
+def scene_obstacles(recording: Recording) -> list[tuple[Track, np.ndarray]]:
+    """The dynamic obstacles of the scene, with the indices of their states inside it: every other vehicle
+    recorded at two or more of the scene's steps (a CommonRoad trajectory needs a state after the initial
+    one), in the recording's order (first step, then id)."""
     obstacles = []
     for track in recording.tracks:
-        if track.vehicle_id == recording.ego or not track.first_step <= first < track.last_step:
-            continue
-        obstacles.append((track, np.flatnonzero((track.steps >= first) & (track.steps <= last))))
+        inside = _inside(recording, track)
+        if track.vehicle_id != recording.ego and len(inside) >= 2:
+            obstacles.append((track, inside))
     return obstacles
 
 
-def scene_entering(recording: Recording) -> list[Track]:
-    """The vehicles that enter the network during the scene (after its first step): not in the XML."""
-    first, last = scene_window(recording)
-    return [track for track in recording.tracks if first < track.first_step <= last]
+def scene_not_in_xml(recording: Recording) -> list[Track]:
+    """The other vehicles recorded at exactly one step of the scene (its first, leaving, or its last,
+    entering): no CommonRoad dynamic obstacle, kept in the sidecar."""
+    return [
+        track for track in recording.tracks if track.vehicle_id != recording.ego and len(_inside(recording, track)) == 1
+    ]
 
 
 def write_scene(recording: Recording, path: str | os.PathLike) -> tuple[Path, Path]:
@@ -254,7 +271,7 @@ def _sidecar(recording: Recording, problem_id: int, obstacles: dict[int, Track],
         }
 
     return {
-        "format": "pa-compare human reference 1",
+        "format": SIDECAR_FORMAT,
         "scenario": recording.scenario,
         "seed": recording.seed,
         "scene": recording.scene,
@@ -266,7 +283,7 @@ def _sidecar(recording: Recording, problem_id: int, obstacles: dict[int, Track],
         "planning_problem_id": problem_id,
         "ego": about(ego) | trajectory(ego),
         "obstacles": {str(obstacle_id): about(track) for obstacle_id, track in obstacles.items()},
-        "entering": {track.vehicle_id: about(track) | trajectory(track) for track in scene_entering(recording)},
+        "not_in_xml": {track.vehicle_id: about(track) | trajectory(track) for track in scene_not_in_xml(recording)},
         "lanelets": {str(lanelet_id): lane_id for lane_id, lanelet_id in lanelet_of.items()},
         "driver_types": {name: COMMON_TYPE | attributes for name, (_, attributes) in DRIVER_TYPES.items()},
         "collisions": [
