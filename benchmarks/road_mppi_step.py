@@ -14,7 +14,10 @@ What is measured
        20 steps (its problem and planner, ``make_problem`` / ``make_ours``, on as many threads as the
        road planner), timed in the same process and the same rounds, so that every case's
        ``unicycle_ratio`` (``warm_median_ms / unicycle_800x20_ms``) compares two medians of one run: on
-       the shared machines only such ratios are comparable between runs. Issue 16's target: the road
+       the shared machines only such ratios are comparable between runs. ``unicycle_ratio_cpu`` is the
+       same ratio of the calls' thread CPU times (``warm_median_cpu_ms``, ``unicycle_800x20_cpu_ms``),
+       which leave out the time other jobs hold the core (wall-clock medians at a load of 10 on 2
+       cores are mostly waiting). Issue 16's target: the road
        step with 2 others at lambda 5 within ``UNICYCLE_RATIO_TARGET`` (1.5x) of it.
     3. ``predictor``: the wall-clock time of one ``RuleBasedRoadPredictor.predict`` call (every
        vehicle's two modes, the car following and the merge into one Gaussian each).
@@ -125,10 +128,19 @@ def timed(call: Callable[[], Any]) -> float:
     return time.perf_counter() - started
 
 
-def plan_sequence(scenario: RoadScenario, predictability_weight: float, problems) -> list[float]:
-    """Seconds per ``plan`` call of a fresh planner over the problems in order (the first is cold)."""
+def timed_both(call: Callable[[], Any]) -> tuple[float, float]:
+    """``(wall, thread CPU)`` seconds of one call. The thread's CPU time leaves out the time the shared
+    machine's other jobs hold the core (the kernels run on this thread: one numba thread)."""
+    wall, cpu = time.perf_counter(), time.thread_time()
+    call()
+    return time.perf_counter() - wall, time.thread_time() - cpu
+
+
+def plan_sequence(scenario: RoadScenario, predictability_weight: float, problems) -> list[tuple[float, float]]:
+    """``(wall, thread CPU)`` seconds per ``plan`` call of a fresh planner over the problems in order
+    (the first is cold)."""
     planner = make_ego_planner(scenario, predictability_weight)
-    return [timed(lambda: planner.plan(problem)) for problem in problems]
+    return [timed_both(lambda: planner.plan(problem)) for problem in problems]
 
 
 def kernel_sequence(scenario: RoadScenario, predictability_weight: float, problems) -> list[float]:
@@ -184,12 +196,12 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
         problems, joints = replayed_problems(scenario)
         replays[others] = (scenario, problems, joints)
     cases = [(others, value) for others in (1, 2) for value in LAMBDAS]
-    plans: dict[tuple[int, float], list[list[float]]] = {case: [] for case in cases}
+    plans: dict[tuple[int, float], list[list[tuple[float, float]]]] = {case: [] for case in cases}
     kernels: dict[tuple[int, float], list[float]] = {case: [] for case in cases}
     predictions: dict[int, list[float]] = {others: [] for others in (1, 2)}
     unicycle = unicycle_step(make_ego_planner(replays[2][0], 0.0).config.num_threads)
     unicycle_calls = max(len(problems) - 1 for _, problems, _ in replays.values())
-    unicycle_durations: list[float] = []
+    unicycle_durations: list[tuple[float, float]] = []
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -197,7 +209,7 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
             order = cases if round_index % 2 == 0 else cases[::-1]
             for position, (others, value) in enumerate(order):
                 if position == len(order) // 2:  # the unicycle step amid the road cases of the round
-                    unicycle_durations.extend(timed(unicycle) for _ in range(unicycle_calls))
+                    unicycle_durations.extend(timed_both(unicycle) for _ in range(unicycle_calls))
                 scenario, problems, _ = replays[others]
                 plans[(others, value)].append(plan_sequence(scenario, value, problems))
                 kernels[(others, value)].extend(kernel_sequence(scenario, value, problems))
@@ -208,11 +220,14 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
     finally:
         if gc_was_enabled:
             gc.enable()
-    unicycle_ms = stats_ms(unicycle_durations)["median_ms"]
+    unicycle_ms = stats_ms([wall for wall, _ in unicycle_durations])["median_ms"]
+    unicycle_cpu_ms = stats_ms([cpu for _, cpu in unicycle_durations])["median_ms"]
     results = []
     for others, value in cases:
-        cold = [sequence[0] for sequence in plans[(others, value)]]
-        warm = stats_ms(np.concatenate([sequence[1:] for sequence in plans[(others, value)]]))
+        cold = [sequence[0][0] for sequence in plans[(others, value)]]
+        warm_calls = np.concatenate([sequence[1:] for sequence in plans[(others, value)]])  # (calls, 2)
+        warm = stats_ms(warm_calls[:, 0])
+        warm_cpu_ms = stats_ms(warm_calls[:, 1])["median_ms"]
         results.append(
             {
                 "others": others,
@@ -227,6 +242,9 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
                 "meets_target": warm["median_ms"] <= TARGET_MS,
                 "unicycle_800x20_ms": unicycle_ms,
                 "unicycle_ratio": warm["median_ms"] / unicycle_ms,
+                "warm_median_cpu_ms": warm_cpu_ms,
+                "unicycle_800x20_cpu_ms": unicycle_cpu_ms,
+                "unicycle_ratio_cpu": warm_cpu_ms / unicycle_cpu_ms,
             }
         )
     predictor_results = [{"vehicles": others + 1, **stats_ms(predictions[others])} for others in (1, 2)]
@@ -240,6 +258,9 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
         "target_case": {"others": UNICYCLE_RATIO_CASE[0], "lambda": UNICYCLE_RATIO_CASE[1]},
         "road_warm_median_ms": ratio_case["warm_median_ms"],
         "ratio": ratio_case["unicycle_ratio"],
+        "road_warm_median_cpu_ms": ratio_case["warm_median_cpu_ms"],
+        "unicycle_800x20_cpu_ms": unicycle_cpu_ms,
+        "ratio_cpu": ratio_case["unicycle_ratio_cpu"],
         "ratio_target": UNICYCLE_RATIO_TARGET,
         "meets_ratio_target": ratio_case["unicycle_ratio"] <= UNICYCLE_RATIO_TARGET,
     }
@@ -271,7 +292,9 @@ def print_tables(report: dict[str, Any]) -> None:
     print(
         f"\nroad step ({unicycle['target_case']['others']} others, lambda {unicycle['target_case']['lambda']:g}) "
         f"{unicycle['road_warm_median_ms']:.2f} ms / unicycle 800 x 20 step {unicycle['unicycle_800x20_ms']:.2f} ms "
-        f"= {unicycle['ratio']:.2f}x (target <= {unicycle['ratio_target']:g}x: {verdict})"
+        f"= {unicycle['ratio']:.2f}x (target <= {unicycle['ratio_target']:g}x: {verdict}); thread CPU time "
+        f"{unicycle['road_warm_median_cpu_ms']:.2f} / {unicycle['unicycle_800x20_cpu_ms']:.2f} ms = "
+        f"{unicycle['ratio_cpu']:.2f}x"
     )
     print("\n| vehicles | predict median (ms) | p90 (ms) | max (ms) | calls |")
     print("|---:|---:|---:|---:|---:|")

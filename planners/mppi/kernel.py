@@ -21,6 +21,13 @@ Determinism with threads: the samples are split into ``NOISE_STREAMS`` fixed blo
 always draws from generator ``c``. Which thread runs a block does not change the numbers, so the same
 seed gives the same plan on any core count.
 
+Time-correlated noise (``MPPIConfig.noise_correlation`` = rho > 0, off by default): every sample's
+standard normals are filtered along the horizon by the stationary AR(1) recursion ``y_0 = z_0``,
+``y_k = rho y_{k-1} + sqrt(1 - rho^2) z_k`` before ``eps_k = L y_k``, so ``eps_k = rho eps_{k-1} +
+sqrt(1 - rho^2) L z_k`` and every step keeps the marginal covariance ``L L^T`` (the configured
+``noise_covariance``) while neighbouring steps correlate by rho (rho^j at lag j). The ``z`` are the
+same numbers, drawn in the same order, as with rho = 0; rho = 0 runs the white-noise code unchanged.
+
 Mixture-KL codes: 0 = ``weighted``, 1 = ``variational``. ``monte_carlo`` has no kernel; the
 planner falls back to the numpy backend for it.
 """
@@ -89,20 +96,28 @@ def sample_and_cost(
     inputs,  # UnicycleCostInputs
     controls_out,  # (H, 2, M) written: the clipped sampled control sequences
     costs_out,  # (M,) written: total cost per sample
+    correlation=0.0,  # AR(1) coefficient rho in [0, 1) of the noise along the horizon; 0: white
 ):
     """One MPPI sampling pass: draw, clip, roll out and cost every sample.
 
     Sample 0 is the nominal itself and sample 1 the zero action (both clipped); the others are
-    ``clip(nominal + L z)`` with ``z ~ N(0, I)``, block ``c`` of the samples drawing from
-    ``generators[c]``, step by step.
+    ``clip(nominal + L z)`` with ``z ~ N(0, I)`` (``clip(nominal + L y)``, ``y`` the AR(1) filter of
+    ``z``, when ``correlation > 0``), block ``c`` of the samples drawing from ``generators[c]``, step
+    by step.
     """
     num_samples = costs_out.shape[0]
     num_blocks = len(generators)
     for block in numba.prange(num_blocks):
         lo, hi = _block_bounds(block, num_blocks, num_samples)
         x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, inputs.kl_weights.shape[1])
+        y0, y1 = _ar1_state(hi - lo, correlation)
         for k in range(nominal.shape[0]):
-            _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
+            if correlation > 0.0:
+                _correlated_sample_step(
+                    k, lo, hi, nominal, noise_chol, generators[block], low, high, correlation, y0, y1, controls_out
+                )
+            else:
+                _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
             _advance_and_cost_step(
                 controls_out[k, 0, lo:hi],
                 controls_out[k, 1, lo:hi],
@@ -119,14 +134,20 @@ def sample_and_cost(
 
 
 @numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH)
-def sample_controls(nominal, noise_chol, generators, low, high, controls_out):
+def sample_controls(nominal, noise_chol, generators, low, high, controls_out, correlation=0.0):
     """The sampling half of ``sample_and_cost`` alone (the same numbers for the same generators)."""
     num_samples = controls_out.shape[2]
     num_blocks = len(generators)
     for block in numba.prange(num_blocks):
         lo, hi = _block_bounds(block, num_blocks, num_samples)
+        y0, y1 = _ar1_state(hi - lo, correlation)
         for k in range(nominal.shape[0]):
-            _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
+            if correlation > 0.0:
+                _correlated_sample_step(
+                    k, lo, hi, nominal, noise_chol, generators[block], low, high, correlation, y0, y1, controls_out
+                )
+            else:
+                _sample_step(k, lo, hi, nominal, noise_chol, generators[block], low, high, controls_out)
 
 
 @numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH)
@@ -219,6 +240,39 @@ def _sample_step(k, lo, hi, nominal, noise_chol, generator, low, high, controls_
             z1 = generator.standard_normal()
             v = nominal[k, 0] + noise_chol[0, 0] * z0
             w = nominal[k, 1] + noise_chol[1, 0] * z0 + noise_chol[1, 1] * z1
+        controls_out[k, 0, m] = min(max(v, low[0]), high[0])
+        controls_out[k, 1, m] = min(max(w, low[1]), high[1])
+
+
+@numba.njit(cache=True, inline="always")
+def _ar1_state(count, correlation):
+    """The AR(1) filter's state ``y`` per channel, ``(count,)`` each; empty for white noise (rho = 0)."""
+    size = count if correlation > 0.0 else 0
+    return np.empty(size), np.empty(size)
+
+
+@numba.njit(cache=True, inline="always")
+def _correlated_sample_step(k, lo, hi, nominal, noise_chol, generator, low, high, correlation, y0, y1, controls_out):
+    """``_sample_step`` with AR(1) noise along the horizon: the same draws of ``z``, filtered as
+    ``y_0 = z_0``, ``y_k = rho y_{k-1} + sqrt(1 - rho^2) z_k`` (``y0``, ``y1`` ``(hi - lo,)``, the
+    block's filter state per channel, carried from step to step), then ``clip(nominal + L y)``."""
+    innovation = math.sqrt(1.0 - correlation * correlation)
+    for m in range(lo, hi):
+        if m == 0:
+            v, w = nominal[k, 0], nominal[k, 1]
+        elif m == 1:
+            v, w = 0.0, 0.0
+        else:
+            j = m - lo
+            z0 = generator.standard_normal()
+            z1 = generator.standard_normal()
+            if k == 0:
+                y0[j], y1[j] = z0, z1
+            else:
+                y0[j] = correlation * y0[j] + innovation * z0
+                y1[j] = correlation * y1[j] + innovation * z1
+            v = nominal[k, 0] + noise_chol[0, 0] * y0[j]
+            w = nominal[k, 1] + noise_chol[1, 0] * y0[j] + noise_chol[1, 1] * y1[j]
         controls_out[k, 0, m] = min(max(v, low[0]), high[0])
         controls_out[k, 1, m] = min(max(w, low[1]), high[1])
 
@@ -504,13 +558,28 @@ def philox_normal_pair(sample, step, iteration_low, iteration_high, k0, k1):
 
 
 @numba.njit(cache=True, inline="always")
-def _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out):
-    """Step ``k`` of samples ``[lo, hi)`` from the counter-based noise (``z0``, ``z1`` scratch)."""
+def _philox_sample_step(
+    k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out, correlation, y0, y1
+):
+    """Step ``k`` of samples ``[lo, hi)`` from the counter-based noise (``z0``, ``z1`` scratch).
+
+    With ``correlation`` rho > 0, ``z0``, ``z1`` are replaced by the AR(1) filter of the normals
+    (``y0``, ``y1`` ``(hi - lo,)`` its state, carried from step to step, see ``_correlated_sample_step``);
+    with rho = 0 the filter is skipped and the white-noise arithmetic is unchanged.
+    """
     k0, k1 = np.uint64(key[0]), np.uint64(key[1])
     iteration_low, iteration_high = np.uint64(iteration) & _LOW32, np.uint64(iteration) >> np.uint64(32)
     step = np.uint64(k)
     for j in range(hi - lo):
         z0[j], z1[j] = philox_normal_pair(np.uint64(lo + j), step, iteration_low, iteration_high, k0, k1)
+    if correlation > 0.0:
+        if k > 0:
+            innovation = math.sqrt(1.0 - correlation * correlation)
+            for j in range(hi - lo):
+                z0[j] = correlation * y0[j] + innovation * z0[j]
+                z1[j] = correlation * y1[j] + innovation * z1[j]
+        y0[:] = z0
+        y1[:] = z1
     v0, w0 = nominal[k, 0], nominal[k, 1]
     l00, l10, l11 = noise_chol[0, 0], noise_chol[1, 0], noise_chol[1, 1]
     for j in range(hi - lo):
@@ -525,16 +594,22 @@ def _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, hig
 
 
 @numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH, error_model="numpy")
-def sample_and_cost_philox(state, nominal, noise_chol, key, iteration, low, high, inputs, controls_out, costs_out):
+def sample_and_cost_philox(
+    state, nominal, noise_chol, key, iteration, low, high, inputs, controls_out, costs_out, correlation=0.0
+):
     """``sample_and_cost`` with the counter-based noise: ``key`` ``(2,)`` uint32 words from the seed,
-    ``iteration`` the planner's iteration counter (every iteration must use a new one)."""
+    ``iteration`` the planner's iteration counter (every iteration must use a new one), ``correlation``
+    the AR(1) coefficient along the horizon (0: white)."""
     num_samples = costs_out.shape[0]
     for block in numba.prange(NOISE_STREAMS):
         lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
         x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, inputs.kl_weights.shape[1])
         z0, z1 = np.empty(hi - lo), np.empty(hi - lo)
+        y0, y1 = _ar1_state(hi - lo, correlation)
         for k in range(nominal.shape[0]):
-            _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out)
+            _philox_sample_step(
+                k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out, correlation, y0, y1
+            )
             _advance_and_cost_step(
                 controls_out[k, 0, lo:hi],
                 controls_out[k, 1, lo:hi],
@@ -551,14 +626,17 @@ def sample_and_cost_philox(state, nominal, noise_chol, key, iteration, low, high
 
 
 @numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH, error_model="numpy")
-def sample_controls_philox(nominal, noise_chol, key, iteration, low, high, controls_out):
+def sample_controls_philox(nominal, noise_chol, key, iteration, low, high, controls_out, correlation=0.0):
     """The sampling half of ``sample_and_cost_philox`` alone (the same numbers)."""
     num_samples = controls_out.shape[2]
     for block in numba.prange(NOISE_STREAMS):
         lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
         z0, z1 = np.empty(hi - lo), np.empty(hi - lo)
+        y0, y1 = _ar1_state(hi - lo, correlation)
         for k in range(nominal.shape[0]):
-            _philox_sample_step(k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out)
+            _philox_sample_step(
+                k, lo, hi, nominal, noise_chol, key, iteration, low, high, z0, z1, controls_out, correlation, y0, y1
+            )
 
 
 @numba.njit(cache=True, fastmath=_FAST_MATH, error_model="numpy")

@@ -2,9 +2,11 @@
 
 One iteration:
 
-1. sample ``M`` control sequences ``U_m = clip(U + eps_m)``, ``eps_m ~ N(0, noise_covariance)``;
-   sample 0 is the unperturbed nominal and sample 1 the zero action (``u = 0``, clipped into the
-   bounds), so the update can never be worse than both "keep the plan" and "stop";
+1. sample ``M`` control sequences ``U_m = clip(U + eps_m)``, ``eps_m ~ N(0, noise_covariance)``
+   at every step (white along the horizon by default; AR(1)-correlated with the same per-step
+   covariance under ``noise_correlation``); sample 0 is the unperturbed nominal and sample 1 the
+   zero action (``u = 0``, clipped into the bounds), so the update can never be worse than both
+   "keep the plan" and "stop";
 2. roll out the unicycle and cost every sample (``planners/mppi/kernel.py``, or the numpy
    evaluator for KL methods without a kernel); extra stage terms (``CostConfig.stage_terms``, e.g.
    legibility) are Python objects the kernel cannot call, so the kernel path also writes every
@@ -108,6 +110,15 @@ class MPPIConfig:
             sample); the same N(0, I) distribution, several times cheaper per number, but other
             numbers, so every sampled plan and closed-loop result differs from ``numpy``'s. Both are
             deterministic for a seed and independent of ``num_threads``.
+        noise_correlation: rho in ``[0, 1)``, the AR(1) correlation of each sample's perturbation
+            along the horizon, for either ``noise``: ``eps_0 = L z_0``, ``eps_k = rho eps_{k-1} +
+            sqrt(1 - rho^2) L z_k`` (``L L^T = noise_covariance``). The stationary form keeps every
+            step's marginal covariance at ``noise_covariance``, which the temperature and the noise
+            were calibrated for, and neighbouring steps correlate by rho (rho^j at lag j), so the
+            sampled sequences are smoother (less jerk). 0 (default): white noise, bit-identical to
+            before the option. The cost has no perturbation term with ``noise_covariance^-1`` (the
+            control effort is on the sampled control itself), so nothing else depends on it
+            (docs/benchmarks.md, "Time-correlated noise").
         predictability: how the predictability term is weighted (``pa_compare.costs.predictability_modes``):
             ``fixed`` (default, the paper's ``lambda`` = ``cost.predictability_weight``, the code path
             of before issue 13, bit-identical), ``adaptive`` (lambda_t from the samples' spreads and
@@ -133,6 +144,7 @@ class MPPIConfig:
     control_smoothing_window: int = 0
     control_smoothing_order: int = 2
     noise: str = "numpy"
+    noise_correlation: float = 0.0
     predictability: PredictabilityMode = FIXED
 
     def __post_init__(self) -> None:
@@ -167,6 +179,14 @@ class MPPIConfig:
                 )
         if self.noise not in NOISES:
             raise ValueError(f"noise: unknown noise {self.noise!r}; valid: {', '.join(NOISES)}")
+        correlation = self.noise_correlation
+        # bool is an int; a TOML ``true`` must not pass as rho = 1 (nor 0.5 as text).
+        if isinstance(correlation, bool) or not isinstance(correlation, (int, float, np.floating, np.integer)):
+            raise ValueError(f"noise_correlation: must be a number in [0, 1), got {correlation!r}")
+        if not 0.0 <= correlation < 1.0:  # NaN fails too
+            raise ValueError(f"noise_correlation: must lie in [0, 1), got {correlation!r}")
+        # One float type for the kernels (an int 0 from a TOML file would compile another specialisation).
+        object.__setattr__(self, "noise_correlation", float(correlation))
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
 
@@ -182,7 +202,12 @@ class _Iteration:
 
 class MPPIWarmStart:
     """The warm start every MPPI planner keeps: the nominal controls and the noise generators
-    (``config`` is an ``MPPIConfig``)."""
+    (``config`` is an ``MPPIConfig``), and the sampling every MPPI planner shares.
+
+    ``_sample_controls`` needs the subclass's ``_noise_chol`` ``(2, 2)`` (the Cholesky
+    factor of ``config.noise_covariance``), ``_low``, ``_high`` ``(2,)`` (the control bounds) and the
+    sample buffer ``_controls`` ``(H, 2, M)``.
+    """
 
     config: MPPIConfig
 
@@ -198,6 +223,41 @@ class MPPIWarmStart:
     def nominal_controls(self) -> np.ndarray:
         """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
         return self._nominal.copy()
+
+    def _next_noise_iteration(self) -> int:
+        """The counter-based noise's iteration number for this iteration, then advance the counter
+        (every iteration must draw with a new one; ``reset`` restarts it at 0)."""
+        iteration = self._noise_iteration
+        self._noise_iteration += 1
+        return iteration
+
+    def _sample_controls(self) -> None:
+        """Step 1 of an iteration alone: ``_controls`` ``(H, 2, M)`` <- ``clip(nominal + eps_m)``, with
+        ``config.noise`` (``numpy``: the seeded generators, drawn on; ``philox``: the next iteration
+        of the counter) and ``config.noise_correlation``. Sample 0 is the nominal, 1 the zero action.
+        The fused sample-and-cost kernels of the unicycle planner draw the same numbers."""
+        config = self.config
+        if config.noise == "philox":
+            sample_controls_philox(
+                self._nominal,
+                self._noise_chol,
+                self._noise_key,
+                self._next_noise_iteration(),
+                self._low,
+                self._high,
+                self._controls,
+                config.noise_correlation,
+            )
+        else:
+            sample_controls(
+                self._nominal,
+                self._noise_chol,
+                self._generators,
+                self._low,
+                self._high,
+                self._controls,
+                config.noise_correlation,
+            )
 
 
 @dataclass
@@ -386,23 +446,20 @@ class MPPIPlanner(MPPIWarmStart):
     ) -> _Iteration | None:
         """One iteration; ``split`` (the non-fixed modes) only samples and costs: ``_costs`` gets the
         task cost and, on the numpy backend, ``_kl_costs`` the KL (``cost`` has lambda = 1)."""
-        philox = self.config.noise == "philox"
-        if philox:
-            iteration = self._noise_iteration
-            self._noise_iteration += 1
         if self._backend == "numba":
-            if philox:
+            if self.config.noise == "philox":
                 sample_and_cost_philox(
                     kernel_state,
                     self._nominal,
                     self._noise_chol,
                     self._noise_key,
-                    iteration,
+                    self._next_noise_iteration(),
                     self._low,
                     self._high,
                     kernel_inputs,
                     self._controls,
                     self._costs,
+                    self.config.noise_correlation,
                 )
             else:
                 sample_and_cost(
@@ -415,6 +472,7 @@ class MPPIPlanner(MPPIWarmStart):
                     kernel_inputs,
                     self._controls,
                     self._costs,
+                    self.config.noise_correlation,
                 )
             if self.cost.stage_terms:
                 rollout_positions(
@@ -425,14 +483,7 @@ class MPPIPlanner(MPPIWarmStart):
         else:
             # The same samples as the fused kernel, costed by the numpy evaluator, which also has
             # the KL methods without a kernel.
-            if philox:
-                sample_controls_philox(
-                    self._nominal, self._noise_chol, self._noise_key, iteration, self._low, self._high, self._controls
-                )
-            else:
-                sample_controls(
-                    self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls
-                )
+            self._sample_controls()
             controls = self._controls.transpose(2, 0, 1)  # (M, H, 2) for the evaluator
             terms = evaluate_cost_terms(
                 unicycle_rollout(problem.state, controls, self.config.dt_s),

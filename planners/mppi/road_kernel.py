@@ -30,7 +30,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from pa_compare.compiled.projection import project_window
+from pa_compare.compiled.projection import project_points_pruned, project_window
+from pa_compare.compiled.rollouts import bicycle_advance
 from planners.mppi.kernel import NOISE_STREAMS, SERIES_ROTATION_MAX_ANGLE, _block_bounds, _cos_sin_small
 
 
@@ -75,7 +76,7 @@ class RoadKernelInputs(NamedTuple):
     kl_offsets: np.ndarray  # (H,)
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def road_rollout_costs(inputs, controls, costs_out, states_out):
     """Roll out and cost every sample.
 
@@ -83,7 +84,12 @@ def road_rollout_costs(inputs, controls, costs_out, states_out):
         inputs: the ``RoadKernelInputs`` of the planning call.
         controls: ``(H, 2, M)`` sampled ``[acceleration, steering rate]`` sequences.
         costs_out: ``(M,)`` written: total cost per sample.
-        states_out: ``(M, H, 5)`` written: every sample's states at steps ``1..H``.
+        states_out: ``(M, H, 5)`` written: every sample's states at steps ``1..H``; or ``(0, H, 5)``,
+            then no states are written (the planner re-rolls the few it logs: ``road_logged_rollouts``).
+
+    ``error_model="numpy"``: numba's default checks every division by a variable for zero, a branch
+    that stops the loops vectorising. No divisor here can be zero (``sqrt(1 + slope^2) >= 1``, the
+    rear axle and the path's segments have positive length), so the numbers are the same.
     """
     num_samples = controls.shape[2]
     segments = _segment_tables(inputs.vertices, inputs.arc_lengths)
@@ -93,6 +99,157 @@ def road_rollout_costs(inputs, controls, costs_out, states_out):
         for k in range(controls.shape[0]):
             _road_step(k, lo, controls, inputs, segments, rollout, states_out)
         costs_out[lo:hi] = rollout[9]
+
+
+@numba.njit(cache=True)
+def road_plan_outputs(inputs, controls, samples, order, states_out, terms_out, logged_out):
+    """What a planning step returns besides its controls, in one compiled call (each call with the
+    27-field ``inputs`` costs numba tens of microseconds of argument typing).
+
+    Args:
+        inputs: the ``RoadKernelInputs`` of the breakdown's cost and tables.
+        controls: ``(H, 2)`` the plan's controls; samples: ``(H, 2, M)`` the last iteration's samples.
+        order: ``(R,)`` the samples to log.
+        states_out: ``(H + 1, 5)`` written: the plan's states, ``bicycle_rollout``'s numbers (its
+            ``bicycle_advance``).
+        terms_out: ``(7,)`` written: ``road_plan_terms`` of the plan, if its states are finite.
+        logged_out: ``(R, H + 1, 5)`` written: ``road_logged_rollouts`` of ``order``.
+
+    Returns:
+        Whether the plan's states are finite (else ``terms_out`` is untouched: the caller falls back to
+        the numpy evaluator, whose projection handles non-finite points).
+    """
+    state = inputs.state
+    x, y, yaw, speed, steer = state[0], state[1], state[2], state[3], state[4]
+    states_out[0, :] = state
+    finite = True
+    for k in range(controls.shape[0]):
+        x, y, yaw, speed, steer = bicycle_advance(
+            x, y, yaw, speed, steer, controls[k, 0], controls[k, 1], inputs.dt_s, inputs.parameters
+        )
+        states_out[k + 1, 0], states_out[k + 1, 1], states_out[k + 1, 2] = x, y, yaw
+        states_out[k + 1, 3], states_out[k + 1, 4] = speed, steer
+    for k in range(states_out.shape[0]):
+        for c in range(5):
+            finite = finite and math.isfinite(states_out[k, c])
+    for k in range(controls.shape[0]):
+        finite = finite and math.isfinite(controls[k, 0]) and math.isfinite(controls[k, 1])
+    if finite:
+        road_plan_terms(inputs, states_out, controls, terms_out)
+    road_logged_rollouts(state, inputs.dt_s, inputs.parameters, samples, order, logged_out)
+    return finite
+
+
+@numba.njit(cache=True, error_model="numpy")
+def road_logged_rollouts(state, dt_s, parameters, controls, order, states_out):
+    """States ``(R, H + 1, 5)`` of the samples ``order`` ``(R,)`` of ``controls`` ``(H, 2, M)`` from ``state``
+    ``(5,)`` (row 0), ``parameters`` ``BicycleParameters.as_array()``: the numbers ``road_rollout_costs``
+    computes for them, to the bit (the same inline bicycle step, one sample at a time), without the
+    kernel storing all ``M`` rollouts."""
+    l_f, l_r, max_speed, max_steer = parameters[0], parameters[1], parameters[2], parameters[3]
+    ratio = l_r / (l_f + l_r)
+    for r in range(order.shape[0]):
+        m = order[r]
+        x, y, yaw, speed, steer = state[0], state[1], state[2], state[3], state[4]
+        cos_yaw, sin_yaw = math.cos(state[2]), math.sin(state[2])
+        for c in range(5):
+            states_out[r, 0, c] = state[c]
+        for k in range(controls.shape[0]):
+            x, y, yaw, turn, speed, steer = _slip_advance(
+                x,
+                y,
+                yaw,
+                cos_yaw,
+                sin_yaw,
+                speed,
+                steer,
+                math.tan(steer),
+                controls[k, 0, m],
+                controls[k, 1, m],
+                dt_s,
+                ratio,
+                l_r,
+                max_speed,
+                max_steer,
+            )
+            if abs(turn) <= SERIES_ROTATION_MAX_ANGLE:
+                c, s = _cos_sin_small(turn)
+            else:
+                c, s = math.cos(turn), math.sin(turn)
+            cos_yaw, sin_yaw = cos_yaw * c - sin_yaw * s, sin_yaw * c + cos_yaw * s
+            states_out[r, k + 1, 0], states_out[r, k + 1, 1], states_out[r, k + 1, 2] = x, y, yaw
+            states_out[r, k + 1, 3], states_out[r, k + 1, 4] = speed, steer
+
+
+#: The order of ``road_plan_terms``' outputs: ``pa_compare.costs.road.ROAD_COST_TERMS``.
+PLAN_TERM_NAMES = ("progress", "lateral", "speed", "boundary", "collision", "predictability", "effort")
+
+
+@numba.njit(cache=True)
+def road_plan_terms(inputs, states, controls, terms_out):
+    """The plan's cost breakdown: ``road_cost_terms`` of one plan, compiled (a second implementation
+    of the numpy evaluator, equal to it up to rounding; ``tests/planners/mppi/test_road_mppi.py``).
+
+    Args:
+        inputs: the planning call's ``RoadKernelInputs`` (built with the breakdown's cost and tables).
+        states: ``(H + 1, 5)`` finite bicycle states, row 0 the current state; controls: ``(H, 2)``.
+        terms_out: ``(7,)`` written: the terms in ``PLAN_TERM_NAMES`` order.
+
+    As the evaluator: the Frenet coordinates by the global projection (``project_points_pruned``, the
+    evaluator's own compiled projection, so ``s`` and ``d`` are its numbers to the bit), the room to the
+    edges interpolated at ``s``, the footprint circles from ``cos``/``sin`` of the heading, the
+    collision overlap as the largest over circle pairs (``scale exp(-q / 2)`` is monotone in ``q``, so
+    it is the one at the smallest ``q``). Only the order of the sums and the library's ``cos``, ``sin``
+    and ``exp`` may differ from numpy's, by rounding.
+    """
+    horizon = controls.shape[0]
+    s, d = np.empty(horizon + 1), np.empty(horizon + 1)
+    project_points_pruned(states[:, :2], inputs.vertices, inputs.arc_lengths, s, d)
+    left = np.interp(s[1:], inputs.arc_lengths, inputs.room_left)
+    right = np.interp(s[1:], inputs.arc_lengths, inputs.room_right)
+    half_width, target_speed = inputs.half_width_m, inputs.target_speed_mps
+    lateral = speed = boundary = collision = predictability = effort = 0.0
+    circle_offsets, other_circles = inputs.circle_offsets, inputs.other_circles
+    inverses, scales = inputs.collision_inverses, inputs.collision_scales
+    kl_weights, kl_means, kl_precisions, kl_offsets = (
+        inputs.kl_step_weights,
+        inputs.kl_means,
+        inputs.kl_precisions,
+        inputs.kl_offsets,
+    )
+    for k in range(horizon):
+        x, y, yaw, v = states[k + 1, 0], states[k + 1, 1], states[k + 1, 2], states[k + 1, 3]
+        lateral += d[k + 1] * d[k + 1]
+        speed += (v - target_speed) ** 2
+        over_left = max(d[k + 1] + half_width - left[k], 0.0)
+        over_right = max(-d[k + 1] + half_width - right[k], 0.0)
+        boundary += over_left * over_left + over_right * over_right
+        cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+        for o in range(other_circles.shape[1]):
+            smallest = np.inf
+            for i in range(circle_offsets.shape[0]):
+                px, py = x + circle_offsets[i] * cos_yaw, y + circle_offsets[i] * sin_yaw
+                for j in range(other_circles.shape[2]):
+                    dx, dy = px - other_circles[k, o, j, 0], py - other_circles[k, o, j, 1]
+                    quadratic = dx * (inverses[k, o, 0, 0] * dx + inverses[k, o, 0, 1] * dy) + dy * (
+                        inverses[k, o, 1, 0] * dx + inverses[k, o, 1, 1] * dy
+                    )
+                    smallest = min(smallest, quadratic)
+            collision += scales[k, o] * math.exp(-0.5 * smallest)
+        dx, dy = x - kl_means[k, 0], y - kl_means[k, 1]
+        quadratic = dx * (kl_precisions[k, 0, 0] * dx + kl_precisions[k, 0, 1] * dy) + dy * (
+            kl_precisions[k, 1, 0] * dx + kl_precisions[k, 1, 1] * dy
+        )
+        predictability += kl_weights[k] * (kl_offsets[k] + 0.5 * quadratic)
+        acceleration, steer_rate = controls[k, 0], controls[k, 1]
+        effort += inputs.acceleration_weight * acceleration**2 + inputs.steer_rate_weight * steer_rate**2
+    terms_out[0] = -inputs.progress_weight * (s[horizon] - s[0])
+    terms_out[1] = inputs.lateral_weight * lateral
+    terms_out[2] = inputs.speed_weight * speed
+    terms_out[3] = inputs.boundary_weight * boundary
+    terms_out[4] = inputs.collision_weight * collision
+    terms_out[5] = predictability
+    terms_out[6] = effort
 
 
 @numba.njit(cache=True, inline="always")
@@ -111,7 +268,8 @@ def _segment_tables(vertices, arc_lengths):
 def _start_road_rollouts(count, inputs):
     """Per-block rollout state and scratch, one array each (so LLVM can tell that they do not overlap).
 
-    ``(x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch, best_t)``.
+    ``(x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch, tan_steer,
+    turn, turn_cos, turn_sin)``.
     """
     state = inputs.state
     x = np.full(count, state[0])
@@ -127,8 +285,14 @@ def _start_road_rollouts(count, inputs):
     s = np.empty(count)
     d = np.empty(count)
     scratch = np.empty(count)
-    best_t = np.empty(count)
-    return x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch, best_t
+    tan_steer = np.empty(count)
+    turn = np.empty(count)
+    turn_cos = np.empty(count)
+    turn_sin = np.empty(count)
+    return (
+        x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch, tan_steer, turn,
+        turn_cos, turn_sin,
+    )  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
@@ -136,24 +300,53 @@ def _road_step(k, lo, controls, inputs, segments, rollout, states_out):
     """Step ``k`` of one block (samples ``lo ..``): advance every sample, project it, add its step cost.
 
     Each sample sees the arithmetic of the scalar loop it replaces, in the same order (the cost terms
-    are added in the order of ``ROAD_TERMS``' formulas), so costs and states are bit-identical to it;
-    only the loops run over the block's samples innermost.
+    are added in the order of ``ROAD_TERMS``' formulas), so costs and states are bit-identical to it.
+    Only the loops are arranged for speed: the library calls that LLVM cannot vectorise without SVML
+    (``tan``, the rare exact ``cos``/``sin`` of a large turn) run in loops of their own, so the rest of
+    the bicycle step runs four samples at a time; the projection runs sample by sample (its window's
+    segments are gathers, which LLVM declines, and the scalar loop keeps the best segment in registers).
     """
-    x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch, best_t = rollout
+    x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch = rollout[:13]
+    tan_steer, turn, turn_cos, turn_sin = rollout[13:]
     dt_s, parameters = inputs.dt_s, inputs.parameters
     acceleration_weight, steer_rate_weight = inputs.acceleration_weight, inputs.steer_rate_weight
+    l_f, l_r, max_speed, max_steer = parameters[0], parameters[1], parameters[2], parameters[3]
+    ratio = l_r / (l_f + l_r)
     count = x.shape[0]
     for m in range(count):
+        tan_steer[m] = math.tan(steer[m])
+    for m in range(count):  # vectorised
         acceleration, steer_rate = controls[k, 0, lo + m], controls[k, 1, lo + m]
         cost[m] += acceleration_weight * acceleration * acceleration + steer_rate_weight * steer_rate * steer_rate
-        x[m], y[m], yaw[m], cos_yaw[m], sin_yaw[m], speed[m], steer[m] = _bicycle_advance_carried(
-            x[m], y[m], yaw[m], cos_yaw[m], sin_yaw[m], speed[m], steer[m], acceleration, steer_rate, dt_s, parameters
+        x[m], y[m], yaw[m], turn[m], speed[m], steer[m] = _slip_advance(
+            x[m],
+            y[m],
+            yaw[m],
+            cos_yaw[m],
+            sin_yaw[m],
+            speed[m],
+            steer[m],
+            tan_steer[m],
+            acceleration,
+            steer_rate,
+            dt_s,
+            ratio,
+            l_r,
+            max_speed,
+            max_steer,
         )
-        states_out[lo + m, k, 0], states_out[lo + m, k, 1], states_out[lo + m, k, 2] = x[m], y[m], yaw[m]
-        states_out[lo + m, k, 3], states_out[lo + m, k, 4] = speed[m], steer[m]
-    _follow_on_path_block(
-        x, y, inputs.vertices, inputs.arc_lengths, segments, inputs.window, segment, s, d, scratch, best_t
-    )
+        turn_cos[m], turn_sin[m] = _cos_sin_small(turn[m])
+    for m in range(count):  # the series holds up to SERIES_ROTATION_MAX_ANGLE; beyond, the exact rotation
+        if not abs(turn[m]) <= SERIES_ROTATION_MAX_ANGLE:
+            turn_cos[m], turn_sin[m] = math.cos(turn[m]), math.sin(turn[m])
+    for m in range(count):  # vectorised
+        c, sn = turn_cos[m], turn_sin[m]
+        cos_yaw[m], sin_yaw[m] = cos_yaw[m] * c - sin_yaw[m] * sn, sin_yaw[m] * c + cos_yaw[m] * sn
+    if states_out.shape[0] > 0:
+        for m in range(count):
+            states_out[lo + m, k, 0], states_out[lo + m, k, 1], states_out[lo + m, k, 2] = x[m], y[m], yaw[m]
+            states_out[lo + m, k, 3], states_out[lo + m, k, 4] = speed[m], steer[m]
+    _follow_on_path_block(x, y, inputs.vertices, inputs.arc_lengths, segments, inputs.window, segment, s, d)
     _add_path_terms(inputs, speed, segment, s, d, previous_s, cost)
     if inputs.other_circles.shape[1] > 0:
         _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, scratch, cost)
@@ -168,49 +361,43 @@ def _road_step(k, lo, controls, inputs, segments, rollout, states_out):
 
 
 @numba.njit(cache=True, inline="always")
-def _follow_on_path_block(x, y, vertices, arc_lengths, segments, window, segment, s_out, d_out, best_gap, best_t):
+def _follow_on_path_block(x, y, vertices, arc_lengths, segments, window, segment, s_out, d_out):
     """``follow_on_path`` for a block of samples: ``segment`` ``(count,)`` is updated in place.
 
-    The first window (segments ``segment - 1 .. segment + window``, ``window + 2`` of them) is searched
-    for all samples at once, segment offset outermost; a window clamped at the path's end repeats its
-    last segment, which never wins a second time (ties keep the first). The few samples whose closest
-    segment is at the window's edge then redo the whole search with ``follow_on_path``. Same numbers,
+    Per sample, the first window (segments ``segment - 1 .. segment + window``, ``window + 2`` of them)
+    is searched with the best segment kept in registers; a window clamped at the path's end repeats
+    its last segment, which never wins a second time (ties keep the first). A sample whose closest
+    segment is at the window's edge redoes the whole search with ``follow_on_path``. Same numbers,
     same tie-breaking as ``project_window``.
     """
-    count = x.shape[0]
     segment_ex, segment_ey, segment_length_sq = segments
-    num_segments = vertices.shape[0] - 1
-    last_segment = num_segments - 1
-    best_segment = np.empty(count, dtype=np.int64)
-    for m in range(count):
-        best_gap[m] = 1e300
-        best_segment[m] = max(segment[m] - 1, 0)
-    for offset in range(window + 2):
-        for m in range(count):
-            j = min(max(segment[m] - 1, 0) + offset, min(segment[m] + window, last_segment))
+    last_segment = vertices.shape[0] - 2
+    for m in range(x.shape[0]):
+        xm, ym, start = x[m], y[m], segment[m]
+        low, high = max(start - 1, 0), min(start + window, last_segment)
+        best_gap, best_t, best = 1e300, 0.0, low
+        for offset in range(window + 2):
+            j = min(low + offset, high)
             ax, ay, ex, ey = vertices[j, 0], vertices[j, 1], segment_ex[j], segment_ey[j]
-            t = ((x[m] - ax) * ex + (y[m] - ay) * ey) / segment_length_sq[j]
+            t = ((xm - ax) * ex + (ym - ay) * ey) / segment_length_sq[j]
             t = 0.0 if (t < 0.0) & (j > 0) else t
             t = 1.0 if (t > 1.0) & (j < last_segment) else t
-            px, py = x[m] - ax - t * ex, y[m] - ay - t * ey
+            px, py = xm - ax - t * ex, ym - ay - t * ey
             gap = px * px + py * py
-            # Selects, not a branch: the loop then vectorises.
-            better = gap < best_gap[m]
-            best_gap[m] = gap if better else best_gap[m]
-            best_t[m] = t if better else best_t[m]
-            best_segment[m] = j if better else best_segment[m]
-    for m in range(count):
-        low, high, j = max(segment[m] - 1, 0), min(segment[m] + window, last_segment), best_segment[m]
-        if (j == high and high < last_segment) or (j == low and low > 0):
-            s_out[m], d_out[m], segment[m] = follow_on_path(x[m], y[m], vertices, arc_lengths, segment[m], window)
-        elif best_gap[m] < 1e300:
-            ax, ay = vertices[j, 0], vertices[j, 1]
-            ex, ey = vertices[j + 1, 0] - ax, vertices[j + 1, 1] - ay
-            gap = best_gap[m]
-            s_out[m] = arc_lengths[j] + best_t[m] * (arc_lengths[j + 1] - arc_lengths[j])
-            side = ex * (y[m] - ay) - ey * (x[m] - ax)
-            d_out[m] = math.sqrt(gap) if side >= 0.0 else -math.sqrt(gap)
-            segment[m] = j
+            # Selects, not a branch (which segment wins is unpredictable).
+            better = gap < best_gap
+            best_gap = gap if better else best_gap
+            best_t = t if better else best_t
+            best = j if better else best
+        if (best == high and high < last_segment) or (best == low and low > 0):
+            s_out[m], d_out[m], segment[m] = follow_on_path(xm, ym, vertices, arc_lengths, start, window)
+        elif best_gap < 1e300:
+            ax, ay = vertices[best, 0], vertices[best, 1]
+            ex, ey = vertices[best + 1, 0] - ax, vertices[best + 1, 1] - ay
+            s_out[m] = arc_lengths[best] + best_t * (arc_lengths[best + 1] - arc_lengths[best])
+            side = ex * (ym - ay) - ey * (xm - ax)
+            d_out[m] = math.sqrt(best_gap) if side >= 0.0 else -math.sqrt(best_gap)
+            segment[m] = best
         else:  # no finite gap (a non-finite state): as project_window
             s_out[m], d_out[m], segment[m] = 0.0, 0.0, low
 
@@ -238,50 +425,85 @@ def _add_path_terms(inputs, speed, segment, s, d, previous_s, cost):
 
 @numba.njit(cache=True, inline="always")
 def _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, smallest, cost):
-    """The footprint collision term of step ``k`` against every other vehicle, for a block."""
+    """The footprint collision term of step ``k`` against every other vehicle, for a block.
+
+    Three circles on either footprint (the default ``Footprint``) take a loop of their own that keeps a
+    sample's nine pairs in registers and writes one array, which LLVM vectorises (the general loop
+    updates ``smallest`` once per pair, and the aliasing checks of its six arrays keep it scalar).
+    Both take the minimum over the same pairs in the same order.
+    """
     circle_offsets, other_circles = inputs.circle_offsets, inputs.other_circles
     inverses, scales, collision_weight = inputs.collision_inverses, inputs.collision_scales, inputs.collision_weight
     count = x.shape[0]
+    three = circle_offsets.shape[0] == 3 and other_circles.shape[2] == 3
     for o in range(other_circles.shape[1]):
         a, b, c = inverses[k, o, 0, 0], inverses[k, o, 0, 1] + inverses[k, o, 1, 0], inverses[k, o, 1, 1]
-        for m in range(count):
-            smallest[m] = 1e300
-        for i in range(circle_offsets.shape[0]):
-            offset = circle_offsets[i]
-            for j in range(other_circles.shape[2]):
-                ox, oy = other_circles[k, o, j, 0], other_circles[k, o, j, 1]
-                for m in range(count):
-                    dx, dy = x[m] + offset * cos_yaw[m] - ox, y[m] + offset * sin_yaw[m] - oy
-                    smallest[m] = min(smallest[m], a * dx * dx + b * dx * dy + c * dy * dy)
+        if three:
+            _smallest_quadratic_3x3(k, o, a, b, c, circle_offsets, other_circles, x, y, cos_yaw, sin_yaw, smallest)
+        else:
+            for m in range(count):
+                smallest[m] = 1e300
+            for i in range(circle_offsets.shape[0]):
+                offset = circle_offsets[i]
+                for j in range(other_circles.shape[2]):
+                    ox, oy = other_circles[k, o, j, 0], other_circles[k, o, j, 1]
+                    for m in range(count):
+                        dx, dy = x[m] + offset * cos_yaw[m] - ox, y[m] + offset * sin_yaw[m] - oy
+                        smallest[m] = min(smallest[m], a * dx * dx + b * dx * dy + c * dy * dy)
         scale = collision_weight * scales[k, o]
         for m in range(count):
             cost[m] += scale * math.exp(-0.5 * smallest[m])
 
 
 @numba.njit(cache=True, inline="always")
-def _bicycle_advance_carried(x, y, yaw, cos_yaw, sin_yaw, speed, steer, acceleration, steer_rate, dt_s, parameters):
-    """``pa_compare.core.dynamics.bicycle_advance`` with the heading's cosine and sine carried along.
+def _pair_min(smallest, px, py, ox, oy, a, b, c):
+    """``min(smallest, q)`` with ``q`` the overlap's quadratic form of one circle pair."""
+    dx, dy = px - ox, py - oy
+    return min(smallest, a * dx * dx + b * dx * dy + c * dy * dy)
 
-    The slip angle enters only through its sine and cosine, which follow from ``tan(steer)`` by algebra
-    (``beta = atan(k tan(steer))``: ``cos beta = 1 / sqrt(1 + (k tan)^2)``), and the heading is rotated by
-    the step's small yaw change with the Taylor series of the unicycle kernel: one ``tan`` per step
-    instead of five trigonometric calls. Equal to ``bicycle_advance`` up to rounding.
+
+@numba.njit(cache=True, inline="always")
+def _smallest_quadratic_3x3(k, o, a, b, c, circle_offsets, other_circles, x, y, cos_yaw, sin_yaw, smallest_out):
+    """``smallest_out[m]``: the smallest quadratic form over the 3 x 3 circle pairs of sample ``m`` and
+    vehicle ``o`` at step ``k`` (ego circle outer, the other's inner, as the general loop)."""
+    f0, f1, f2 = circle_offsets[0], circle_offsets[1], circle_offsets[2]
+    o0x, o0y = other_circles[k, o, 0, 0], other_circles[k, o, 0, 1]
+    o1x, o1y = other_circles[k, o, 1, 0], other_circles[k, o, 1, 1]
+    o2x, o2y = other_circles[k, o, 2, 0], other_circles[k, o, 2, 1]
+    for m in range(x.shape[0]):
+        xm, ym, cm, sm = x[m], y[m], cos_yaw[m], sin_yaw[m]
+        smallest = 1e300
+        for offset in (f0, f1, f2):
+            px, py = xm + offset * cm, ym + offset * sm
+            smallest = _pair_min(smallest, px, py, o0x, o0y, a, b, c)
+            smallest = _pair_min(smallest, px, py, o1x, o1y, a, b, c)
+            smallest = _pair_min(smallest, px, py, o2x, o2y, a, b, c)
+        smallest_out[m] = smallest
+
+
+@numba.njit(cache=True, inline="always")
+def _slip_advance(
+    x, y, yaw, cos_yaw, sin_yaw, speed, steer, tan_steer, acceleration, steer_rate, dt_s, ratio, l_r, max_speed,
+    max_steer,
+):  # fmt: skip
+    """``pa_compare.core.dynamics.bicycle_advance`` with the heading's cosine and sine carried along:
+    returns ``(x, y, yaw, turn, speed, steer)`` of the next state; the caller rotates the heading's
+    cosine and sine by ``turn`` (``_cos_sin_small`` up to ``SERIES_ROTATION_MAX_ANGLE``, else exact).
+
+    The slip angle enters only through its sine and cosine, which follow from ``tan(steer)``
+    (``tan_steer``, computed by the caller) by algebra (``beta = atan(ratio tan(steer))``,
+    ``ratio = l_r / (l_f + l_r)``: ``cos beta = 1 / sqrt(1 + (ratio tan)^2)``): one ``tan`` per step instead
+    of five trigonometric calls. Equal to ``bicycle_advance`` up to rounding.
     """
-    l_f, l_r, max_speed, max_steer = parameters[0], parameters[1], parameters[2], parameters[3]
-    slope = l_r / (l_f + l_r) * math.tan(steer)
+    slope = ratio * tan_steer
     cos_slip = 1.0 / math.sqrt(1.0 + slope * slope)
     sin_slip = slope * cos_slip
     x_next = x + speed * (cos_yaw * cos_slip - sin_yaw * sin_slip) * dt_s
     y_next = y + speed * (sin_yaw * cos_slip + cos_yaw * sin_slip) * dt_s
     turn = speed * sin_slip / l_r * dt_s
-    if abs(turn) <= SERIES_ROTATION_MAX_ANGLE:
-        c, s = _cos_sin_small(turn)
-    else:
-        c, s = math.cos(turn), math.sin(turn)
-    cos_next, sin_next = cos_yaw * c - sin_yaw * s, sin_yaw * c + cos_yaw * s
     speed_next = min(max(speed + acceleration * dt_s, 0.0), max_speed)
     steer_next = min(max(steer + steer_rate * dt_s, -max_steer), max_steer)
-    return x_next, y_next, yaw + turn, cos_next, sin_next, speed_next, steer_next
+    return x_next, y_next, yaw + turn, turn, speed_next, steer_next
 
 
 @numba.njit(cache=True, inline="always")

@@ -29,6 +29,7 @@ from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan
 from pa_compare.costs.predictability_modes import conflict_closeness
 from pa_compare.costs.road import (
+    ROAD_COST_TERMS,
     ReferencePath,
     RoadCostConfig,
     RoadCostTables,
@@ -48,7 +49,17 @@ from planners.mppi.planner import (
     mode_importance_step,
     read_only,
 )
-from planners.mppi.road_kernel import RoadKernelInputs, locate_on_path, road_rollout_costs, search_window
+from planners.mppi.road_kernel import (
+    PLAN_TERM_NAMES,
+    RoadKernelInputs,
+    locate_on_path,
+    road_plan_outputs,
+    road_rollout_costs,
+    search_window,
+)
+
+if PLAN_TERM_NAMES != ROAD_COST_TERMS:  # a term declared in ROAD_TERMS needs its line in road_plan_terms
+    raise ImportError(f"road_plan_terms computes {PLAN_TERM_NAMES}, ROAD_TERMS declares {ROAD_COST_TERMS}")
 
 ROAD_MPPI_DEFAULTS: dict[str, Any] = {
     "num_samples": 400,
@@ -70,7 +81,8 @@ class RoadMPPIPlanner(MPPIWarmStart):
         self._controls = np.empty((horizon, 2, samples))
         self._costs = np.empty(samples)
         self._weights = np.empty(samples)
-        self._states = np.empty((samples, horizon, 5))
+        # (0, H, 5): the kernel stores no rollouts; the few logged ones are re-rolled (``road_plan_outputs``).
+        self._states = np.empty((0, horizon, 5))
         self._parameters = read_only(vehicle.as_array())
         self._path_inputs: tuple[tuple[Any, ...], dict[str, Any]] | None = None  # see _constant_inputs
         self._mode = config.predictability
@@ -94,7 +106,13 @@ class RoadMPPIPlanner(MPPIWarmStart):
         with kernel_threads(config.num_threads):
             for _ in range(iterations):
                 sample_controls(
-                    self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls
+                    self._nominal,
+                    self._noise_chol,
+                    self._generators,
+                    self._low,
+                    self._high,
+                    self._controls,
+                    config.noise_correlation,
                 )
                 road_rollout_costs(inputs, self._controls, self._costs, self._states)
                 nominal, ess = importance_step(config, self._costs, self._controls, self._weights)
@@ -105,7 +123,9 @@ class RoadMPPIPlanner(MPPIWarmStart):
                     # The weighted mean of samples that sit on a bound can pass it by a rounding error
                     # (weights summing to 1 +- 2 ulp): clip, so the executed control is inside the box.
                     self._nominal, last_ess = config.bounds.clip(nominal), ess
-        return self._finished_plan(problem, started, self.cost, tables, failures, iterations, final_ok, last_ess)
+        return self._finished_plan(
+            problem, started, self.cost, tables, inputs, failures, iterations, final_ok, last_ess
+        )
 
     # --- the non-fixed predictability modes (pa_compare.costs.predictability_modes) -----------------
 
@@ -113,17 +133,24 @@ class RoadMPPIPlanner(MPPIWarmStart):
         """``plan`` under a non-fixed mode: the same samples costed as ``J`` (KL off) and ``K`` (KL alone)."""
         config = self.config
         tables = RoadCostTables.build(problem, self._mode_cost, config.horizon_steps)
-        task_inputs, kl_inputs = self._mode_kernel_inputs(problem, tables)
+        full_inputs = self._kernel_inputs(problem, tables)
+        task_inputs, kl_inputs = self._split_mode_inputs(full_inputs)
         closeness = self._closeness(problem) if self._mode.kind == "adaptive" else 0.0
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
             for _ in range(iterations):
                 sample_controls(
-                    self._nominal, self._noise_chol, self._generators, self._low, self._high, self._controls
+                    self._nominal,
+                    self._noise_chol,
+                    self._generators,
+                    self._low,
+                    self._high,
+                    self._controls,
+                    config.noise_correlation,
                 )
                 road_rollout_costs(task_inputs, self._controls, self._costs, self._states)
-                # Same samples, same states (rewritten with the same values): only the KL is summed.
+                # Same samples: only the KL is summed.
                 road_rollout_costs(kl_inputs, self._controls, self._kl_costs, self._states)
                 nominal, ess, self.predictability_lambda = mode_importance_step(
                     config, self._mode, self._costs, self._kl_costs, self._controls, self._weights, closeness
@@ -136,7 +163,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         # The predictability term with the weight the mode used (adaptive: the last lambda_t; lexicographic: 1).
         scale = self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
         return self._finished_plan(
-            problem, started, self._mode_cost, tables, failures, iterations, final_ok, last_ess, scale
+            problem, started, self._mode_cost, tables, full_inputs, failures, iterations, final_ok, last_ess, scale
         )
 
     def _finished_plan(
@@ -145,6 +172,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         started: float,
         cost: RoadCostConfig,
         tables: RoadCostTables,
+        inputs: RoadKernelInputs,
         failures: int,
         iterations: int,
         final_ok: bool,
@@ -154,7 +182,10 @@ class RoadMPPIPlanner(MPPIWarmStart):
         """The plan of this step from the nominal sequence, then the warm-start shift (every mode).
 
         ``predictability_scale`` rescales the reported predictability term when ``cost`` costed it at
-        lambda 1 (the non-fixed modes); ``None`` reports it as costed.
+        lambda 1 (the non-fixed modes); ``None`` reports it as costed. ``inputs`` are the kernel inputs
+        built from ``cost`` and ``tables``: the breakdown is their compiled twin of ``road_cost_terms``
+        (``road_plan_terms``, equal to the evaluator up to rounding, without its dozens of small numpy
+        calls), or the evaluator itself for a non-finite plan.
         """
         config = self.config
         status = (
@@ -163,15 +194,19 @@ class RoadMPPIPlanner(MPPIWarmStart):
             else (f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped")
         )
         controls = self._nominal.copy()
-        states = bicycle_rollout(problem.state, controls, config.dt_s, self.vehicle)
-        breakdown = road_cost_terms(states, controls, problem, cost, tables)
+        # The plan's states, its cost breakdown and the logged rollouts in one compiled call.
+        count = min(config.num_logged_rollouts, config.num_samples) if final_ok else 0
+        order = heaviest(self._weights, count) if count else np.zeros(0, dtype=np.int64)
+        states = np.empty((config.horizon_steps + 1, 5))
+        terms = np.empty(len(PLAN_TERM_NAMES))
+        rollouts = np.empty((count, config.horizon_steps + 1, 5))
+        if road_plan_outputs(inputs, controls, self._controls, order, states, terms, rollouts):
+            breakdown = dict(zip(PLAN_TERM_NAMES, terms))
+        else:  # a non-finite plan: the evaluator's global projection handles non-finite points
+            breakdown = road_cost_terms(states, controls, problem, cost, tables)
         if predictability_scale is not None:
             breakdown["predictability"] = breakdown["predictability"] * predictability_scale
-        rollouts, rollout_weights = (
-            self._best_rollouts(problem.state)
-            if final_ok
-            else (np.zeros((0, config.horizon_steps + 1, 5)), np.zeros(0))
-        )
+        rollout_weights = self._weights[order]
         self._nominal = shift_one_step(self._nominal)
         self._first_step = False
         return Plan(
@@ -191,8 +226,11 @@ class RoadMPPIPlanner(MPPIWarmStart):
         """The kernel inputs of the task alone (KL off) and of the KL alone at lambda 1 (every other
         weight 0, no other vehicles); ``tables`` built with ``predictability_weight = 1``. Their costs
         sum to the full cost at lambda 1 (up to rounding)."""
+        return self._split_mode_inputs(self._kernel_inputs(problem, tables))
+
+    def _split_mode_inputs(self, full: RoadKernelInputs) -> tuple[RoadKernelInputs, RoadKernelInputs]:
+        """``_mode_kernel_inputs`` from the full inputs at lambda 1."""
         horizon = self.config.horizon_steps
-        full = self._kernel_inputs(problem, tables)
         task_inputs = full._replace(kl_step_weights=read_only(np.zeros(horizon)))
         circles = full.other_circles
         kl_inputs = full._replace(
@@ -280,14 +318,6 @@ class RoadMPPIPlanner(MPPIWarmStart):
         # The key's objects are kept, so their identities cannot be reused while cached.
         self._path_inputs = (key, fields)
         return fields
-
-    def _best_rollouts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        count = min(self.config.num_logged_rollouts, self.config.num_samples)
-        if count == 0:
-            return np.zeros((0, self.config.horizon_steps + 1, 5)), np.zeros(0)
-        order = heaviest(self._weights, count)
-        starts = np.broadcast_to(state, (count, 1, 5))
-        return np.concatenate((starts, self._states[order]), axis=1), self._weights[order].copy()
 
 
 def make_road_mppi(spec: RoadPlannerSpec, **options: Any) -> RoadMPPIPlanner:

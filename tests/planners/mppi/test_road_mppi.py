@@ -21,6 +21,7 @@ from pa_compare.costs.road import (
     PredictedVehicles,
     ReferencePath,
     RoadCostConfig,
+    RoadCostTables,
     RoadPlanningProblem,
     road_cost_terms,
 )
@@ -31,10 +32,14 @@ from pa_compare.planning.interface import RoadPlannerSpec
 from pa_compare.planning.registry import make_planner
 from planners.mppi.planner import kernel_threads
 from planners.mppi.road_kernel import (
+    PLAN_TERM_NAMES,
     RoadKernelInputs,
     _follow_on_path_block,
     _segment_tables,
     follow_on_path,
+    road_logged_rollouts,
+    road_plan_outputs,
+    road_plan_terms,
     road_rollout_costs,
 )
 
@@ -381,8 +386,6 @@ def _block_projection(x, y, vertices, arc_lengths, window, segment):
         segment,
         s,
         d,
-        np.empty(x.shape[0]),
-        np.empty(x.shape[0]),
     )
     return s, d, segment
 
@@ -436,3 +439,128 @@ def test_the_per_path_inputs_kept_between_steps_follow_a_new_path_and_cost():
     planner.cost = reweighted
     planner.reset()
     assert planner._kernel_inputs(other_path).lateral_weight == reweighted.lateral_weight
+
+
+# --- the kernel's second outputs: logged rollouts re-rolled, the plan's breakdown compiled (issue 16) ------
+
+
+def test_logged_rollouts_are_the_kernels_states_to_the_bit_and_storing_none_changes_no_cost():
+    """``road_logged_rollouts`` re-rolls chosen samples one by one; the kernel's block loops must give
+    the same bits. Oracle: the kernel's own stored states (and, within rounding, ``bicycle_rollout``)."""
+    rng = np.random.default_rng(11)
+    problem, state = turning_problem(rng)
+    controls = sampled_controls(rng, 400)
+    # A short car turning hard: some steps turn by more than the series rotation's 0.5 rad, so the exact
+    # cos/sin fallback is exercised (the default car turns by at most 0.31 rad a step).
+    vehicle = BicycleParameters(front_axle_m=0.6, rear_axle_m=0.6, max_steer_rad=0.9)
+    controls[::7, :, 1] = vehicle.control_bounds.high[1]
+    problem = replace(problem, state=np.array([*state[:3], 8.0, 0.55]))
+    spec = RoadPlannerSpec(cost=EVERY_TERM, vehicle=vehicle, horizon_steps=HORIZON, dt_s=DT, seed=0)
+    planner = make_planner("mppi", spec)
+    inputs = planner._kernel_inputs(problem)
+    kernel_controls = np.ascontiguousarray(controls.transpose(1, 2, 0))
+    costs, states = np.empty(400), np.empty((400, HORIZON, 5))
+    road_rollout_costs(inputs, kernel_controls, costs, states)
+    turn = np.diff(states[:, :, 2], axis=1, prepend=problem.state[2])
+    assert np.any(np.abs(turn) > 0.5) and np.any(np.abs(turn) <= 0.5)
+    unstored = np.empty(400)
+    road_rollout_costs(inputs, kernel_controls, unstored, np.empty((0, HORIZON, 5)))
+    np.testing.assert_array_equal(unstored, costs)
+    order = np.array([0, 399, 7, 3, 200, 101, 14])
+    logged = np.empty((len(order), HORIZON + 1, 5))
+    road_logged_rollouts(inputs.state, inputs.dt_s, inputs.parameters, kernel_controls, order, logged)
+    np.testing.assert_array_equal(logged[:, 0], np.broadcast_to(problem.state, (len(order), 5)))
+    np.testing.assert_array_equal(logged[:, 1:], states[order])
+    exact = bicycle_rollout(problem.state, controls[order], DT, vehicle)
+    np.testing.assert_allclose(logged, exact, rtol=0, atol=1e-9)
+
+
+def test_the_three_circle_collision_loop_equals_the_general_one_to_the_bit():
+    """Three circles a side take their own loop. Oracle: the general loop on the same circles plus a
+    repeated one (a fourth circle equal to the third), whose smallest quadratic form is the same number."""
+    rng = np.random.default_rng(12)
+    problem, _ = turning_problem(rng)
+    circles = problem.others.circles
+    repeated = replace(
+        problem,
+        others=PredictedVehicles(
+            np.concatenate((circles, circles[:, :, -1:]), axis=2), problem.others.covariances, problem.others.radius_m
+        ),
+    )
+    controls = sampled_controls(rng, 400)
+    planner = planner_for(EVERY_TERM)
+    three, _ = kernel_costs(planner, problem, controls)
+    general, _ = kernel_costs(planner, repeated, controls)
+    np.testing.assert_array_equal(three, general)
+    # And the collision term is active: without the others the costs differ.
+    alone, _ = kernel_costs(planner, replace(problem, others=PredictedVehicles.none(HORIZON)), controls)
+    assert np.mean(np.abs(three - alone) > 1e-3) > 0.3
+
+
+def _compiled_terms(planner, problem, states, controls, cost=None):
+    tables = RoadCostTables.build(problem, cost or planner.cost, HORIZON)
+    terms = np.empty(len(PLAN_TERM_NAMES))
+    road_plan_terms(planner._kernel_inputs(problem, tables), states, controls, terms)
+    return dict(zip(PLAN_TERM_NAMES, terms))
+
+
+@pytest.mark.parametrize("case", ["every term", "kl off", "no others", "other footprints"])
+def test_the_compiled_plan_breakdown_equals_the_numpy_evaluator(case):
+    """``road_plan_terms`` (the plan's breakdown) against ``road_cost_terms``, term by term, on plans
+    where every term is active (both lane edges, the collision, the KL), to rounding."""
+    rng = np.random.default_rng(13)
+    problem, state = turning_problem(rng)
+    cost = EVERY_TERM
+    if case == "kl off":
+        cost = replace(EVERY_TERM, predictability_weight=0.0)
+    elif case == "no others":
+        problem = replace(problem, others=PredictedVehicles.none(HORIZON))
+    elif case == "other footprints":
+        others_footprint = Footprint(5.0, 2.0, count=4)
+        times = DT * np.arange(1, HORIZON + 1)
+        centre, yaw = problem.reference.path.pose_at(52.0 + 4.0 * times)
+        covariances = ((0.2 + 0.3 * times) ** 2)[:, None, None, None] * np.eye(2)
+        others = PredictedVehicles(
+            others_footprint.circles(centre, yaw)[:, None], covariances, others_footprint.radius_m
+        )
+        problem = replace(problem, footprint=Footprint(3.6, 1.2, count=2), others=others)
+    planner = planner_for(cost)
+    controls = sampled_controls(rng, 60)
+    states = bicycle_rollout(state, controls, DT, VEHICLE)
+    expected = road_cost_terms(states, controls, problem, cost)
+    assert tuple(expected) == PLAN_TERM_NAMES
+    active = {name for name in PLAN_TERM_NAMES if np.mean(expected[name] != 0) > 0.5}
+    wanted = set(PLAN_TERM_NAMES) - ({"predictability"} if case == "kl off" else set())
+    wanted -= {"collision"} if case == "no others" else set()
+    assert active == wanted
+    for m in range(len(controls)):
+        ours = _compiled_terms(planner, problem, states[m], np.ascontiguousarray(controls[m]), cost)
+        for name in PLAN_TERM_NAMES:
+            np.testing.assert_allclose(ours[name], expected[name][m], rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def test_the_plans_states_breakdown_and_logged_rollouts_come_from_one_call_as_before():
+    """``road_plan_outputs``: the plan's states are ``bicycle_rollout``'s to the bit, its breakdown the
+    evaluator's to rounding, and a non-finite plan is reported (the planner then uses the evaluator)."""
+    rng = np.random.default_rng(14)
+    problem, _ = turning_problem(rng)
+    planner = planner_for(EVERY_TERM, seed=5)
+    for _ in range(3):
+        plan = planner.plan(problem)
+        np.testing.assert_array_equal(plan.states, bicycle_rollout(problem.state, plan.controls, DT, VEHICLE))
+        expected = road_cost_terms(plan.states, plan.controls, problem, EVERY_TERM)
+        assert tuple(plan.cost_breakdown) == tuple(expected)
+        for name, value in expected.items():
+            np.testing.assert_allclose(plan.cost_breakdown[name], value, rtol=1e-12, atol=1e-12, err_msg=name)
+    inputs = planner._kernel_inputs(problem)
+    controls = plan.controls.copy()
+    controls[3, 0] = np.nan
+    states, terms = np.empty((HORIZON + 1, 5)), np.full(len(PLAN_TERM_NAMES), -1.0)
+    logged = np.empty((2, HORIZON + 1, 5))
+    order = np.array([5, 9])
+    assert not road_plan_outputs(inputs, controls, planner._controls, order, states, terms, logged)
+    np.testing.assert_array_equal(terms, -1.0)  # untouched: the caller falls back to the evaluator
+    assert np.isnan(states[4:, 3]).all() and np.isfinite(states[:4]).all()  # the speed from step 4 on
+    expected = np.empty_like(logged)
+    road_logged_rollouts(inputs.state, inputs.dt_s, inputs.parameters, planner._controls, order, expected)
+    np.testing.assert_array_equal(logged, expected)
