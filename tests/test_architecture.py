@@ -422,12 +422,12 @@ def test_the_real_tree_keeps_the_import_contract(rule):
 # --- the test tree: a skipped test fails the session (tests/conftest.py) --------------------------
 
 
-def _pytest_with_our_conftest(tmp_path: Path, tests: str) -> subprocess.CompletedProcess:
+def _pytest_with_our_conftest(tmp_path: Path, tests: str, *options: str) -> subprocess.CompletedProcess:
     (tmp_path / "conftest.py").write_text((REPO / "tests" / "conftest.py").read_text())
     (tmp_path / "test_sample.py").write_text(tests)
     env = {**os.environ, "PYTEST_ADDOPTS": ""}
     return subprocess.run(
-        [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "test_sample.py"],
+        [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *options, "test_sample.py"],
         cwd=tmp_path,
         env=env,
         capture_output=True,
@@ -436,11 +436,14 @@ def _pytest_with_our_conftest(tmp_path: Path, tests: str) -> subprocess.Complete
     )
 
 
-def test_a_skipped_test_fails_the_session_and_its_reason_is_listed(tmp_path):
+# README's test command runs on two pytest-xdist workers: the skips reach the controller's report there.
+@pytest.mark.parametrize("workers", [[], ["-n", "2"]], ids=["one process", "two xdist workers"])
+def test_a_skipped_test_fails_the_session_and_its_reason_is_listed(tmp_path, workers):
     result = _pytest_with_our_conftest(
         tmp_path,
         "import pytest\n\ndef test_passes():\n    pass\n\n"
         "def test_skips():\n    pytest.skip('the frobnicator is missing')\n",
+        *workers,
     )
     assert result.returncode == 1, result.stdout + result.stderr
     assert "1 passed, 1 skipped" in result.stdout

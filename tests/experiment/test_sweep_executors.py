@@ -110,12 +110,16 @@ def test_the_single_agent_episode_gives_the_same_rows_on_every_executor(tmp_path
 def test_a_run_that_kills_its_dask_worker_becomes_a_failed_row(tmp_path):
     runs = plan_runs("fake", ["mppi"], [0.0], runs=3, seed=10, kind=ProblemKind.UNICYCLE_SINGLE)
     episode = partial(sweep_fakes.fake_episode, tmp_path / "calls.txt", crash_seeds={11})
-    # Worker processes (the crash must take a process down); Dask retries the run on a restarted
-    # worker, then gives up with KilledWorker: that run fails, the others finish. One retry instead of
-    # Dask's default three: each costs a worker restart, and one already shows the retry-then-give-up path.
+    # Worker processes (the crash must take a process down). Dask gives up on the first death
+    # (allowed-failures 0, its default is 3) with KilledWorker for every run that was on the worker; the
+    # executor re-runs each of them alone, and only the run that kills its worker again fails: that run
+    # fails, the others finish. The executor sees the same KilledWorker after any number of retries,
+    # and every retry costs a worker restart. Two workers, so that a restart never leaves the cluster
+    # without one. With one worker or one retry, the sweep sometimes never ended on a loaded 2-core
+    # machine (Dask 2026.8 waiting for a finished run's result lost with a restarted worker).
     with (
-        dask.config.set({"distributed.scheduler.allowed-failures": 1}),
-        distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        dask.config.set({"distributed.scheduler.allowed-failures": 0}),
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
     ):
         result = run_sweep(
             episode, runs, tmp_path / "r.csv", sweep_fakes.METRIC_COLUMNS, dask_address=cluster.scheduler_address
