@@ -226,7 +226,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--predictability-rho",
         type=float,
         default=None,
-        help="adaptive mode: the KL's spread as a fraction of the task's over the samples, >= 0 (default 0.5)",
+        help=(
+            "adaptive mode: the share of the importance weight mass the KL moves, in [0, 1] (default 0.3; "
+            "the gradient planners read it as the KL/task spread ratio)"
+        ),
     )
     run.add_argument(
         "--predictability-slack",

@@ -121,9 +121,10 @@ class MPPIConfig:
             (docs/benchmarks.md, "Time-correlated noise").
         predictability: how the predictability term is weighted (``pa_compare.costs.predictability_modes``):
             ``fixed`` (default, the paper's ``lambda`` = ``cost.predictability_weight``, the code path
-            of before issue 13, bit-identical), ``adaptive`` (lambda_t from the samples' spreads and
-            the closeness of the other agents) or ``lexicographic`` (the most predictable samples
-            among those within a slack of the best task cost). The non-fixed modes cost every sample
+            of before issue 13, bit-identical), ``adaptive`` (lambda_t: the smallest weight at which
+            the KL moves a share rho of the importance weight mass, raised by the closeness of the
+            other agents) or ``lexicographic`` (the most predictable samples among those within a
+            slack of the best task cost). The non-fixed modes cost every sample
             twice with the same kernel (task terms, then the KL alone), about 1.6x the step time;
             ``cost.predictability_weight`` is then not read (rho and slack live in the mode).
     """

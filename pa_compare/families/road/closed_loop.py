@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 
 import numpy as np
 
@@ -39,7 +40,8 @@ from pa_compare.core.dynamics import BicycleParameters, bicycle_step
 from pa_compare.core.types import Plan, RoadEpisodeLog
 from pa_compare.costs.predictability_modes import planner_lambda
 from pa_compare.costs.road import Footprint, PredictedVehicles, RoadPlanningProblem
-from pa_compare.families.plan_faults import NON_FINITE_PLAN, plan_is_finite, prediction_fault, shifted_controls
+from pa_compare.families.joint_episode import joint_start, reset_for_episode
+from pa_compare.families.plan_faults import Motion, executable_plan, prediction_fault, replacement_plan
 from pa_compare.families.road.scenario import ABSENT_POSITION_M, RoadScenario
 from pa_compare.planning.interface import Planner
 from pa_compare.prediction.road import RoadPredictionModel, RoadPredictions, build_road_predictor
@@ -135,7 +137,7 @@ def replace_non_finite_road_plan(
 ) -> Plan:
     """The plan a vehicle executes instead of a non-finite ``plan`` made from ``state``.
 
-    The bicycle counterpart of ``pa_compare.families.plan_faults.replace_non_finite_plan``: the shifted
+    ``pa_compare.families.plan_faults.replacement_plan`` with the kinematic bicycle: the shifted
     ``previous`` plan (its first control dropped, a zero control appended), or zero controls (keep speed
     and steering angle) if there is none, rolled out from ``state`` with ``bicycle_step``; NaN cost
     breakdown (never scored), no rollouts, status ``"failed: non-finite plan (planner status: ...); ..."``.
@@ -146,25 +148,12 @@ def replace_non_finite_road_plan(
         previous: the plan executed one step earlier (itself possibly a replacement), or ``None``.
         dt_s: step length (s); vehicle: the bicycle's parameters.
     """
-    horizon = plan.controls.shape[0]
-    if previous is not None and previous.controls.shape[0] == horizon:
-        controls = shifted_controls(previous.controls)
-        executed = "executed the shifted previous plan"
-    else:
-        controls = np.zeros((horizon, 2))
-        executed = "executed a zero control"
-    states = [np.asarray(state, dtype=float)]
-    for control in controls:
-        states.append(bicycle_step(states[-1], control, dt_s, vehicle))
-    return Plan(
-        states=np.stack(states),
-        controls=controls,
-        cost_breakdown={name: float("nan") for name in plan.cost_breakdown},
-        solve_time_s=plan.solve_time_s,
-        status=f"{NON_FINITE_PLAN} (planner status: {plan.status}); {executed}",
-        rollouts=np.zeros((0, horizon + 1, 5)),
-        rollout_weights=np.zeros(0),
-    )
+    return replacement_plan(plan, state, previous, bicycle_motion(dt_s, vehicle))
+
+
+def bicycle_motion(dt_s: float, vehicle: BicycleParameters) -> Motion:
+    """One step of ``dt_s`` seconds of the kinematic bicycle ``vehicle``: ``(state (5,), control (2,)) -> (5,)``."""
+    return partial(bicycle_step, dt_s=dt_s, parameters=vehicle)
 
 
 def _predict(model: RoadPredictionModel, observed: np.ndarray, step: int) -> RoadPredictions:
@@ -196,15 +185,10 @@ def simulate_road(
         on_step: optional ``(step, joint_state, predictions, plans)`` callback.
     """
     count = scenario.num_vehicles
-    if len(planners) != count:
-        raise ValueError(f"planners: expected one per vehicle ({count}), got {len(planners)}")
-    joint = np.array(initial_states, dtype=float)
-    if joint.shape != (count, 5):
-        raise ValueError(f"initial_states: expected shape ({count}, 5), got {joint.shape}")
+    joint = joint_start(count, planners, initial_states, 5, "vehicle")
     model = prediction_model if prediction_model is not None else make_road_predictor(scenario)
-    model.reset()
-    for planner in planners:
-        planner.reset()
+    reset_for_episode(model, planners)
+    motion = bicycle_motion(scenario.dt_s, scenario.vehicle)
     footprint = scenario.footprint
     steps, horizon = scenario.num_steps, scenario.horizon_steps
     replay, present = scenario.replay_table(steps)
@@ -237,9 +221,7 @@ def simulate_road(
             plan = planners[i].plan(
                 RoadPlanningProblem(joint[i], scenario.references[i], predictions.predictions[i], others, footprint)
             )
-            if not plan_is_finite(plan):
-                plan = replace_non_finite_road_plan(plan, joint[i], previous_plans[i], scenario.dt_s, scenario.vehicle)
-                planners[i].reset()  # its warm start holds the non-finite plan
+            plan = executable_plan(plan, planners[i], joint[i], previous_plans[i], motion)
             previous_plans[i] = plan
             plans.append(plan)
         if on_step is not None:

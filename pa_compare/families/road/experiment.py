@@ -13,11 +13,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from functools import partial
 from pathlib import Path
+from typing import Unpack
 
 from pa_compare.core.types import RoadEpisodeLog
-from pa_compare.core.validation import check_integer
 from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode
-from pa_compare.experiment.progress import ProgressReporter
 from pa_compare.experiment.results import markdown_table, summarise, summary_cell
 from pa_compare.experiment.runner import (
     ExperimentOutcome,
@@ -26,8 +25,9 @@ from pa_compare.experiment.runner import (
     run_experiment,
     sweep_title,
 )
+from pa_compare.experiment.scenario_sweep import SweepOptions, plan_scenario_runs, variant_figure
 from pa_compare.experiment.settings import settings_of
-from pa_compare.experiment.sweep import Run, plan_runs
+from pa_compare.experiment.sweep import Run
 from pa_compare.families.road.episode import (
     make_vehicle_planners,
     record_road_logs,
@@ -37,7 +37,6 @@ from pa_compare.families.road.episode import (
 from pa_compare.families.road.metrics import ROAD_METRICS, describe_priority_first
 from pa_compare.families.road.scenario import RoadScenario, make_road_scenario
 from pa_compare.planning.interface import ProblemKind
-from pa_compare.planning.registry import check_planners_solve, uses_predictability_weight
 
 METRIC_COLUMNS: tuple[str, ...] = tuple(ROAD_METRICS)
 
@@ -91,28 +90,13 @@ def plan_road_runs(
 ) -> list[Run]:
     """Every (scenario, planner, lambda, run); run ``i`` uses seed ``seed + i``.
 
-    Bad input fails here, before the first episode: scenario names, planner names and options, and
-    every run's perturbed starts (a vehicle spawned off the road).
+    Bad input fails here, before the first episode (``plan_scenario_runs``): scenario names, planner
+    names and options, and every run's perturbed starts (a vehicle spawned off the road).
     """
-    check_integer("seed", seed, 0)
-    for key, scenario in scenarios.items():
-        if scenario.name != key:
-            raise ValueError(
-                f"name: the scenario run as {key!r} is named {scenario.name!r}; names cannot be overridden"
-            )
-    planned = [
-        run
-        for name in scenarios
-        for run in plan_runs(name, planners, lambdas, runs, seed, ProblemKind.BICYCLE_ROAD, modes)
-    ]
-    for scenario in scenarios.values():
-        check_planners_solve(scenario.planner_options, ProblemKind.BICYCLE_ROAD, "planner_options of a road scenario")
-        for planner in planners:
-            for mode in modes if uses_predictability_weight(planner) else (FIXED,):  # unsupported modes fail here
-                make_vehicle_planners(scenario, planner, mode.parameter, seed, mode.kind)
-        for index in range(runs):
-            scenario.initial_states(seed + index)
-    return planned
+    options = "planner_options of a road scenario"  # named in the error for options of a planner that cannot drive
+    return plan_scenario_runs(
+        scenarios, planners, lambdas, runs, seed, ProblemKind.BICYCLE_ROAD, make_vehicle_planners, options, modes
+    )
 
 
 def run_road_experiment(
@@ -124,16 +108,13 @@ def run_road_experiment(
     planners: Sequence[str] = ("mppi",),
     record: bool = True,
     *,
-    record_all: bool = False,
-    workers: int = 1,
-    dask_address: str | None = None,
-    fresh: bool = False,
-    progress: ProgressReporter | None = None,
     modes: Sequence[PredictabilityMode] = (FIXED,),
+    **sweep: Unpack[SweepOptions],
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the road scenarios and write every output into ``out_dir``
     (``pa_compare.experiment.runner.run_experiment`` lists the files; the figure is ``paths.png``, the
-    recordings one ``SCENARIO.rrd`` per scenario)."""
+    recordings one ``SCENARIO.rrd`` per scenario); ``sweep``: where and how the runs execute
+    (``SweepOptions``)."""
     if not isinstance(scenarios, Mapping):
         scenarios = {name: make_road_scenario(name) for name in scenarios}
     planned = plan_road_runs(scenarios, planners, lambdas, runs, seed, modes)
@@ -148,35 +129,13 @@ def run_road_experiment(
         record_run=record_road_run,
     )
     settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
-    return run_experiment(
-        parts,
-        planned,
-        settings,
-        out_dir,
-        record,
-        record_all=record_all,
-        workers=workers,
-        dask_address=dask_address,
-        fresh=fresh,
-        progress=progress,
-    )
+    return run_experiment(parts, planned, settings, out_dir, record, **sweep)
 
 
 def _figure(logs: Mapping[Run, RoadEpisodeLog], rows: Sequence[Row], path: Path, title: str) -> Path:
     from pa_compare.families.road.figure import road_figure
 
-    metric, label, scale = HEADLINE_METRIC
-    headline = {
-        (entry["scenario"], entry["planner"], entry["lambda"]): entry[metric] for entry in summarise(rows, [metric])
-    }
-    return road_figure(
-        {(run.scenario, run.variant_planner, run.predictability_weight): log for run, log in logs.items()},
-        path,
-        title,
-        headline=headline,
-        headline_label=label,
-        headline_scale=scale,
-    )
+    return variant_figure(road_figure, HEADLINE_METRIC, logs, rows, path, title)
 
 
 def table_2_markdown(rows: Sequence[Mapping[str, object]], title: str) -> str:

@@ -19,7 +19,8 @@ from matplotlib.patches import Polygon  # noqa: E402
 from pa_compare.core.roads import Polyline  # noqa: E402
 from pa_compare.core.types import RoadEpisodeLog  # noqa: E402
 from pa_compare.families.road.metrics import deadlock, describe_priority_first, priority_first, vehicle_corners  # noqa: E402
-from pa_compare.recording.figures import draw_headline, save_figure  # noqa: E402
+from pa_compare.recording.figures import save_figure  # noqa: E402
+from pa_compare.recording.variant_grid import draw_comparison_column, variant_grid  # noqa: E402
 
 FOOTPRINT_EVERY_S = 1.0
 FRAME_MARGIN_M = 12.0
@@ -40,35 +41,22 @@ def road_figure(
             runs; drawn against lambda per planner in a last column when ``logs`` has several planners.
         headline_label, headline_scale: its name and unit, and the factor to that unit (100: percent).
     """
-    if not logs:
-        raise ValueError("logs: nothing to draw")
-    scenarios = list(dict.fromkeys(key[0] for key in logs))
-    planners = list(dict.fromkeys(key[1] for key in logs))
-    lambdas = list(dict.fromkeys(key[2] for key in logs))
-    rows = [(scenario, planner) for scenario in scenarios for planner in planners]
-    compare = len(planners) > 1 and headline is not None
-    columns = len(lambdas) + int(compare)
-    figure = plt.figure(figsize=(5.0 * columns, 6.4 * len(rows)))
-    grid = figure.add_gridspec(2 * len(rows), columns, height_ratios=[2.2, 1.0] * len(rows))
-    for row, (scenario, planner) in enumerate(rows):
-        for column, value in enumerate(lambdas):
-            log = logs.get((scenario, planner, value))
-            if log is None:
-                continue
-            top, bottom = figure.add_subplot(grid[2 * row, column]), figure.add_subplot(grid[2 * row + 1, column])
-            _draw_scene(top, log)
-            who = describe_priority_first(priority_first(log))
-            top.set_title(
-                f"{scenario}, {planner} lambda={value:g}\n{'deadlock' if deadlock(log) else 'no deadlock'}, {who}",
-                fontsize=9,
-            )
-            _draw_speeds(bottom, log)
-    if compare:
-        for index, scenario in enumerate(scenarios):
-            first = 2 * index * len(planners)
-            axis = figure.add_subplot(grid[first : first + 2 * len(planners), -1])
-            draw_headline(axis, headline, scenario, planners, headline_label, scale=headline_scale)
-        title = f"{title}\nlast column: {headline_label} per planner against lambda (mean +- std over runs)"
+    layout = variant_grid(logs, headline)
+    rows = len(layout.rows)
+    figure = plt.figure(figsize=(5.0 * layout.columns, 6.4 * rows))
+    grid = figure.add_gridspec(2 * rows, layout.columns, height_ratios=[2.2, 1.0] * rows)
+    for row, column, scenario, planner, value, log in layout.panels(logs):
+        top, bottom = figure.add_subplot(grid[2 * row, column]), figure.add_subplot(grid[2 * row + 1, column])
+        _draw_scene(top, log)
+        who = describe_priority_first(priority_first(log))
+        top.set_title(
+            f"{scenario}, {planner} lambda={value:g}\n{'deadlock' if deadlock(log) else 'no deadlock'}, {who}",
+            fontsize=9,
+        )
+        _draw_speeds(bottom, log)
+    title = draw_comparison_column(
+        figure, grid, layout, headline, headline_label, title, headline_scale, grid_rows_per_panel=2
+    )
     return save_figure(figure, path, title)
 
 

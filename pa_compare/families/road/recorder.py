@@ -7,13 +7,11 @@ Built on ``pa_compare.recording.stream`` (naming, timelines, determinism); the e
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pa_compare.core.naming import ENTITY_PART, check_variant
 from pa_compare.core.roads import Polyline
 from pa_compare.core.types import RoadEpisodeLog
 from pa_compare.families.road.metrics import accelerations, speeds, vehicle_corners, yaw_rates
@@ -27,15 +25,14 @@ from pa_compare.recording.drawing import (
 )
 from pa_compare.recording.stream import (
     RecordingConfig,
-    SavingRecorder,
     duration_ns,
-    new_stream,
     send_columns,
     set_step,
     ui_points,
     with_alpha,
     world_entity,
 )
+from pa_compare.recording.variants import LoggedVariant, VariantRecorder, check_names, log_series_style, log_summary
 
 REPLAYED_COLOUR = np.array([120, 120, 120], dtype=np.uint8)
 HUMAN_COLOUR = np.array([20, 20, 20], dtype=np.uint8)
@@ -92,16 +89,15 @@ def road_view_bounds(log: RoadEpisodeLog) -> tuple[tuple[float, float], tuple[fl
 
 
 @dataclass(frozen=True)
-class _RoadVariant:
+class _RoadVariant(LoggedVariant):
     """What the road blueprint needs to know about one logged variant: its name, scenario and frame (m)."""
 
-    variant: str
     scenario: str
     x_range_m: tuple[float, float]
     y_range_m: tuple[float, float]
 
 
-class RoadRecorder(SavingRecorder):
+class RoadRecorder(VariantRecorder):
     """One ``.rrd`` holding road episodes (``RoadEpisodeLog``), one entity prefix per variant.
 
     Example::
@@ -119,16 +115,8 @@ class RoadRecorder(SavingRecorder):
             recording_id: a fixed string, so the same inputs give the same recording.
             config: what to draw; defaults to ``RoadRecordingConfig()``.
         """
-        if not recording_id:
-            raise ValueError("recording_id: must be a non-empty string")
-        self.config = config if config is not None else RoadRecordingConfig()
-        self._stream = new_stream(recording_id)
+        super().__init__(recording_id, config if config is not None else RoadRecordingConfig())
         self._variants: list[_RoadVariant] = []
-        self._saved_to: Path | None = None
-
-    @property
-    def variants(self) -> tuple[str, ...]:
-        return tuple(recorded.variant for recorded in self._variants)
 
     def log_road_episode(self, variant: str, log: RoadEpisodeLog, metrics: dict[str, float]) -> None:
         """Log one ``RoadEpisodeLog`` under ``variant`` (unique in this recording).
@@ -139,13 +127,8 @@ class RoadRecorder(SavingRecorder):
             metrics: final scalar metrics shown once as a static table (leave wall-clock ones out:
                 they would make two recordings of the same episode differ).
         """
-        self._check_open()
-        check_variant(variant)
-        if variant in self.variants:
-            raise ValueError(f"variant: {variant!r} is already in this recording")
-        for name in log.vehicle_names:
-            if not ENTITY_PART.match(name):
-                raise ValueError(f"vehicle_names: {name!r} is not entity-safe (letters, digits, '_', '-')")
+        self._start_variant(variant)
+        check_names("vehicle_names", log.vehicle_names)
         stream = self._stream
         # Each scene shows one variant: base colours there; shades tell variants apart in the shared plots.
         colours = vehicle_colours(log.num_vehicles)
@@ -153,10 +136,8 @@ class RoadRecorder(SavingRecorder):
         _log_road_static(stream, variant, log, colours)
         for metric in ROAD_SERIES:
             for vehicle, name in enumerate(log.vehicle_names):
-                stream.log(
-                    f"{variant}/metrics/{metric}/{name}",
-                    rr.SeriesLines(colors=series_colours[vehicle], widths=2.0, names=f"{variant} {name}"),
-                    static=True,
+                log_series_style(
+                    stream, f"{variant}/metrics/{metric}/{name}", series_colours[vehicle], f"{variant} {name}"
                 )
         _log_road_steps(stream, variant, log, colours, self.config)
         _send_road_series(stream, variant, log)
@@ -254,8 +235,6 @@ class RoadRecorder(SavingRecorder):
 
     def blueprint(self) -> rrb.Blueprint:
         """One 2-D view per variant side by side (framed on its vehicles), time series and summaries below."""
-        if not self._variants:
-            raise ValueError("blueprint: no variant has been logged")
         # Variants of one scenario share one frame, so the views compare at the same scale.
         frames: dict[str, tuple[float, float, float, float]] = {}
         for r in self._variants:
@@ -266,37 +245,23 @@ class RoadRecorder(SavingRecorder):
                 min(y0, r.y_range_m[0]),
                 max(y1, r.y_range_m[1]),
             )
-        scenes = []
+        bounds = []
         for r in self._variants:
             x0, x1, y0, y1 = frames[r.scenario]
             # The view's frame is the flipped one (y down): world y in [a, b] is view y in [-b, -a].
-            bounds = rrb.VisualBounds2D(x_range=(x0, x1), y_range=(-y1, -y0))
-            scenes.append(rrb.Spatial2DView(origin=f"/{r.variant}/scene", name=r.variant, visual_bounds=bounds))
+            bounds.append(rrb.VisualBounds2D(x_range=(x0, x1), y_range=(-y1, -y0)))
         series = [
             rrb.TimeSeriesView(name=title, contents=[f"/{r.variant}/metrics/{metric}/**" for r in self._variants])
             for metric, title in ROAD_SERIES.items()
         ]
-        summaries = rrb.Tabs(
-            *[rrb.TextDocumentView(origin=f"/{r.variant}/summary", name=r.variant) for r in self._variants],
-            name="final metrics",
-        )
-        return rrb.Blueprint(
-            rrb.Vertical(
-                rrb.Horizontal(*scenes, name="scenes"),
-                # Speed shows a deadlock at a glance, so it gets its own pane.
-                rrb.Horizontal(
-                    series[0],
-                    rrb.Tabs(*series[1:], name="per-step series"),
-                    summaries,
-                    column_shares=[2, 2, 1],
-                    name="time series",
-                ),
-                row_shares=[3, 2],
-            ),
+        return self._layout(
+            # Speed shows a deadlock at a glance, so it gets its own pane.
+            [series[0], rrb.Tabs(*series[1:], name="per-step series")],
+            [2, 2],
+            bounds=bounds,
+            name="time series",
             # Collapsed: the slider and play controls stay, the per-entity rows (many here) do not.
-            rrb.TimePanel(timeline="sim_time", state="collapsed"),
-            rrb.BlueprintPanel(state="collapsed"),
-            rrb.SelectionPanel(state="collapsed"),
+            time_panel="collapsed",
         )
 
 
@@ -532,22 +497,9 @@ def _log_road_summary(stream: rr.RecordingStream, variant: str, log: RoadEpisode
         f"| {log.vehicle_names[a]} at {sa:.1f} m | {log.vehicle_names[b]} at {sb:.1f} m |"
         for a, b, sa, sb in log.conflicts
     ]
-    lines = [
-        f"### {variant}",
-        "",
-        f"{log.scenario}: {log.num_steps} steps of {log.dt_s:g} s; right of way: {priority}; arrivals: {arrivals}",
-        "",
-        "| metric | value |",
-        "|---|---|",
-        *[f"| {name} | {float(value):.6g} |" for name, value in metrics.items()],
-    ]
-    if conflicts:
-        lines += [
-            "",
-            "Conflict points (arc length on each reference path):",
-            "",
-            "| vehicle | vehicle |",
-            "|---|---|",
-            *conflicts,
-        ]
-    stream.log(f"{variant}/summary", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+    description = (
+        f"{log.scenario}: {log.num_steps} steps of {log.dt_s:g} s; right of way: {priority}; arrivals: {arrivals}"
+    )
+    heading = "Conflict points (arc length on each reference path):"
+    more = ["", heading, "", "| vehicle | vehicle |", "|---|---|", *conflicts] if conflicts else []
+    log_summary(stream, variant, description, metrics, more)

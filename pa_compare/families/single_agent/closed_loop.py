@@ -18,7 +18,7 @@ import numpy as np
 from pa_compare.core.dynamics import unicycle_step
 from pa_compare.core.types import EpisodeLog, Plan, PlanningProblem, Prediction
 from pa_compare.costs.predictability_modes import planner_lambda
-from pa_compare.families.plan_faults import plan_is_finite, prediction_fault, replace_non_finite_plan
+from pa_compare.families.plan_faults import executable_plan, prediction_fault, unicycle_motion
 from pa_compare.families.single_agent.scenario import SingleAgentScenario
 from pa_compare.planning.interface import Planner
 from pa_compare.prediction.observer import GoalObserver
@@ -48,6 +48,7 @@ def simulate_single_agent(
     states, controls, plans, predictions, lambdas = [state], [], [], [], []
     beliefs = [observer.beliefs]
     reached = False
+    motion = unicycle_motion(scenario.dt_s)
     for step in range(scenario.max_steps):
         try:
             prediction = observer.predict(state[:2])
@@ -55,9 +56,7 @@ def simulate_single_agent(
             raise prediction_fault(step, "the observer's prediction", error) from error
         plan = planner.plan(PlanningProblem(state=state, goal=goal, ego_prediction=prediction))
         lambdas.append(planner_lambda(planner))
-        if not plan_is_finite(plan):
-            plan = replace_non_finite_plan(plan, state, plans[-1] if plans else None, scenario.dt_s)
-            planner.reset()  # its warm start holds the non-finite plan
+        plan = executable_plan(plan, planner, state, plans[-1] if plans else None, motion)
         control = plan.controls[0]
         state = unicycle_step(state, control, scenario.dt_s)
         belief = observer.update(prediction, state[:2])

@@ -5,12 +5,13 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from functools import partial
 from pathlib import Path
+from typing import Unpack
 
 from pa_compare.core.types import EpisodeLog
 from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode, mode_planner_options
-from pa_compare.experiment.progress import ProgressReporter
 from pa_compare.experiment.results import markdown_table, summarise
 from pa_compare.experiment.runner import ExperimentOutcome, ExperimentParts, Row, run_experiment, sweep_title
+from pa_compare.experiment.scenario_sweep import SweepOptions
 from pa_compare.experiment.settings import settings_of
 from pa_compare.experiment.sweep import Run, SweepResult, plan_runs
 from pa_compare.families.single_agent.episode import (
@@ -67,12 +68,8 @@ def run_single_agent_experiment(
     out_dir: Path,
     record: bool = True,
     *,
-    workers: int = 1,
-    dask_address: str | None = None,
-    record_all: bool = False,
-    fresh: bool = False,
-    progress: ProgressReporter | None = None,
     modes: Sequence[PredictabilityMode] = (FIXED,),
+    **sweep: Unpack[SweepOptions],
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the single-agent experiment and write every output into ``out_dir``
     (``pa_compare.experiment.runner.run_experiment``).
@@ -85,9 +82,9 @@ def run_single_agent_experiment(
     written by the worker that ran it.
 
     Args:
-        workers, dask_address: where the runs execute (``pa_compare.experiment.sweep.run_sweep``).
-        fresh: delete an existing ``results.csv`` first instead of resuming it.
-        progress: the progress display (default: one line per run on stderr).
+        modes: the predictability modes to run.
+        sweep: where and how the runs execute (``SweepOptions``: ``record_all``, ``workers``,
+            ``dask_address``, ``fresh``, ``progress``).
     """
     planned = plan_runs(SCENARIO_NAME, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_SINGLE, modes)
     # Options for a planner that is not installed are a typo, not something to ignore.
@@ -120,18 +117,7 @@ def run_single_agent_experiment(
         record_run=record_single_agent_run,
     )
     # Resuming under other settings would mix two experiments in one table (run_experiment checks).
-    return run_experiment(
-        parts,
-        planned,
-        settings_of(scenario),
-        out_dir,
-        record,
-        record_all=record_all,
-        workers=workers,
-        dask_address=dask_address,
-        fresh=fresh,
-        progress=progress,
-    )
+    return run_experiment(parts, planned, settings_of(scenario), out_dir, record, **sweep)
 
 
 def summary_markdown(rows: Sequence[Row], title: str) -> str:

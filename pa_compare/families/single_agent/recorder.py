@@ -41,13 +41,11 @@ Naming, timelines and determinism: ``pa_compare.recording.stream``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pa_compare.core.naming import ENTITY_PART, check_variant
 from pa_compare.core.types import EpisodeLog
 from pa_compare.families.shared_metrics import plan_changes_aligned
 from pa_compare.recording.drawing import (
@@ -62,15 +60,14 @@ from pa_compare.recording.drawing import (
 )
 from pa_compare.recording.stream import (
     RecordingConfig,
-    SavingRecorder,
     duration_ns,
-    new_stream,
     send_columns,
     set_step,
     ui_points,
     with_alpha,
     world_entity,
 )
+from pa_compare.recording.variants import LoggedVariant, VariantRecorder, check_names, log_series_style, log_summary
 
 #: Series under ``V/metrics`` and what each shows, in blueprint order.
 STEP_METRICS: dict[str, str] = {
@@ -84,14 +81,13 @@ STEP_METRICS: dict[str, str] = {
 
 
 @dataclass(frozen=True)
-class _RecordedVariant:
+class _RecordedVariant(LoggedVariant):
     """What the blueprint needs to know about one logged variant."""
 
-    variant: str
     true_goal_name: str
 
 
-class EpisodeRecorder(SavingRecorder):
+class EpisodeRecorder(VariantRecorder):
     """One ``.rrd`` recording holding any number of episode variants side by side.
 
     Data is buffered in memory by the stream until ``save`` writes it, because the default
@@ -112,22 +108,8 @@ class EpisodeRecorder(SavingRecorder):
                 same inputs give the same recording.
             config: what to draw; defaults to ``RecordingConfig()``.
         """
-        if not recording_id:
-            raise ValueError("recording_id: must be a non-empty string")
-        self.config = config if config is not None else RecordingConfig()
-        self._recording_id = recording_id
-        self._stream = new_stream(recording_id)
+        super().__init__(recording_id, config if config is not None else RecordingConfig())
         self._variants: list[_RecordedVariant] = []
-        self._saved_to: Path | None = None
-
-    @property
-    def recording_id(self) -> str:
-        return self._recording_id
-
-    @property
-    def variants(self) -> tuple[str, ...]:
-        """The variants logged so far, in logging order."""
-        return tuple(recorded.variant for recorded in self._variants)
 
     def log_single_agent_episode(self, variant: str, log: EpisodeLog, metrics: dict[str, float]) -> None:
         """Log one single-agent episode under the entity prefix ``variant``.
@@ -138,13 +120,8 @@ class EpisodeRecorder(SavingRecorder):
             metrics: final scalar metrics of the episode (e.g. ``pa_compare.families.single_agent.metrics``), shown once
                 as a static table in dict order.
         """
-        self._check_open()
-        check_variant(variant)
-        if variant in self.variants:
-            raise ValueError(f"variant: {variant!r} is already in this recording")
-        for name in log.goal_names:
-            if not ENTITY_PART.match(name):
-                raise ValueError(f"goal_names: {name!r} is not entity-safe (letters, digits, '_', '-')")
+        self._start_variant(variant)
+        check_names("goal_names", log.goal_names)
         colour = VARIANT_COLOURS[len(self._variants) % len(VARIANT_COLOURS)]
         stream = self._stream
         _log_static_scene(stream, variant, log)
@@ -157,16 +134,7 @@ class EpisodeRecorder(SavingRecorder):
         self._variants.append(_RecordedVariant(variant, log.goal_names[log.true_goal_index]))
 
     def blueprint(self) -> rrb.Blueprint:
-        """The default layout: one 2-D view per variant in a row, time series below.
-
-        Everything sits in one top-level ``Vertical`` (several top-level containers would
-        become tabs).
-        """
-        if not self._variants:
-            raise ValueError("blueprint: no variant has been logged")
-        scenes = [
-            rrb.Spatial2DView(origin=f"/{recorded.variant}/scene", name=recorded.variant) for recorded in self._variants
-        ]
+        """The default layout (``VariantRecorder._layout``): one 2-D view per variant in a row, time series below."""
         belief = rrb.TimeSeriesView(
             name="belief in the true goal",
             contents=[f"/{r.variant}/belief/{r.true_goal_name}" for r in self._variants],
@@ -175,27 +143,12 @@ class EpisodeRecorder(SavingRecorder):
             rrb.TimeSeriesView(name=title, contents=[f"/{r.variant}/metrics/{metric}" for r in self._variants])
             for metric, title in STEP_METRICS.items()
         ]
-        summaries = rrb.Tabs(
-            *[rrb.TextDocumentView(origin=f"/{r.variant}/summary", name=r.variant) for r in self._variants],
-            name="final metrics",
-        )
-        return rrb.Blueprint(
-            rrb.Vertical(
-                rrb.Horizontal(*scenes, name="scenes"),
-                # The belief is the experiment's headline, so it gets its own pane; the per-step
-                # metrics and the summaries share tabbed panes to stay legible next to it.
-                rrb.Horizontal(
-                    belief,
-                    rrb.Tabs(*metric_views, name="per-step metrics"),
-                    summaries,
-                    column_shares=[2, 2, 1],
-                    name="time series",
-                ),
-                row_shares=[3, 2],
-            ),
-            rrb.TimePanel(timeline="sim_time"),
-            rrb.BlueprintPanel(state="collapsed"),
-            rrb.SelectionPanel(state="collapsed"),
+        return self._layout(
+            # The belief is the experiment's headline, so it gets its own pane; the per-step
+            # metrics and the summaries share tabbed panes to stay legible next to it.
+            [belief, rrb.Tabs(*metric_views, name="per-step metrics")],
+            [2, 2],
+            name="time series",
         )
 
 
@@ -231,17 +184,9 @@ def _log_series_styles(stream: rr.RecordingStream, variant: str, log: EpisodeLog
         # Within a variant the goals are told apart by the goal palette; the true goal's line
         # uses the variant colour because that is the one the shared belief view shows.
         goal_colour = colour if index == log.true_goal_index else GOAL_COLOURS[index % len(GOAL_COLOURS)]
-        stream.log(
-            f"{variant}/belief/{name}",
-            rr.SeriesLines(colors=goal_colour, widths=2.0, names=f"{variant} P({name})"),
-            static=True,
-        )
+        log_series_style(stream, f"{variant}/belief/{name}", goal_colour, f"{variant} P({name})")
     for metric in STEP_METRICS:
-        stream.log(
-            f"{variant}/metrics/{metric}",
-            rr.SeriesLines(colors=colour, widths=2.0, names=variant),
-            static=True,
-        )
+        log_series_style(stream, f"{variant}/metrics/{metric}", colour, variant)
 
 
 def _log_steps(stream: rr.RecordingStream, variant: str, log: EpisodeLog, config: RecordingConfig) -> None:
@@ -364,15 +309,8 @@ def _send_series(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> N
 
 def _log_summary(stream: rr.RecordingStream, variant: str, log: EpisodeLog, metrics: dict[str, float]) -> None:
     """The episode's final metrics as one static markdown table, in the dict's order."""
-    lines = [
-        f"### {variant}",
-        "",
+    description = (
         f"{log.num_steps} steps of {log.dt_s:g} s, true goal {log.goal_names[log.true_goal_index]}, "
-        f"reached: {'yes' if log.reached_goal else 'no'}",
-        "",
-        "| metric | value |",
-        "|---|---|",
-        *[f"| {name} | {float(value):.6g} |" for name, value in metrics.items()],
-    ]
-    document = rr.TextDocument("\n".join(lines), media_type="text/markdown")
-    stream.log(f"{variant}/summary", document, static=True)
+        f"reached: {'yes' if log.reached_goal else 'no'}"
+    )
+    log_summary(stream, variant, description, metrics)

@@ -30,7 +30,8 @@ import numpy as np
 from pa_compare.core.dynamics import unicycle_step
 from pa_compare.core.types import MultiAgentEpisodeLog, Obstacles, Plan, PlanningProblem
 from pa_compare.costs.predictability_modes import planner_lambda
-from pa_compare.families.plan_faults import plan_is_finite, prediction_fault, replace_non_finite_plan
+from pa_compare.families.joint_episode import joint_start, reset_for_episode
+from pa_compare.families.plan_faults import executable_plan, prediction_fault, unicycle_motion
 from pa_compare.families.swapping.scenario import SwapScenario
 from pa_compare.planning.interface import Planner
 from pa_compare.prediction.game import GamePredictionModel, GameSolution
@@ -78,15 +79,10 @@ def simulate_multi_agent(
         on_step: optional ``(step, joint_state, game_solution, plans)`` callback (``None`` = parked).
     """
     count = scenario.num_agents
-    if len(planners) != count:
-        raise ValueError(f"planners: expected one per agent ({count}), got {len(planners)}")
-    joint = np.array(initial_states, dtype=float)
-    if joint.shape != (count, 3):
-        raise ValueError(f"initial_states: expected shape ({count}, 3), got {joint.shape}")
+    joint = joint_start(count, planners, initial_states, 3, "agent")
     model = game_model if game_model is not None else make_game_model(scenario)
-    model.reset()
-    for planner in planners:
-        planner.reset()
+    reset_for_episode(model, planners)
+    motion = unicycle_motion(scenario.dt_s)
     goals = scenario.goal_positions
     horizon = scenario.horizon_steps
     arrival = np.full(count, -1)
@@ -116,9 +112,7 @@ def simulate_multi_agent(
             )
             plan = planners[agent].plan(problem)
             step_lambdas[agent] = planner_lambda(planners[agent])
-            if not plan_is_finite(plan):
-                plan = replace_non_finite_plan(plan, joint[agent], previous_plans[agent], scenario.dt_s)
-                planners[agent].reset()  # its warm start holds the non-finite plan
+            plan = executable_plan(plan, planners[agent], joint[agent], previous_plans[agent], motion)
             previous_plans[agent] = plan
             plans.append(plan)
             control[agent] = plan.controls[0]

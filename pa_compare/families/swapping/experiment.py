@@ -13,11 +13,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from functools import partial
 from pathlib import Path
+from typing import Unpack
 
 from pa_compare.core.types import MultiAgentEpisodeLog
-from pa_compare.core.validation import check_integer
 from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode
-from pa_compare.experiment.progress import ProgressReporter
 from pa_compare.experiment.results import markdown_table, summarise, summary_cell
 from pa_compare.experiment.runner import (
     ExperimentOutcome,
@@ -27,8 +26,9 @@ from pa_compare.experiment.runner import (
     sweep_title,
     variant_entity,
 )
+from pa_compare.experiment.scenario_sweep import SweepOptions, plan_scenario_runs, variant_figure
 from pa_compare.experiment.settings import settings_of
-from pa_compare.experiment.sweep import Run, plan_runs
+from pa_compare.experiment.sweep import Run
 from pa_compare.families.swapping.episode import (
     METRIC_COLUMNS,
     make_agent_planners,
@@ -39,7 +39,6 @@ from pa_compare.families.swapping.episode import (
 from pa_compare.families.swapping.metrics import MULTI_AGENT_METRICS
 from pa_compare.families.swapping.scenario import SwapScenario, make_swap_scenario
 from pa_compare.planning.interface import ProblemKind
-from pa_compare.planning.registry import check_planners_solve, uses_predictability_weight
 
 TABLE_1_COLUMNS: dict[str, str] = {
     "planning_effort": "PE (m^2)",
@@ -81,8 +80,8 @@ TABLE_1_LAYOUT: dict[str, tuple[str, str]] = {
     "Ang": ("mean_abs_ang_vel", "Ang (rad/s)"),
 }
 
-#: The figure's headline metric: (column, label).
-HEADLINE_METRIC: tuple[str, str] = ("planning_effort", "PE (m^2)")
+#: The figure's headline metric: (column, label, scale).
+HEADLINE_METRIC: tuple[str, str, float] = ("planning_effort", "PE (m^2)", 1.0)
 
 
 def plan_multi_agent_runs(
@@ -95,28 +94,14 @@ def plan_multi_agent_runs(
 ) -> list[Run]:
     """Every (scenario, planner, lambda, run); run ``i`` uses seed ``seed + i``.
 
-    Everything that can be checked without running is checked here, so bad input fails before the
-    first episode: planner names and options, lambdas, and every run's perturbed start layout.
+    Everything that can be checked without running is checked here (``plan_scenario_runs``), so bad
+    input fails before the first episode: planner names and options, lambdas, and every run's
+    perturbed start layout.
     """
-    check_integer("seed", seed, 0)
-    for key, scenario in scenarios.items():
-        if scenario.name != key:  # e.g. a config file that overrides ``name``
-            raise ValueError(
-                f"name: the scenario run as {key!r} is named {scenario.name!r}; names cannot be overridden"
-            )
-    planned = [
-        run
-        for name in scenarios
-        for run in plan_runs(name, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_GAME, modes)
-    ]
-    for scenario in scenarios.values():
-        check_planners_solve(scenario.planner_options, ProblemKind.UNICYCLE_GAME, "planner_options of a swapping task")
-        for planner in planners:
-            for mode in modes if uses_predictability_weight(planner) else (FIXED,):  # unsupported modes fail here
-                make_agent_planners(scenario, planner, mode.parameter, seed, mode.kind)  # bad planner options fail here
-        for index in range(runs):
-            scenario.initial_states(seed + index)  # perturbed starts that overlap fail here
-    return planned
+    options = "planner_options of a swapping task"  # named in the error for options of a planner without games
+    return plan_scenario_runs(
+        scenarios, planners, lambdas, runs, seed, ProblemKind.UNICYCLE_GAME, make_agent_planners, options, modes
+    )
 
 
 def run_multi_agent_experiment(
@@ -128,12 +113,8 @@ def run_multi_agent_experiment(
     planners: Sequence[str] = ("mppi",),
     record: bool = True,
     *,
-    record_all: bool = False,
-    workers: int = 1,
-    dask_address: str | None = None,
-    fresh: bool = False,
-    progress: ProgressReporter | None = None,
     modes: Sequence[PredictabilityMode] = (FIXED,),
+    **sweep: Unpack[SweepOptions],
 ) -> ExperimentOutcome:
     """Run the lambda sweep of the swapping tasks and write every output into ``out_dir``.
 
@@ -147,9 +128,9 @@ def run_multi_agent_experiment(
 
     Args:
         scenarios: the scenarios by name, or names of default scenarios (``make_swap_scenario``).
-        workers, dask_address: where the runs execute (``pa_compare.experiment.sweep.run_sweep``).
-        fresh: delete an existing ``results.csv`` first instead of resuming it.
-        progress: the progress display (default: one line per run on stderr).
+        modes: the predictability modes to run.
+        sweep: where and how the runs execute (``SweepOptions``: ``record_all``, ``workers``,
+            ``dask_address``, ``fresh``, ``progress``).
     """
     if not isinstance(scenarios, Mapping):
         scenarios = {name: make_swap_scenario(name) for name in scenarios}
@@ -165,29 +146,13 @@ def run_multi_agent_experiment(
         record_run=record_multi_agent_run,
     )
     settings = {name: settings_of(scenario) for name, scenario in scenarios.items()}
-    return run_experiment(
-        parts,
-        planned,
-        settings,
-        out_dir,
-        record,
-        record_all=record_all,
-        workers=workers,
-        dask_address=dask_address,
-        fresh=fresh,
-        progress=progress,
-    )
+    return run_experiment(parts, planned, settings, out_dir, record, **sweep)
 
 
 def _figure(logs: Mapping[Run, MultiAgentEpisodeLog], rows: Sequence[Row], path: Path, title: str) -> Path:
     from pa_compare.families.swapping.figure import paths_figure
 
-    keyed = {(run.scenario, run.variant_planner, run.predictability_weight): log for run, log in logs.items()}
-    metric, label = HEADLINE_METRIC
-    headline = {
-        (entry["scenario"], entry["planner"], entry["lambda"]): entry[metric] for entry in summarise(rows, [metric])
-    }
-    return paths_figure(keyed, path, title, headline=headline, headline_label=label)
+    return variant_figure(paths_figure, HEADLINE_METRIC, logs, rows, path, title)
 
 
 def _record(path: Path, variants: Sequence[tuple[Run, MultiAgentEpisodeLog, Row]]) -> Path:

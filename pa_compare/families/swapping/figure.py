@@ -19,7 +19,8 @@ import numpy as np  # noqa: E402
 
 from pa_compare.core.types import MultiAgentEpisodeLog  # noqa: E402
 from pa_compare.families.swapping.metrics import ccw_pass_fraction, min_separation_m, pair_distances  # noqa: E402
-from pa_compare.recording.figures import draw_headline, save_figure  # noqa: E402
+from pa_compare.recording.figures import save_figure  # noqa: E402
+from pa_compare.recording.variant_grid import draw_comparison_column, variant_grid  # noqa: E402
 
 
 def paths_figure(
@@ -28,6 +29,7 @@ def paths_figure(
     title: str = "",
     headline: Mapping[tuple[str, str, float], tuple[float, float, int]] | None = None,
     headline_label: str = "PE (m^2)",
+    headline_scale: float = 1.0,
 ) -> Path:
     """Draw ``logs`` keyed by (scenario, planner, lambda) and save a PNG.
 
@@ -35,36 +37,21 @@ def paths_figure(
         headline: (scenario, planner, lambda) -> (mean, std, count) of the headline metric over the
             runs; drawn against lambda per planner in a last column when ``logs`` has several planners.
         headline_label: the headline metric's name and unit, e.g. ``PE (m^2)``.
+        headline_scale: the factor from the metric to ``headline_label``'s unit (100: percent).
     """
-    if not logs:
-        raise ValueError("logs: nothing to draw")
-    scenarios = list(dict.fromkeys(key[0] for key in logs))
-    planners = list(dict.fromkeys(key[1] for key in logs))
-    lambdas = list(dict.fromkeys(key[2] for key in logs))
-    rows = [(scenario, planner) for scenario in scenarios for planner in planners]
-    compare = len(planners) > 1 and headline is not None
-    columns = len(lambdas) + int(compare)
-    figure = plt.figure(figsize=(4.2 * columns, 4.2 * len(rows)))
-    grid = figure.add_gridspec(len(rows), columns)
-    for row, (scenario, planner) in enumerate(rows):
-        for column, value in enumerate(lambdas):
-            log = logs.get((scenario, planner, value))
-            if log is None:
-                continue
-            axis = figure.add_subplot(grid[row, column])
-            _draw_paths(axis, log)
-            passes = ccw_pass_fraction(log)
-            side = "-" if np.isnan(passes) else f"{passes:.0%} CCW"
-            axis.set_title(
-                f"{scenario}, {planner} lambda={value:g}\nmin sep {min_separation_m(log):.2f} m, passes {side}",
-                fontsize=9,
-            )
-    if compare:
-        for index, scenario in enumerate(scenarios):
-            first = index * len(planners)
-            axis = figure.add_subplot(grid[first : first + len(planners), -1])
-            draw_headline(axis, headline, scenario, planners, headline_label)
-        title = f"{title}\nlast column: {headline_label} per planner against lambda (mean +- std over runs)"
+    layout = variant_grid(logs, headline)
+    figure = plt.figure(figsize=(4.2 * layout.columns, 4.2 * len(layout.rows)))
+    grid = figure.add_gridspec(len(layout.rows), layout.columns)
+    for row, column, scenario, planner, value, log in layout.panels(logs):
+        axis = figure.add_subplot(grid[row, column])
+        _draw_paths(axis, log)
+        passes = ccw_pass_fraction(log)
+        side = "-" if np.isnan(passes) else f"{passes:.0%} CCW"
+        axis.set_title(
+            f"{scenario}, {planner} lambda={value:g}\nmin sep {min_separation_m(log):.2f} m, passes {side}",
+            fontsize=9,
+        )
+    title = draw_comparison_column(figure, grid, layout, headline, headline_label, title, headline_scale)
     return save_figure(figure, path, title)
 
 

@@ -6,13 +6,10 @@ Built on ``pa_compare.recording.stream`` (naming, timelines, determinism); the e
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pa_compare.core.naming import check_variant
 from pa_compare.families.swapping.metrics import PASSING_WINDING_RAD, pair_distances, pair_windings, total_turn
 from pa_compare.recording.drawing import (
     PLAN_COLOUR,
@@ -24,15 +21,14 @@ from pa_compare.recording.drawing import (
 )
 from pa_compare.recording.stream import (
     RecordingConfig,
-    SavingRecorder,
     duration_ns,
-    new_stream,
     send_columns,
     set_step,
     ui_points,
     with_alpha,
     world_entity,
 )
+from pa_compare.recording.variants import LoggedVariant, VariantRecorder, log_series_style, log_summary
 
 _CCW_COLOUR = np.array([46, 160, 67], dtype=np.uint8)
 
@@ -64,7 +60,7 @@ def predicted_pair_turns(game_states: np.ndarray) -> np.ndarray:
     return total_turn(game_states[second, :, :2] - game_states[first, :, :2])  # (P, H + 1, 2) -> (P,)
 
 
-class MultiAgentRecorder(SavingRecorder):
+class MultiAgentRecorder(VariantRecorder):
     """One ``.rrd`` holding multi-agent episodes, one entity prefix per variant: one 2-D view per
     variant side by side, and time-series views shared by every variant.
 
@@ -94,23 +90,11 @@ class MultiAgentRecorder(SavingRecorder):
     """
 
     def __init__(self, recording_id: str, config: RecordingConfig | None = None) -> None:
-        if not recording_id:
-            raise ValueError("recording_id: must be a non-empty string")
-        self.config = config if config is not None else RecordingConfig(max_rollouts=8)
-        self._stream = new_stream(recording_id)
-        self._variants: list[tuple[str, int]] = []
-        self._saved_to: Path | None = None
-
-    @property
-    def variants(self) -> tuple[str, ...]:
-        return tuple(variant for variant, _ in self._variants)
+        super().__init__(recording_id, config if config is not None else RecordingConfig(max_rollouts=8))
 
     def log_multi_agent_episode(self, variant: str, log, metrics: dict[str, float]) -> None:
         """Log one ``MultiAgentEpisodeLog`` under ``variant`` (unique in this recording)."""
-        self._check_open()
-        check_variant(variant)
-        if variant in self.variants:
-            raise ValueError(f"variant: {variant!r} is already in this recording")
+        self._start_variant(variant)
         stream = self._stream
         world = world_entity(variant)
         colours = VARIANT_COLOURS[np.arange(log.num_agents) % len(VARIANT_COLOURS)]
@@ -131,52 +115,31 @@ class MultiAgentRecorder(SavingRecorder):
         series_colours = vehicle_colours(log.num_agents, len(self._variants))
         for agent in range(log.num_agents):
             for name in PER_AGENT_SERIES:
-                stream.log(
-                    f"{variant}/metrics/{name}/{agent}",
-                    rr.SeriesLines(colors=series_colours[agent], widths=2.0, names=f"{variant} agent {agent}"),
-                    static=True,
+                log_series_style(
+                    stream, f"{variant}/metrics/{name}/{agent}", series_colours[agent], f"{variant} agent {agent}"
                 )
         variant_colour = VARIANT_COLOURS[len(self._variants) % len(VARIANT_COLOURS)]
         for name in ("min_separation_m", "game_iterations"):
-            stream.log(
-                f"{variant}/metrics/{name}",
-                rr.SeriesLines(colors=variant_colour, widths=2.0, names=variant),
-                static=True,
-            )
+            log_series_style(stream, f"{variant}/metrics/{name}", variant_colour, variant)
         _log_multi_steps(stream, world, log, colours, self.config)
         _send_multi_series(stream, variant, log)
         _log_multi_summary(stream, variant, log, metrics)
         stream.flush()
-        self._variants.append((variant, log.num_agents))
+        self._variants.append(LoggedVariant(variant))
 
     def blueprint(self) -> rrb.Blueprint:
-        if not self._variants:
-            raise ValueError("blueprint: no variant has been logged")
-        scenes = [rrb.Spatial2DView(origin=f"/{variant}/scene", name=variant) for variant, _ in self._variants]
+        """The default layout (``VariantRecorder._layout``): a 2-D view per variant in a row, the series in tabs below."""
         series = [
             rrb.TimeSeriesView(
                 name=title,
                 contents=[
                     f"/{variant}/metrics/{name}/**" if name in PER_AGENT_SERIES else f"/{variant}/metrics/{name}"
-                    for variant, _ in self._variants
+                    for variant in self.variants
                 ],
             )
             for name, title in MULTI_AGENT_SERIES.items()
         ]
-        summaries = rrb.Tabs(
-            *[rrb.TextDocumentView(origin=f"/{variant}/summary", name=variant) for variant, _ in self._variants],
-            name="final metrics",
-        )
-        return rrb.Blueprint(
-            rrb.Vertical(
-                rrb.Horizontal(*scenes, name="scenes"),
-                rrb.Horizontal(rrb.Tabs(*series, name="per-step metrics"), summaries, column_shares=[2, 1]),
-                row_shares=[3, 2],
-            ),
-            rrb.TimePanel(timeline="sim_time"),
-            rrb.BlueprintPanel(state="collapsed"),
-            rrb.SelectionPanel(state="collapsed"),
-        )
+        return self._layout([rrb.Tabs(*series, name="per-step metrics")], [2])
 
 
 def _log_multi_steps(stream, world: str, log, colours: np.ndarray, config: RecordingConfig) -> None:
@@ -296,19 +259,8 @@ def _log_multi_summary(stream, variant: str, log, metrics: dict[str, float]) -> 
         f"{agent}: {log.dt_s * step:.1f} s" if step >= 0 else f"{agent}: never"
         for agent, step in enumerate(log.arrival_steps)
     )
-    lines = [
-        f"### {variant}",
-        "",
-        f"{log.num_steps} steps of {log.dt_s:g} s; arrivals {arrived}",
-        "",
-        "| metric | value |",
-        "|---|---|",
-        *[f"| {name} | {float(value):.6g} |" for name, value in metrics.items()],
-        "",
-        "Passing side per pair (total rotation of the relative vector, rad):",
-        "",
-        "| pair | rotation | side |",
-        "|---|---|---|",
-        *sides,
-    ]
-    stream.log(f"{variant}/summary", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+    description = f"{log.num_steps} steps of {log.dt_s:g} s; arrivals {arrived}"
+    heading = "Passing side per pair (total rotation of the relative vector, rad):"
+    log_summary(
+        stream, variant, description, metrics, ["", heading, "", "| pair | rotation | side |", "|---|---|---|", *sides]
+    )

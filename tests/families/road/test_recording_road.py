@@ -9,8 +9,6 @@ eigenvalues and the ellipse's second moment, accelerations and yaw rates from st
 from __future__ import annotations
 
 import pickle
-import subprocess
-import sys
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -18,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun.chunk as rr_chunk
+from rrd_reading import blueprint_columns, rerun_rrd, rrd_contents, static_row, temporal_rows
 
 from pa_compare.core.naming import run_recording_path  # noqa: E402
 from pa_compare.core.roads import Polyline  # noqa: E402
@@ -82,51 +81,6 @@ def chunks(recording) -> list:
     return rr_chunk.RrdReader(recording).stream().to_chunks()
 
 
-def _temporal_rows(chunks: list, entity: str) -> dict[str, list]:
-    """Every temporal row of ``entity`` (all its chunks), sorted by ``step``: column -> values."""
-    batches = [c.to_record_batch() for c in chunks if c.entity_path == f"/{entity}" and not c.is_static]
-    assert batches, f"no temporal data at /{entity}"
-    names = batches[0].schema.names
-    rows = {name: [v for b in batches for v in b.column(name).to_pylist()] for name in names}
-    order = np.argsort(rows["step"], kind="stable")
-    return {name: [values[i] for i in order] for name, values in rows.items()}
-
-
-def _static_row(chunks: list, entity: str, only: bool = True) -> dict[str, list]:
-    """The one static row of ``entity``; with ``only``, fails if the entity also has rows per step."""
-    static = [c.to_record_batch() for c in chunks if c.entity_path == f"/{entity}" and c.is_static]
-    temporal = [c for c in chunks if c.entity_path == f"/{entity}" and not c.is_static]
-    assert len(static) == 1 and static[0].num_rows == 1, f"expected one static row at /{entity}"
-    assert not (only and temporal), f"/{entity} also has temporal rows"
-    return {name: static[0].column(name).to_pylist()[0] for name in static[0].schema.names}
-
-
-def _column(rows: dict[str, list], suffix: str) -> list:
-    return rows[next(name for name in rows if name.endswith(suffix))]
-
-
-def _rerun_cli() -> Path:
-    cli = Path(sys.executable).parent / "rerun"
-    if not cli.exists():
-        pytest.fail(f"the rerun CLI is not installed next to {sys.executable} (rerun-sdk installs it)")
-    return cli
-
-
-def _contents(path: Path) -> list[tuple]:
-    """The decoded data of a recording, without what rerun randomises or stamps from the clock.
-
-    Row and chunk ids are time-based TUIDs, so two recordings of the same data never match byte for
-    byte; everything else (entity, static flag, every time and component column) must.
-    """
-    out = []
-    for chunk in rr_chunk.RrdReader(path).stream().to_chunks():
-        batch = chunk.to_record_batch()
-        keep = [name for name in batch.schema.names if name != "rerun.controls.RowId"]
-        columns = tuple((name, batch.column(name).to_pylist()) for name in keep)
-        out.append((chunk.entity_path, chunk.is_static, columns))
-    return sorted(out, key=lambda item: (item[0], item[1], repr(item[2])[:200]))
-
-
 # --- pure helpers ------------------------------------------------------------------------------
 
 
@@ -188,28 +142,28 @@ def test_lanes_and_reference_paths_are_static_and_logged_once(chunks, episodes):
     for variant, (_, _, log) in episodes.items():
         world = f"{variant}/scene/world"
         lanes = log.network.lanes
-        boundaries = _static_row(chunks, f"{world}/road/boundaries")["LineStrips2D:strips"]
+        boundaries = static_row(chunks, f"{world}/road/boundaries")["LineStrips2D:strips"]
         assert len(boundaries) == 2 * len(lanes)
         for index, lane in enumerate(lanes):
             np.testing.assert_allclose(boundaries[2 * index], lane.left, rtol=1e-6)
             np.testing.assert_allclose(boundaries[2 * index + 1], lane.right, rtol=1e-6)
-        centres = _static_row(chunks, f"{world}/road/centre_lines")
+        centres = static_row(chunks, f"{world}/road/centre_lines")
         for lane, strip in zip(lanes, centres["LineStrips2D:strips"], strict=True):
             np.testing.assert_allclose(strip, 0.5 * (lane.left + lane.right), rtol=1e-6, atol=1e-6)
         assert centres["LineStrips2D:labels"] == [f"lane {lane.lane_id}" for lane in lanes]
         for vehicle, name in enumerate(log.vehicle_names):
-            reference = _static_row(chunks, f"{world}/vehicles/{name}/reference")["LineStrips2D:strips"]
+            reference = static_row(chunks, f"{world}/vehicles/{name}/reference")["LineStrips2D:strips"]
             np.testing.assert_allclose(reference[0], log.reference_paths[vehicle], rtol=1e-6, atol=1e-5)
-            goal = np.array(_static_row(chunks, f"{world}/vehicles/{name}/goal")["Points2D:positions"][0])
+            goal = np.array(static_row(chunks, f"{world}/vehicles/{name}/goal")["Points2D:positions"][0])
             s, d = Polyline(log.reference_paths[vehicle]).project(goal)
             assert s == pytest.approx(log.goal_progress_m[vehicle], abs=1e-4) and d == pytest.approx(0.0, abs=1e-4)
         # Each conflict point lies on both vehicles' paths, at the arc lengths the log gives.
-        conflicts = _static_row(chunks, f"{world}/road/conflicts")["Points2D:positions"]
+        conflicts = static_row(chunks, f"{world}/road/conflicts")["Points2D:positions"]
         for point, (first, second, first_s, second_s) in zip(conflicts, log.conflicts, strict=True):
             for vehicle, arc in ((first, first_s), (second, second_s)):
                 s, d = Polyline(log.reference_paths[vehicle]).project(np.array(point))
                 assert s == pytest.approx(arc, abs=0.5) and abs(d) < 0.5
-        transform = _static_row(chunks, world)
+        transform = static_row(chunks, world)
         np.testing.assert_allclose(transform["Transform3D:scale"], [[1.0, -1.0, 1.0]])
 
 
@@ -217,7 +171,7 @@ def test_footprints_are_the_boxes_of_the_logged_states(chunks, episodes):
     for variant, (_, _, log) in episodes.items():
         footprint = Footprint(log.vehicle_length_m, log.vehicle_width_m)
         for vehicle, name in enumerate(log.vehicle_names):
-            rows = _temporal_rows(chunks, f"{variant}/scene/world/vehicles/{name}/footprint")
+            rows = temporal_rows(chunks, f"{variant}/scene/world/vehicles/{name}/footprint")
             assert rows["step"] == list(range(log.num_steps + 1))
             outlines = np.array([strips[0] for strips in rows["LineStrips2D:strips"]])  # (T + 1, 5, 2)
             states = log.states[:, vehicle]
@@ -235,14 +189,14 @@ def test_footprints_are_the_boxes_of_the_logged_states(chunks, episodes):
             np.testing.assert_allclose(
                 np.arctan2(side[:, 1], side[:, 0]), np.angle(np.exp(1j * states[:, 2])), atol=1e-5
             )
-            assert _static_row(chunks, f"{variant}/scene/world/vehicles/{name}/footprint", only=False)[
+            assert static_row(chunks, f"{variant}/scene/world/vehicles/{name}/footprint", only=False)[
                 "LineStrips2D:labels"
             ] == [name]
             # The fill: a strip through the body axis, as wide as the car, ending w/2 inside each bumper.
             body = f"{variant}/scene/world/vehicles/{name}/body"
-            fill = np.array([strips[0] for strips in _temporal_rows(chunks, body)["LineStrips2D:strips"]])
+            fill = np.array([strips[0] for strips in temporal_rows(chunks, body)["LineStrips2D:strips"]])
             half_width = log.vehicle_width_m / 2
-            assert _static_row(chunks, body, only=False)["LineStrips2D:radii"] == [pytest.approx(half_width)]
+            assert static_row(chunks, body, only=False)["LineStrips2D:radii"] == [pytest.approx(half_width)]
             np.testing.assert_allclose(fill.mean(axis=1), states[:, :2], atol=1e-5)
             np.testing.assert_allclose(
                 np.linalg.norm(fill[:, 1] - fill[:, 0], axis=-1), log.vehicle_length_m - 2 * half_width, atol=1e-5
@@ -255,7 +209,7 @@ def test_ellipses_have_the_axes_and_moments_of_the_prediction_covariance(chunks,
         horizon = log.prediction_means.shape[2]
         rows_k = np.arange(every - 1, horizon, every)
         for vehicle, name in enumerate(log.vehicle_names):
-            rows = _temporal_rows(chunks, f"{variant}/scene/world/prediction/{name}/ellipses")
+            rows = temporal_rows(chunks, f"{variant}/scene/world/prediction/{name}/ellipses")
             assert rows["step"] == list(range(log.num_steps))
             for step in (0, log.num_steps // 2, log.num_steps - 1):
                 strips = np.array(rows["LineStrips2D:strips"][step], dtype=float)  # (E, P + 1, 2)
@@ -280,10 +234,10 @@ def test_prediction_means_modes_and_plans_equal_the_log(chunks, episodes):
     for variant, (_, _, log) in episodes.items():
         world = f"{variant}/scene/world"
         for vehicle, name in enumerate(log.vehicle_names):
-            mean = _temporal_rows(chunks, f"{world}/prediction/{name}/mean")
-            go = _temporal_rows(chunks, f"{world}/prediction/{name}/go")
-            yielding = _temporal_rows(chunks, f"{world}/prediction/{name}/yield")
-            plan = _temporal_rows(chunks, f"{world}/vehicles/{name}/plan")
+            mean = temporal_rows(chunks, f"{world}/prediction/{name}/mean")
+            go = temporal_rows(chunks, f"{world}/prediction/{name}/go")
+            yielding = temporal_rows(chunks, f"{world}/prediction/{name}/yield")
+            plan = temporal_rows(chunks, f"{world}/vehicles/{name}/plan")
             for step in range(log.num_steps):
                 np.testing.assert_allclose(
                     mean["LineStrips2D:strips"][step][0], log.prediction_means[step, vehicle], rtol=1e-6, atol=1e-5
@@ -312,7 +266,7 @@ def test_rollouts_are_the_heaviest_and_capped(tmp_path, episodes):
     path = _record(tmp_path / "few.rrd", {variant: (None, metrics, log)}, RoadRecordingConfig(max_rollouts=3))
     chunks = rr_chunk.RrdReader(path).stream().to_chunks()
     for vehicle, name in enumerate(log.vehicle_names):
-        rows = _temporal_rows(chunks, f"{variant}/scene/world/vehicles/{name}/rollouts")
+        rows = temporal_rows(chunks, f"{variant}/scene/world/vehicles/{name}/rollouts")
         for step in (0, log.num_steps - 1):
             strips = np.array(rows["LineStrips2D:strips"][step])
             heaviest = np.argsort(-log.rollout_weights[step, vehicle], kind="stable")[:3][::-1]  # best drawn last
@@ -325,7 +279,7 @@ def test_series_equal_the_log_and_its_differences(chunks, episodes):
         for vehicle, name in enumerate(log.vehicle_names):
 
             def series(metric):
-                rows = _temporal_rows(chunks, f"{variant}/metrics/{metric}/{name}")
+                rows = temporal_rows(chunks, f"{variant}/metrics/{metric}/{name}")
                 return rows["step"], np.array([value[0] for value in rows["Scalars:scalars"]])
 
             steps, speed = series("speed_mps")
@@ -340,13 +294,13 @@ def test_series_equal_the_log_and_its_differences(chunks, episodes):
                 steps, values = series(metric)
                 assert steps == list(range(log.num_steps)), metric
                 np.testing.assert_allclose(values, expected, rtol=1e-9, atol=1e-9, err_msg=metric)
-            rows = _temporal_rows(chunks, f"{variant}/metrics/speed_mps/{name}")
+            rows = temporal_rows(chunks, f"{variant}/metrics/speed_mps/{name}")
             np.testing.assert_allclose([t.total_seconds() for t in rows["sim_time"]], log.times_s, atol=1e-9)
 
 
 def test_summary_lists_the_metrics_but_no_wall_clock_ones(chunks, episodes):
     for variant, (_, metrics, log) in episodes.items():
-        text = _static_row(chunks, f"{variant}/summary")["TextDocument:text"][0]
+        text = static_row(chunks, f"{variant}/summary")["TextDocument:text"][0]
         shown = recorded_road_metrics(metrics)
         assert set(shown) == set(metrics) - set(ROAD_WALL_CLOCK_METRICS)
         for name, value in shown.items():
@@ -362,18 +316,13 @@ def test_no_wall_clock_data(chunks):
 
 
 def test_blueprint_has_one_2d_view_per_variant_side_by_side(recording, episodes):
-    reader = rr_chunk.RrdReader(recording)
-    (store,) = reader.blueprints()
     wanted = (
         "ViewBlueprint:class_identifier",
         "ViewBlueprint:space_origin",
         "ViewportBlueprint:root_container",
         "VisualBounds2D:range",
     )
-    columns: dict[str, list] = {name: [] for name in wanted}
-    for batch in (c.to_record_batch() for c in reader.stream(store=store).to_chunks()):
-        for name in set(wanted) & set(batch.schema.names):
-            columns[name].extend(batch.column(name).to_pylist())
+    columns = blueprint_columns(recording, wanted)
     views = list(zip(columns["ViewBlueprint:class_identifier"], columns["ViewBlueprint:space_origin"]))
     assert sorted(origin[0] for kind, origin in views if kind == ["2D"]) == sorted(f"/{v}/scene" for v in episodes)
     assert sum(kind == ["TimeSeries"] for kind, _ in views) == len(ROAD_SERIES)
@@ -387,18 +336,14 @@ def test_blueprint_has_one_2d_view_per_variant_side_by_side(recording, episodes)
 
 
 def test_rrd_verify_accepts_the_file(recording):
-    result = subprocess.run(
-        [str(_rerun_cli()), "rrd", "verify", str(recording)], capture_output=True, text=True, timeout=60
-    )
+    result = rerun_rrd("verify", recording)
     assert result.returncode == 0, result.stderr
 
 
 def test_same_episodes_give_the_same_recording(tmp_path, recording, episodes):
     again = _record(tmp_path / "again.rrd", episodes)
-    assert _contents(again) == _contents(recording)
-    result = subprocess.run(
-        [str(_rerun_cli()), "rrd", "compare", str(recording), str(again)], capture_output=True, text=True, timeout=60
-    )
+    assert rrd_contents(again) == rrd_contents(recording)
+    result = rerun_rrd("compare", recording, again)
     assert result.returncode == 0, result.stderr[-2000:]
 
 
@@ -408,7 +353,9 @@ def test_a_different_episode_gives_a_different_recording(tmp_path, episodes):
     run, metrics, log = _episode(LAMBDAS[-1], seed=1)
     assert not np.allclose(log.states[0], episodes[last][2].states[0])
     other[last] = (run, metrics, log)
-    assert _contents(_record(tmp_path / "base.rrd", episodes)) != _contents(_record(tmp_path / "other.rrd", other))
+    assert rrd_contents(_record(tmp_path / "base.rrd", episodes)) != rrd_contents(
+        _record(tmp_path / "other.rrd", other)
+    )
 
 
 # --- the per-run recording and the recorder contract ------------------------------------------
@@ -431,7 +378,7 @@ def test_record_road_run_writes_the_run_file_under_its_variant(tmp_path, episode
     for name, given in (("row", row), ("filtered", recorded_road_metrics(metrics))):
         written = record_road_log(tmp_path / f"{name}.rrd", run, log, given)
         chunks = rr_chunk.RrdReader(written).stream().to_chunks()
-        texts.append(_static_row(chunks, f"{variant}/summary")["TextDocument:text"][0])
+        texts.append(static_row(chunks, f"{variant}/summary")["TextDocument:text"][0])
     assert texts[0] == texts[1] and "median_solve_time_ms" not in texts[0]
 
 
@@ -464,7 +411,7 @@ def test_the_experiment_writes_one_recording_per_scenario_with_every_variant(tmp
         variant = f"{SCENARIO}/mppi/lambda_{name}"
         assert f"/{variant}/scene/world/road/boundaries" in paths and f"/{variant}/summary" in paths
         assert any(p.startswith(f"/{variant}/metrics/speed_mps/") for p in paths)
-    result = subprocess.run([str(_rerun_cli()), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    result = rerun_rrd("verify", path)
     assert result.returncode == 0, result.stderr[-2000:]
 
 
@@ -472,9 +419,7 @@ def test_the_scenario_file_of_the_same_episodes_is_the_same(tmp_path, episodes):
     variants = [(run, log, metrics) for run, metrics, log in episodes.values()]
     first = record_road_logs(tmp_path / "a" / f"{SCENARIO}.rrd", variants)
     second = record_road_logs(tmp_path / "b" / f"{SCENARIO}.rrd", variants)
-    result = subprocess.run(
-        [str(_rerun_cli()), "rrd", "compare", str(first), str(second)], capture_output=True, text=True, timeout=60
-    )
+    result = rerun_rrd("compare", first, second)
     assert result.returncode == 0, result.stderr[-2000:]
     paths = {str(chunk.entity_path) for chunk in rr_chunk.RrdReader(first).stream().to_chunks()}
     assert all(f"/{variant}/summary" in paths for variant in episodes)

@@ -6,13 +6,12 @@ Recordings are read back with rerun's own reader (``rerun.chunk.RrdReader``) and
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rerun.chunk as rr_chunk
+from rrd_reading import blueprint_columns, rerun_rrd, static_row, temporal_rows
 
 from pa_compare.core.naming import variant_path
 from pa_compare.core.types import EpisodeLog  # noqa: E402
@@ -88,35 +87,6 @@ def chunks(recording) -> list:
     return rr_chunk.RrdReader(recording).stream().to_chunks()
 
 
-def _temporal_rows(chunks: list, entity: str) -> dict[str, list]:
-    """Every temporal row of ``entity`` (all its chunks), sorted by ``step``: column -> values."""
-    batches = [c.to_record_batch() for c in chunks if c.entity_path == f"/{entity}" and not c.is_static]
-    assert batches, f"no temporal data at /{entity}"
-    names = set(batches[0].schema.names)
-    rows = {name: [v for b in batches for v in b.column(name).to_pylist()] for name in names}
-    order = np.argsort(rows["step"], kind="stable")
-    return {name: [values[i] for i in order] for name, values in rows.items()}
-
-
-def _static_row(chunks: list, entity: str) -> dict[str, list]:
-    batches = [c.to_record_batch() for c in chunks if c.entity_path == f"/{entity}" and c.is_static]
-    assert len(batches) == 1 and batches[0].num_rows == 1, f"expected one static row at /{entity}"
-    return {name: batches[0].column(name).to_pylist()[0] for name in batches[0].schema.names}
-
-
-def _rerun_cli() -> Path:
-    cli = Path(sys.executable).parent / "rerun"
-    if not cli.exists():
-        pytest.fail(f"the rerun CLI is not installed next to {sys.executable} (rerun-sdk installs it)")
-    return cli
-
-
-def _compare(a: Path, b: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [str(_rerun_cli()), "rrd", "compare", str(a), str(b)], capture_output=True, text=True, timeout=60
-    )
-
-
 # --- names and pure helpers ------------------------------------------------------------------
 
 
@@ -173,7 +143,7 @@ def test_every_variant_has_its_entities(chunks, episodes):
 def test_belief_series_equal_the_log(chunks, episodes):
     for variant, log in episodes.items():
         for index, name in enumerate(log.goal_names):
-            rows = _temporal_rows(chunks, f"{variant}/belief/{name}")
+            rows = temporal_rows(chunks, f"{variant}/belief/{name}")
             assert rows["step"] == list(range(log.num_steps + 1))
             values = np.array([row[0] for row in rows["Scalars:scalars"]])
             np.testing.assert_allclose(values, log.beliefs[:, index], rtol=1e-6, atol=1e-7)
@@ -181,24 +151,24 @@ def test_belief_series_equal_the_log(chunks, episodes):
 
 def test_step_metrics_equal_the_log(chunks, episodes):
     for variant, log in episodes.items():
-        speed = _temporal_rows(chunks, f"{variant}/metrics/speed_mps")
+        speed = temporal_rows(chunks, f"{variant}/metrics/speed_mps")
         assert speed["step"] == list(range(log.num_steps))
         np.testing.assert_allclose([v[0] for v in speed["Scalars:scalars"]], log.controls[:, 0], rtol=1e-6)
-        change = _temporal_rows(chunks, f"{variant}/metrics/plan_change_m2")
+        change = temporal_rows(chunks, f"{variant}/metrics/plan_change_m2")
         assert change["step"] == list(range(1, log.num_steps))
         assert np.mean([v[0] for v in change["Scalars:scalars"]]) == pytest.approx(
             metrics.planning_effort_aligned(log), rel=1e-6
         )
-        distance = _temporal_rows(chunks, f"{variant}/metrics/distance_to_true_goal_m")
+        distance = temporal_rows(chunks, f"{variant}/metrics/distance_to_true_goal_m")
         goal = log.goals[log.true_goal_index]
         assert distance["Scalars:scalars"][-1][0] == pytest.approx(np.linalg.norm(log.states[-1, :2] - goal))
 
 
 def test_positions_and_plans_follow_the_log(chunks, episodes):
     for variant, log in episodes.items():
-        position = _temporal_rows(chunks, f"{variant}/scene/world/position")
-        executed = _temporal_rows(chunks, f"{variant}/scene/world/executed")
-        plan = _temporal_rows(chunks, f"{variant}/scene/world/plan")
+        position = temporal_rows(chunks, f"{variant}/scene/world/position")
+        executed = temporal_rows(chunks, f"{variant}/scene/world/executed")
+        plan = temporal_rows(chunks, f"{variant}/scene/world/plan")
         # Plans exist for the T planning steps; states also for the final step T.
         assert plan["step"] == list(range(log.num_steps))
         assert position["step"] == list(range(log.num_steps + 1))
@@ -216,7 +186,7 @@ def test_positions_and_plans_follow_the_log(chunks, episodes):
 def test_rollouts_are_the_heaviest_and_capped(tmp_path, episodes):
     variant, log = next(iter(episodes.items()))
     path = _record(tmp_path / "few.rrd", {variant: log}, RecordingConfig(max_rollouts=5))
-    rows = _temporal_rows(rr_chunk.RrdReader(path).stream().to_chunks(), f"{variant}/scene/world/rollouts")
+    rows = temporal_rows(rr_chunk.RrdReader(path).stream().to_chunks(), f"{variant}/scene/world/rollouts")
     assert rows["step"] == list(range(log.num_steps))
     for step in (0, log.num_steps - 1):
         strips = np.array(rows["LineStrips2D:strips"][step])
@@ -227,7 +197,7 @@ def test_rollouts_are_the_heaviest_and_capped(tmp_path, episodes):
 
 def test_goals_are_static_labelled_and_the_true_goal_stands_out(chunks, episodes):
     for variant, log in episodes.items():
-        goals = _static_row(chunks, f"{variant}/scene/world/goals")
+        goals = static_row(chunks, f"{variant}/scene/world/goals")
         np.testing.assert_allclose(goals["Points2D:positions"], log.goals)
         assert goals["Points2D:labels"] == ["A", "B (true goal)"]
         radii = goals["Points2D:radii"]
@@ -236,13 +206,13 @@ def test_goals_are_static_labelled_and_the_true_goal_stands_out(chunks, episodes
 
 def test_world_is_flipped_to_y_up(chunks, episodes):
     for variant in episodes:
-        transform = _static_row(chunks, f"{variant}/scene/world")
+        transform = static_row(chunks, f"{variant}/scene/world")
         np.testing.assert_allclose(transform["Transform3D:scale"], [[1.0, -1.0, 1.0]])
 
 
 def test_summary_lists_the_final_metrics(chunks, episodes):
     for variant, log in episodes.items():
-        text = _static_row(chunks, f"{variant}/summary")["TextDocument:text"][0]
+        text = static_row(chunks, f"{variant}/summary")["TextDocument:text"][0]
         for name, value in _metrics(log).items():
             assert f"| {name} | {value:.6g} |" in text
 
@@ -255,19 +225,12 @@ def test_no_wall_clock_data(chunks):
 
 
 def test_blueprint_has_one_2d_view_per_variant_in_one_top_container(recording, episodes):
-    reader = rr_chunk.RrdReader(recording)
-    (store,) = reader.blueprints()
-    batches = [c.to_record_batch() for c in reader.stream(store=store).to_chunks()]
     wanted = (
         "ViewBlueprint:class_identifier",
         "ViewBlueprint:space_origin",
         "ViewportBlueprint:root_container",
     )
-    columns: dict[str, list] = {name: [] for name in wanted}
-    for batch in batches:
-        # Not every column: the blueprint's own log_time stamps do not convert to datetime.
-        for name in set(wanted) & set(batch.schema.names):
-            columns[name].extend(batch.column(name).to_pylist())
+    columns = blueprint_columns(recording, wanted)
     views = list(zip(columns["ViewBlueprint:class_identifier"], columns["ViewBlueprint:space_origin"]))
     origins_2d = sorted(origin[0] for kind, origin in views if kind == ["2D"])
     assert origins_2d == sorted(f"/{variant}/scene" for variant in episodes)
@@ -294,15 +257,13 @@ def test_duplicate_variant_and_logging_after_save_are_errors(tmp_path, episodes)
 
 
 def test_rrd_verify_accepts_the_file(recording):
-    result = subprocess.run(
-        [str(_rerun_cli()), "rrd", "verify", str(recording)], capture_output=True, text=True, timeout=60
-    )
+    result = rerun_rrd("verify", recording)
     assert result.returncode == 0, result.stderr
 
 
 def test_same_episodes_give_equal_recordings(tmp_path, recording, episodes):
     again = _record(tmp_path / "again.rrd", episodes)
-    result = _compare(recording, again)
+    result = rerun_rrd("compare", recording, again)
     assert result.returncode == 0, result.stderr[-2000:]
 
 
@@ -311,7 +272,7 @@ def test_a_different_episode_gives_a_different_recording(tmp_path, episodes):
     last = list(other)[-1]
     other[last] = _episode(LAMBDAS[-1], seed=1)
     assert not np.allclose(other[last].states[-1], episodes[last].states[-1])
-    result = _compare(_record(tmp_path / "base.rrd", episodes), _record(tmp_path / "other.rrd", other))
+    result = rerun_rrd("compare", _record(tmp_path / "base.rrd", episodes), _record(tmp_path / "other.rrd", other))
     assert result.returncode != 0
 
 
@@ -336,5 +297,5 @@ def test_recording_does_not_depend_on_logging_speed(tmp_path, monkeypatch, episo
 
     monkeypatch.setattr(rr.RecordingStream, "log", slow_log)
     slow = _record(tmp_path / "slow.rrd", {variant: log})
-    result = _compare(fast, slow)
+    result = rerun_rrd("compare", fast, slow)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rerun.chunk as rr_chunk
+from rrd_reading import blueprint_columns, column, rerun_rrd, temporal_rows
 
 from pa_compare.experiment.sweep import Run  # noqa: E402
 from pa_compare.families.swapping.episode import run_multi_agent_episode  # noqa: E402
@@ -38,15 +37,6 @@ def chunks(tmp_path_factory, episode):
     return rr_chunk.RrdReader(_save(tmp_path_factory.mktemp("rrd") / "multi.rrd", episode)).stream().to_chunks()
 
 
-def _rows(chunks, entity):
-    batches = [c.to_record_batch() for c in chunks if c.entity_path == f"/{entity}" and not c.is_static]
-    assert batches, f"no temporal data at /{entity}"
-    names = batches[0].schema.names
-    rows = {name: [v for b in batches for v in b.column(name).to_pylist()] for name in names}
-    order = np.argsort(rows["step"], kind="stable")
-    return {name: [values[i] for i in order] for name, values in rows.items()}
-
-
 def test_every_agent_and_its_game_prediction_are_recorded(chunks, episode):
     _, log = episode
     paths = {chunk.entity_path for chunk in chunks}
@@ -56,10 +46,9 @@ def test_every_agent_and_its_game_prediction_are_recorded(chunks, episode):
             assert f"{world}/agents/{agent}/{part}" in paths
         assert f"{world}/game/{agent}/mean" in paths and f"{world}/game/{agent}/ellipses" in paths
     assert f"{world}/passing" in paths and f"/{VARIANT}/summary" in paths
-    rows = _rows(chunks, f"{VARIANT}/scene/world/game/1/mean")
-    column = next(name for name in rows if name.endswith("LineStrips2D:strips"))
+    rows = temporal_rows(chunks, f"{VARIANT}/scene/world/game/1/mean")
     assert rows["step"] == list(range(log.num_steps))
-    for step, strips in enumerate(rows[column]):
+    for step, strips in enumerate(column(rows, "LineStrips2D:strips")):
         np.testing.assert_array_equal(np.array(strips[0]), log.game_states[step, 1, 1:, :2].astype(np.float32))
 
 
@@ -72,11 +61,8 @@ def test_predicted_turn_of_a_pair_is_its_rotation_in_closed_form():
 
 
 def test_same_log_gives_recordings_that_rerun_calls_equal(tmp_path, episode):
-    cli = Path(sys.executable).parent / "rerun"
-    if not cli.exists():
-        pytest.fail("the rerun CLI is not installed next to the interpreter (rerun-sdk installs it)")
     first, second = _save(tmp_path / "a.rrd", episode), _save(tmp_path / "b.rrd", episode)
-    result = subprocess.run([str(cli), "rrd", "compare", str(first), str(second)], capture_output=True, timeout=60)
+    result = rerun_rrd("compare", first, second)
     assert result.returncode == 0, result.stderr
 
 
@@ -110,15 +96,9 @@ def experiment(tmp_path_factory):
 
 
 def _blueprint_views(path: Path) -> list[tuple]:
-    reader = rr_chunk.RrdReader(path)
-    (store,) = reader.blueprints()
-    kinds, origins = [], []
-    for batch in (c.to_record_batch() for c in reader.stream(store=store).to_chunks()):
-        names = batch.schema.names
-        if "ViewBlueprint:class_identifier" in names:
-            kinds += batch.column("ViewBlueprint:class_identifier").to_pylist()
-            origins += batch.column("ViewBlueprint:space_origin").to_pylist()
-    return [(kind[0], origin[0] if origin else None) for kind, origin in zip(kinds, origins)]
+    columns = blueprint_columns(path, ("ViewBlueprint:class_identifier", "ViewBlueprint:space_origin"))
+    views = zip(columns["ViewBlueprint:class_identifier"], columns["ViewBlueprint:space_origin"], strict=True)
+    return [(kind[0], origin[0] if origin else None) for kind, origin in views]
 
 
 def test_the_experiment_writes_one_recording_per_scenario_with_every_variant(experiment):
@@ -143,12 +123,7 @@ def test_the_experiment_writes_one_recording_per_scenario_with_every_variant(exp
 
 def test_the_scenario_recordings_pass_rrd_verify(experiment):
     for scenario in ("circle-2", "circle-3"):
-        result = subprocess.run(
-            [str(_rerun_cli()), "rrd", "verify", str(experiment.files[f"recording {scenario}"])],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        result = rerun_rrd("verify", experiment.files[f"recording {scenario}"])
         assert result.returncode == 0, result.stderr[-2000:]
 
 
@@ -156,9 +131,7 @@ def test_the_same_experiment_gives_equal_scenario_recordings(tmp_path, experimen
     again = _experiment(tmp_path)
     for scenario in ("circle-2", "circle-3"):
         first, second = experiment.files[f"recording {scenario}"], again.files[f"recording {scenario}"]
-        result = subprocess.run(
-            [str(_rerun_cli()), "rrd", "compare", str(first), str(second)], capture_output=True, text=True, timeout=60
-        )
+        result = rerun_rrd("compare", first, second)
         assert result.returncode == 0, result.stderr[-2000:]
 
 
@@ -173,10 +146,3 @@ def test_the_figure_compares_planners_with_a_headline_column(tmp_path, episode):
     one = paths_figure({key: log for key, log in logs.items() if key[1] == "mppi"}, tmp_path / "one.png", "one")
     both = paths_figure(logs, tmp_path / "both.png", "two planners", headline=headline)
     assert one.stat().st_size > 10_000 and both.stat().st_size > one.stat().st_size
-
-
-def _rerun_cli() -> Path:
-    cli = Path(sys.executable).parent / "rerun"
-    if not cli.exists():
-        pytest.fail("the rerun CLI is not installed next to the interpreter (rerun-sdk installs it)")
-    return cli
