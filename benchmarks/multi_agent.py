@@ -1,8 +1,8 @@
 """Multi-agent timings: the game prediction, the MPPI control cycle of circle-N, a full Table 1.
 
 What is measured
-    0. ``game``: the game solvers side by side (``GameConfig.solver``, "ipopt" the reference and
-       "fatrop"), on the same replayed closed-loop joint states: for 4 agents the states of the two
+    0. ``game``: the game solvers side by side (``GameConfig.solver``: "ipopt" the reference,
+       "fatrop", "newton"), on the same replayed closed-loop joint states: for 4 agents the states of the two
        ``swap-sym`` closed loops of item 1 (lambda = 0 and 2.5), for 8 agents those of a ``circle-8``
        closed loop at lambda = 2.5. Every solver runs its own warm-start chain over each episode's
        states, interleaved state by state with the other solver so machine load hits both alike;

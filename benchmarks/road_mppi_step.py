@@ -21,6 +21,13 @@ What is measured
        step with 2 others at lambda 5 within ``UNICYCLE_RATIO_TARGET`` (1.5x) of it.
     3. ``predictor``: the wall-clock time of one ``RuleBasedRoadPredictor.predict`` call (every
        vehicle's two modes, the car following and the merge into one Gaussian each).
+    4. ``--noise numpy,philox``: items 1 and 2 for each ``MPPIConfig.noise`` given, the same noise on
+       the road and the unicycle side of each ratio. The noises' planners plan the same problem one
+       after the other, step by step (and the unicycle steps alternate the same way), so a slow spell
+       of the machine falls on both. ``by_noise`` holds every noise's cases and ratio, and
+       ``noise_comparison`` the target case's both sides per noise; the top-level ``cases``,
+       ``unicycle_800x20_ms`` and ``unicycle`` are the first noise's (the default: ``numpy`` alone,
+       the layout of before the option).
 
 The replayed problems
     Real closed-loop states: one seeded ``t-junction`` episode (seed 0, lambda 5, the scenario's own
@@ -40,7 +47,7 @@ The replayed problems
     machines another job's load shows in the tails first.
 
 How to run
-    ``python benchmarks/road_mppi_step.py [--json PATH] [--rounds N] [--quick]``
+    ``python benchmarks/road_mppi_step.py [--json PATH] [--rounds N] [--quick] [--noise numpy,philox]``
 
     ``--quick`` (CI smoke test): 3 s episodes and one round, in a few seconds.
 """
@@ -81,6 +88,7 @@ UNICYCLE_SHAPE = (800, 20)  # samples, steps of the unicycle step timed alongsid
 UNICYCLE_RATIO_TARGET = 1.5  # issue 16: road step (2 others, lambda 5) <= 1.5 x the unicycle 800 x 20 step
 UNICYCLE_RATIO_CASE = (2, 5.0)
 UNICYCLE_WARMUP_CALLS = 5
+NOISES = ("numpy", "philox")  # MPPIConfig.noise
 
 
 def scenario_with(others: int, max_time_s: float) -> RoadScenario:
@@ -110,7 +118,8 @@ def replayed_problems(scenario: RoadScenario) -> tuple[list[RoadPlanningProblem]
     return problems, joints
 
 
-def make_ego_planner(scenario: RoadScenario, predictability_weight: float):
+def make_ego_planner(scenario: RoadScenario, predictability_weight: float, noise: str = "numpy"):
+    """The ego's road MPPI planner with the scenario's options and ``MPPIConfig.noise = noise``."""
     cost = replace(scenario.cost, predictability_weight=predictability_weight)
     spec = RoadPlannerSpec(
         cost=cost,
@@ -119,7 +128,7 @@ def make_ego_planner(scenario: RoadScenario, predictability_weight: float):
         dt_s=scenario.dt_s,
         seed=scenario.planner_seed(EPISODE_SEED, 1),
     )
-    return make_planner("mppi", spec, **scenario.planner_options.get("mppi", {}))
+    return make_planner("mppi", spec, **{**scenario.planner_options.get("mppi", {}), "noise": noise})
 
 
 def timed(call: Callable[[], Any]) -> float:
@@ -136,16 +145,26 @@ def timed_both(call: Callable[[], Any]) -> tuple[float, float]:
     return time.perf_counter() - wall, time.thread_time() - cpu
 
 
-def plan_sequence(scenario: RoadScenario, predictability_weight: float, problems) -> list[tuple[float, float]]:
-    """``(wall, thread CPU)`` seconds per ``plan`` call of a fresh planner over the problems in order
-    (the first is cold)."""
-    planner = make_ego_planner(scenario, predictability_weight)
-    return [timed_both(lambda: planner.plan(problem)) for problem in problems]
+def plan_sequences(
+    scenario: RoadScenario, predictability_weight: float, problems, noises: tuple[str, ...]
+) -> dict[str, list[tuple[float, float]]]:
+    """Per noise, ``(wall, thread CPU)`` seconds per ``plan`` call of a fresh planner over the problems
+    in order (the first is cold); the noises' planners plan each problem one after the other, the
+    order alternating from problem to problem."""
+    planners = {noise: make_ego_planner(scenario, predictability_weight, noise) for noise in noises}
+    durations: dict[str, list[tuple[float, float]]] = {noise: [] for noise in noises}
+    for index, problem in enumerate(problems):
+        for noise in noises if index % 2 == 0 else noises[::-1]:
+            planner = planners[noise]
+            durations[noise].append(timed_both(lambda: planner.plan(problem)))
+    return durations
 
 
-def kernel_sequence(scenario: RoadScenario, predictability_weight: float, problems) -> list[float]:
+def kernel_sequence(
+    scenario: RoadScenario, predictability_weight: float, problems, noise: str = "numpy"
+) -> list[float]:
     """Seconds per kernel call (rollouts and costs of the 400 samples alone) on the same problems."""
-    planner = make_ego_planner(scenario, predictability_weight)
+    planner = make_ego_planner(scenario, predictability_weight, noise)
     planner.plan(problems[0])  # samples from a warm nominal, as in the closed loop
     durations = []
     with kernel_threads(planner.config.num_threads):  # as many threads as inside plan
@@ -157,7 +176,7 @@ def kernel_sequence(scenario: RoadScenario, predictability_weight: float, proble
     return durations
 
 
-def unicycle_step(threads: int | None) -> Callable[[], Any]:
+def unicycle_step(threads: int | None, noise: str = "numpy") -> Callable[[], Any]:
     """One warm 800 x 20 unicycle MPPI step of ``benchmarks/mppi_step.py`` (its problem and planner).
 
     ``mppi_step`` imports torch for its comparison, which this benchmark does not need: the import is
@@ -173,7 +192,7 @@ def unicycle_step(threads: int | None) -> Callable[[], Any]:
             del sys.modules["torch"]
     samples, horizon = UNICYCLE_SHAPE
     problem = mppi_step.make_problem(horizon)
-    planner = mppi_step.make_ours(samples, horizon, threads)
+    planner = mppi_step.make_ours(samples, horizon, threads, noise)
     for _ in range(UNICYCLE_WARMUP_CALLS):
         planner.plan(problem)
     return lambda: planner.plan(problem)
@@ -189,19 +208,22 @@ def stats_ms(seconds) -> dict[str, float]:
     }
 
 
-def run(rounds: int, max_time_s: float) -> dict[str, Any]:
+def run(rounds: int, max_time_s: float, noises: tuple[str, ...] = ("numpy",)) -> dict[str, Any]:
     replays = {}
     for others in (1, 2):
         scenario = scenario_with(others, max_time_s)
         problems, joints = replayed_problems(scenario)
         replays[others] = (scenario, problems, joints)
     cases = [(others, value) for others in (1, 2) for value in LAMBDAS]
-    plans: dict[tuple[int, float], list[list[tuple[float, float]]]] = {case: [] for case in cases}
-    kernels: dict[tuple[int, float], list[float]] = {case: [] for case in cases}
+    plans: dict[tuple[str, int, float], list[list[tuple[float, float]]]] = {
+        (noise, *case): [] for noise in noises for case in cases
+    }
+    kernels: dict[tuple[str, int, float], list[float]] = {key: [] for key in plans}
     predictions: dict[int, list[float]] = {others: [] for others in (1, 2)}
-    unicycle = unicycle_step(make_ego_planner(replays[2][0], 0.0).config.num_threads)
+    threads = make_ego_planner(replays[2][0], 0.0).config.num_threads
+    unicycles = {noise: unicycle_step(threads, noise) for noise in noises}
     unicycle_calls = max(len(problems) - 1 for _, problems, _ in replays.values())
-    unicycle_durations: list[tuple[float, float]] = []
+    unicycle_durations: dict[str, list[tuple[float, float]]] = {noise: [] for noise in noises}
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -209,10 +231,14 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
             order = cases if round_index % 2 == 0 else cases[::-1]
             for position, (others, value) in enumerate(order):
                 if position == len(order) // 2:  # the unicycle step amid the road cases of the round
-                    unicycle_durations.extend(timed_both(unicycle) for _ in range(unicycle_calls))
+                    for call in range(unicycle_calls):
+                        for noise in noises if call % 2 == 0 else noises[::-1]:
+                            unicycle_durations[noise].append(timed_both(unicycles[noise]))
                 scenario, problems, _ = replays[others]
-                plans[(others, value)].append(plan_sequence(scenario, value, problems))
-                kernels[(others, value)].extend(kernel_sequence(scenario, value, problems))
+                for noise, durations in plan_sequences(scenario, value, problems, noises).items():
+                    plans[(noise, others, value)].append(durations)
+                for noise in noises:
+                    kernels[(noise, others, value)].extend(kernel_sequence(scenario, value, problems, noise))
             for others in (1, 2):
                 scenario, _, joints = replays[others]
                 predictor = make_road_predictor(scenario)
@@ -220,16 +246,58 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
     finally:
         if gc_was_enabled:
             gc.enable()
+    by_noise = {noise: noise_results(noise, cases, plans, kernels, unicycle_durations[noise]) for noise in noises}
+    predictor_results = [{"vehicles": others + 1, **stats_ms(predictions[others])} for others in (1, 2)]
+    steps = {others + 1: len(replays[others][1]) for others in (1, 2)}
+    comparison = {
+        "target_case": {"others": UNICYCLE_RATIO_CASE[0], "lambda": UNICYCLE_RATIO_CASE[1]},
+        **{
+            noise: {
+                key: by_noise[noise]["unicycle"][key]
+                for key in (
+                    "road_warm_median_ms",
+                    "unicycle_800x20_ms",
+                    "ratio",
+                    "road_warm_median_cpu_ms",
+                    "unicycle_800x20_cpu_ms",
+                    "ratio_cpu",
+                )
+            }
+            for noise in noises
+        },
+    }
+    first = by_noise[noises[0]]
+    return {
+        "cases": first["cases"],
+        "unicycle_800x20_ms": first["unicycle_800x20_ms"],
+        "unicycle": first["unicycle"],
+        "by_noise": by_noise,
+        "noise_comparison": comparison,
+        "predictor": predictor_results,
+        "replayed_steps": steps,
+    }
+
+
+def noise_results(
+    noise: str,
+    cases: list[tuple[int, float]],
+    plans: dict[tuple[str, int, float], list[list[tuple[float, float]]]],
+    kernels: dict[tuple[str, int, float], list[float]],
+    unicycle_durations: list[tuple[float, float]],
+) -> dict[str, Any]:
+    """One noise's case rows and its ratio to the unicycle step of the same noise (both sides)."""
     unicycle_ms = stats_ms([wall for wall, _ in unicycle_durations])["median_ms"]
     unicycle_cpu_ms = stats_ms([cpu for _, cpu in unicycle_durations])["median_ms"]
     results = []
     for others, value in cases:
-        cold = [sequence[0][0] for sequence in plans[(others, value)]]
-        warm_calls = np.concatenate([sequence[1:] for sequence in plans[(others, value)]])  # (calls, 2)
+        sequences = plans[(noise, others, value)]
+        cold = [sequence[0][0] for sequence in sequences]
+        warm_calls = np.concatenate([sequence[1:] for sequence in sequences])  # (calls, 2)
         warm = stats_ms(warm_calls[:, 0])
         warm_cpu_ms = stats_ms(warm_calls[:, 1])["median_ms"]
         results.append(
             {
+                "noise": noise,
                 "others": others,
                 "lambda": value,
                 "cold_ms": float(1e3 * np.median(cold)),
@@ -237,7 +305,7 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
                 "warm_p90_ms": warm["p90_ms"],
                 "warm_max_ms": warm["max_ms"],
                 "warm_steps": warm["count"],
-                "kernel_median_ms": stats_ms(kernels[(others, value)])["median_ms"],
+                "kernel_median_ms": stats_ms(kernels[(noise, others, value)])["median_ms"],
                 "target_ms": TARGET_MS,
                 "meets_target": warm["median_ms"] <= TARGET_MS,
                 "unicycle_800x20_ms": unicycle_ms,
@@ -247,10 +315,9 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
                 "unicycle_ratio_cpu": warm_cpu_ms / unicycle_cpu_ms,
             }
         )
-    predictor_results = [{"vehicles": others + 1, **stats_ms(predictions[others])} for others in (1, 2)]
-    steps = {others + 1: len(replays[others][1]) for others in (1, 2)}
     ratio_case = next(case for case in results if (case["others"], case["lambda"]) == UNICYCLE_RATIO_CASE)
     unicycle_report = {
+        "noise": noise,
         "samples": UNICYCLE_SHAPE[0],
         "horizon": UNICYCLE_SHAPE[1],
         "unicycle_800x20_ms": unicycle_ms,
@@ -264,38 +331,34 @@ def run(rounds: int, max_time_s: float) -> dict[str, Any]:
         "ratio_target": UNICYCLE_RATIO_TARGET,
         "meets_ratio_target": ratio_case["unicycle_ratio"] <= UNICYCLE_RATIO_TARGET,
     }
-    return {
-        "cases": results,
-        "unicycle_800x20_ms": unicycle_ms,
-        "unicycle": unicycle_report,
-        "predictor": predictor_results,
-        "replayed_steps": steps,
-    }
+    return {"cases": results, "unicycle_800x20_ms": unicycle_ms, "unicycle": unicycle_report}
 
 
 def print_tables(report: dict[str, Any]) -> None:
     print(
-        "\n| other vehicles | lambda | cold (ms) | warm median (ms) | warm p90 (ms) | warm max (ms) | kernel median (ms) |"
-        " warm steps | target | unicycle 800x20 (ms) | road / unicycle |"
+        "\n| noise | other vehicles | lambda | cold (ms) | warm median (ms) | warm p90 (ms) | warm max (ms) |"
+        " kernel median (ms) | warm steps | target | unicycle 800x20 (ms) | road / unicycle | road / unicycle (CPU) |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|")
-    for case in report["cases"]:
-        verdict = "met" if case["meets_target"] else "missed"
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|")
+    for noise_report in report["by_noise"].values():
+        for case in noise_report["cases"]:
+            verdict = "met" if case["meets_target"] else "missed"
+            print(
+                f"| {case['noise']} | {case['others']} | {case['lambda']:g} | {case['cold_ms']:.1f} | "
+                f"{case['warm_median_ms']:.2f} | {case['warm_p90_ms']:.2f} | {case['warm_max_ms']:.2f} | "
+                f"{case['kernel_median_ms']:.2f} | {case['warm_steps']} | <= {case['target_ms']:g} ms: {verdict} | "
+                f"{case['unicycle_800x20_ms']:.2f} | {case['unicycle_ratio']:.2f}x | {case['unicycle_ratio_cpu']:.2f}x |"
+            )
+    for noise, noise_report in report["by_noise"].items():
+        unicycle = noise_report["unicycle"]
+        verdict = "met" if unicycle["meets_ratio_target"] else "missed"
         print(
-            f"| {case['others']} | {case['lambda']:g} | {case['cold_ms']:.1f} | {case['warm_median_ms']:.2f} | "
-            f"{case['warm_p90_ms']:.2f} | {case['warm_max_ms']:.2f} | {case['kernel_median_ms']:.2f} | "
-            f"{case['warm_steps']} | <= {case['target_ms']:g} ms: {verdict} | {case['unicycle_800x20_ms']:.2f} | "
-            f"{case['unicycle_ratio']:.2f}x |"
+            f"\nnoise {noise}: road step ({unicycle['target_case']['others']} others, lambda "
+            f"{unicycle['target_case']['lambda']:g}) {unicycle['road_warm_median_ms']:.2f} ms / unicycle 800 x 20 "
+            f"step {unicycle['unicycle_800x20_ms']:.2f} ms = {unicycle['ratio']:.2f}x (target <= "
+            f"{unicycle['ratio_target']:g}x: {verdict}); thread CPU time {unicycle['road_warm_median_cpu_ms']:.2f} / "
+            f"{unicycle['unicycle_800x20_cpu_ms']:.2f} ms = {unicycle['ratio_cpu']:.2f}x"
         )
-    unicycle = report["unicycle"]
-    verdict = "met" if unicycle["meets_ratio_target"] else "missed"
-    print(
-        f"\nroad step ({unicycle['target_case']['others']} others, lambda {unicycle['target_case']['lambda']:g}) "
-        f"{unicycle['road_warm_median_ms']:.2f} ms / unicycle 800 x 20 step {unicycle['unicycle_800x20_ms']:.2f} ms "
-        f"= {unicycle['ratio']:.2f}x (target <= {unicycle['ratio_target']:g}x: {verdict}); thread CPU time "
-        f"{unicycle['road_warm_median_cpu_ms']:.2f} / {unicycle['unicycle_800x20_cpu_ms']:.2f} ms = "
-        f"{unicycle['ratio_cpu']:.2f}x"
-    )
     print("\n| vehicles | predict median (ms) | p90 (ms) | max (ms) | calls |")
     print("|---:|---:|---:|---:|---:|")
     for entry in report["predictor"]:
@@ -310,9 +373,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
     parser.add_argument("--rounds", type=int, default=5, help="times each case plans the whole sequence (default 5)")
     parser.add_argument("--quick", action="store_true", help="3 s episodes and one round (CI smoke test)")
+    parser.add_argument(
+        "--noise",
+        default="numpy",
+        help="comma-separated MPPIConfig.noise values timed in the same rounds (numpy, philox; default numpy)",
+    )
     args = parser.parse_args(argv)
     if args.rounds < 1:
         parser.error("--rounds: must be >= 1")
+    noises = tuple(name.strip() for name in args.noise.split(","))
+    unknown = [name for name in noises if name not in NOISES]
+    if unknown or len(set(noises)) != len(noises):
+        parser.error(f"--noise: expected distinct values of {', '.join(NOISES)}, got {args.noise!r}")
     rounds = 1 if args.quick else args.rounds
     max_time_s = 3.0 if args.quick else t_junction().max_time_s
     threads = make_ego_planner(t_junction(), 0.0).config.num_threads
@@ -337,9 +409,10 @@ def main(argv: list[str] | None = None) -> int:
             },
             "rounds": rounds,
             "quick": args.quick,
+            "noises": list(noises),
         },
     }
-    report.update(run(rounds, max_time_s))
+    report.update(run(rounds, max_time_s, noises))
     machine["load_average_end"] = load_average()
     machine["numba_threading_layer"] = numba.threading_layer()
     print(

@@ -22,8 +22,9 @@ row by row, the KKT conditions of every player's problem with common multipliers
 constraints. A local solution of the joint NLP is therefore a *variational* generalised Nash
 equilibrium. We solve that NLP with CasADi + IPOPT (``GameConfig.solver = "ipopt"``, the reference)
 or, in the stage-wise OCP form of ``pa_compare.prediction.game_stagewise``, with fatrop
-(``"fatrop"``); ``tests/prediction/test_game.py`` re-derives every player's KKT conditions
-independently at the returned point, for both.
+(``"fatrop"``), or with the Riccati-based interior point of ``pa_compare.prediction.game_newton``
+(``"newton"``, the same NLP and variables); ``tests/prediction/test_game.py`` re-derives every
+player's KKT conditions independently at the returned point, for every solver.
 
 Symmetry breaking (tie-break, documented and deterministic). In a symmetric swap "all pass left" and
 "all pass right" are equally good equilibria, and which one a solver returns depends on rounding and
@@ -32,7 +33,7 @@ counter-clockwise rotation of the pair's relative vector ``r = p_j - p_i`` while
 (``w(d) = exp(-d^2 / (2 rotation_range_m^2))``), so the tie is always broken the same way: pairs
 rotate counter-clockwise about each other, every agent passes the others on the same side (a
 "roundabout"). The reward is small against the goal term: it decides ties, not routes. For the same
-joint state the solver returns the same bits (IPOPT with MUMPS and fatrop are deterministic).
+joint state the solver returns the same bits (IPOPT with MUMPS, fatrop and newton are deterministic).
 
 Warm start and failure. Each solve starts from the previous solution shifted by one step (last
 control repeated; IPOPT also from the shifted multipliers); the solver is capped at ``max_iterations``. If it does not converge, the model returns
@@ -67,7 +68,7 @@ from pa_compare.core.validation import (
 
 GOAL_DISTANCE_SMOOTHING_M = 0.1  # eps of the smoothed distance: differentiable at the goal
 _ROTATION_NORM_EPS_M2 = 1e-6  # keeps the rotation term finite if two positions coincide
-GAME_SOLVERS: tuple[str, ...] = ("ipopt", "fatrop")  # GameConfig.solver; "ipopt" is the reference
+GAME_SOLVERS: tuple[str, ...] = ("ipopt", "fatrop", "newton")  # GameConfig.solver; "ipopt" is the reference
 
 
 @dataclass(frozen=True)
@@ -90,13 +91,18 @@ class GameConfig:
         cold_start_restarts: a cold solve (the first after ``reset``, with no warm start) that hits
             the cap is continued from its last iterate up to this many times, because the straight-line
             guess can be far from any equilibrium; warm solves are never restarted.
-        tolerance: the solver's convergence tolerance (IPOPT ``tol``, fatrop ``tol``).
+        tolerance: the solver's convergence tolerance (IPOPT ``tol``, fatrop ``tol``, newton's scaled
+            NLP error, IPOPT's definition).
         solver: ``"ipopt"`` (default and reference: the agent-major NLP solved by IPOPT + MUMPS with
             a primal-dual warm start) or ``"fatrop"`` (the stage-wise formulation of
             ``pa_compare.prediction.game_stagewise`` solved by fatrop's Riccati-based interior point).
-            Both return the same equilibria in the same layout, with multipliers that satisfy the
-            reference KKT conditions; fatrop is not the default because it measured slower and fell
-            back more often (docs/benchmarks.md, "Game solvers").
+            or ``"newton"`` (``pa_compare.prediction.game_newton``: this module's NLP solved by a
+            compiled primal-dual interior point with a stage-wise Riccati factorisation, warm-started
+            primal-dual like the reference). All return equilibria in the same layout, with
+            multipliers that satisfy the reference KKT conditions; fatrop is not the default because
+            it measured slower and fell back more often, newton because from far-off states it can
+            reach a different local equilibrium than IPOPT, which changes closed loops
+            (docs/benchmarks.md, "Game solvers").
     """
 
     separation_m: float = 1.4
@@ -475,6 +481,10 @@ def _cached_solvers(
             from pa_compare.prediction.game_stagewise import build_fatrop_solvers
 
             return build_fatrop_solvers(config, layout, dt_s, bounds)
+        if config.solver == "newton":
+            from pa_compare.prediction.game_newton import build_newton_solvers
+
+            return build_newton_solvers(config, layout, dt_s, bounds)
         return _build_ipopt_solvers(config, layout, dt_s, bounds)
 
 

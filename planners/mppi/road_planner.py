@@ -5,7 +5,10 @@ sample 0 the nominal and sample 1 the zero action; cost; softmax weights; weight
 cost-spread temperature and Savitzky-Golay smoothing; shift one step), with the controls
 ``[acceleration, steering rate]`` and the road cost of ``pa_compare.costs.road``, computed by the
 compiled kernel ``planners/mppi/road_kernel.py``. Defaults are the authors' road settings: 400
-samples, 20 steps of 0.1 s, temperature 1.7, noise ``diag(4, 0.1)``.
+samples, 20 steps of 0.1 s, temperature 1.7, noise ``diag(4, 0.1)``. The samples are drawn by the
+unicycle planner's sampler (``MPPIWarmStart._sample_controls``), so ``MPPIConfig.noise`` (``numpy``
+generators or the counter-based ``philox``) and ``noise_correlation`` (AR(1) along the horizon) mean
+the same here.
 
 ``MPPIConfig.predictability`` (issue 13, ``pa_compare.costs.predictability_modes``): ``fixed`` is the
 code path above, unchanged. ``adaptive`` and ``lexicographic`` cost the same samples twice with the same
@@ -38,7 +41,6 @@ from pa_compare.costs.road import (
 )
 from pa_compare.costs.terms import ROAD_TERMS, weights_of
 from pa_compare.planning.interface import RoadPlannerSpec
-from planners.mppi.kernel import sample_controls
 from planners.mppi.planner import (
     MPPIConfig,
     MPPIWarmStart,
@@ -105,15 +107,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
             for _ in range(iterations):
-                sample_controls(
-                    self._nominal,
-                    self._noise_chol,
-                    self._generators,
-                    self._low,
-                    self._high,
-                    self._controls,
-                    config.noise_correlation,
-                )
+                self._sample_controls()  # config.noise and noise_correlation (MPPIWarmStart)
                 road_rollout_costs(inputs, self._controls, self._costs, self._states)
                 nominal, ess = importance_step(config, self._costs, self._controls, self._weights)
                 final_ok = nominal is not None
@@ -140,15 +134,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
             for _ in range(iterations):
-                sample_controls(
-                    self._nominal,
-                    self._noise_chol,
-                    self._generators,
-                    self._low,
-                    self._high,
-                    self._controls,
-                    config.noise_correlation,
-                )
+                self._sample_controls()  # config.noise and noise_correlation (MPPIWarmStart)
                 road_rollout_costs(task_inputs, self._controls, self._costs, self._states)
                 # Same samples: only the KL is summed.
                 road_rollout_costs(kl_inputs, self._controls, self._kl_costs, self._states)

@@ -335,8 +335,8 @@ def test_models_in_two_threads_give_the_serial_results(solver):
             np.testing.assert_array_equal(states, states_t)
 
 
-def test_both_solvers_return_the_same_equilibrium_and_the_same_prediction():
-    """The stage-wise fatrop formulation and the IPOPT reference reach the same local solution."""
+def test_every_solver_returns_the_reference_equilibrium_and_the_same_prediction():
+    """fatrop (stage-wise formulation), the Riccati interior point and the IPOPT reference reach the same local solution."""
     scenario = make_swap_scenario("swap-unsym")
     state = scenario.initial_states(3)
     solutions = {}
@@ -349,14 +349,16 @@ def test_both_solvers_return_the_same_equilibrium_and_the_same_prediction():
         assert warm.status == "ok"
         residuals = kkt_residuals(model, solutions[solver].states[:, 1], warm)
         assert np.all(residuals["stationarity"] < 1e-5) and residuals["separation_violation"] < 1e-6
-    reference, fatrop = solutions["ipopt"], solutions["fatrop"]
-    np.testing.assert_allclose(fatrop.states, reference.states, atol=1e-3)
-    np.testing.assert_allclose(fatrop.controls, reference.controls, atol=1e-3)
-    np.testing.assert_allclose(
-        fatrop.constraint_multipliers,
-        reference.constraint_multipliers,
-        atol=1e-2 * np.max(np.abs(reference.constraint_multipliers)),
-    )
+    reference = solutions["ipopt"]
+    for solver in GAME_SOLVERS[1:]:
+        other = solutions[solver]
+        np.testing.assert_allclose(other.states, reference.states, atol=1e-3)
+        np.testing.assert_allclose(other.controls, reference.controls, atol=1e-3)
+        np.testing.assert_allclose(
+            other.constraint_multipliers,
+            reference.constraint_multipliers,
+            atol=1e-2 * np.max(np.abs(reference.constraint_multipliers)),
+        )
 
 
 def test_the_stagewise_layout_is_a_permutation_plus_the_previous_controls():
@@ -372,5 +374,5 @@ def test_the_stagewise_layout_is_a_permutation_plus_the_previous_controls():
 
 
 def test_an_unknown_solver_lists_the_valid_ones():
-    with pytest.raises(ValueError, match="solver: unknown game solver 'mumps'; valid: ipopt, fatrop"):
+    with pytest.raises(ValueError, match="solver: unknown game solver 'mumps'; valid: ipopt, fatrop, newton"):
         GameConfig(solver="mumps")
