@@ -16,8 +16,13 @@ matplotlib.use("Agg")  # files only; no display is needed or assumed
 def save_figure(figure, path: Path, title: str = "", dpi: int = 100) -> Path:
     """Title, lay out and write ``figure`` as a PNG at ``path`` (folders created), then close it."""
     if title:
-        figure.suptitle(title)
-    figure.tight_layout()
+        heading = figure.suptitle(title)
+        # tight_layout leaves the suptitle out of its layout, so a title of two lines covered the top
+        # row's panel titles: keep the panels below the title's measured height instead.
+        title_height = heading.get_window_extent(figure.canvas.get_renderer()).height / figure.bbox.height
+        figure.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - title_height - 0.004))
+    else:
+        figure.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=dpi)
