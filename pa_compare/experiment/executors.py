@@ -17,7 +17,7 @@ import os
 import signal
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -188,6 +188,14 @@ def _exit_when_parent_dies(sentinel: int) -> None:
     os._exit(ORPHANED_WORKER_EXIT)
 
 
+class DaskRunLost(RuntimeError):
+    """The Dask cluster can neither finish a run nor return its result (no workers, a lost key)."""
+
+
+class DaskWorkerLost(RuntimeError):
+    """The Dask worker a run was pinned to left the cluster (died or was removed) while running it."""
+
+
 class DaskSweepExecutor:
     """Runs on a Dask ``distributed`` cluster, connected to before any run starts.
 
@@ -197,15 +205,24 @@ class DaskSweepExecutor:
     Args:
         address: the scheduler, e.g. ``tcp://10.0.0.5:8786``.
         connect_timeout_s: give up connecting (and waiting for a first worker) after this long.
+        lost_run_timeout_s: a run becomes a failed row (``DaskRunLost``) once the cluster has had
+            no worker for this long, or could not return the run's finished result within it (s).
+        poll_s: how often a wait for the next finished run wakes up to check the cluster (s).
     """
 
-    def __init__(self, address: str, connect_timeout_s: float = 5.0) -> None:
+    def __init__(
+        self, address: str, connect_timeout_s: float = 5.0, lost_run_timeout_s: float = 120.0, poll_s: float = 1.0
+    ) -> None:
         check_positive("connect_timeout_s", connect_timeout_s)
+        check_positive("lost_run_timeout_s", lost_run_timeout_s)
+        check_positive("poll_s", poll_s)
         try:
             import distributed
         except ImportError as error:
             raise ImportError(f"dask_address: Dask distributed is not installed ({DASK_EXTRA_HINT})") from error
         self.address = address
+        self.lost_run_timeout_s = lost_run_timeout_s
+        self.poll_s = poll_s
         self._distributed = distributed
         started = time.monotonic()
         try:
@@ -227,35 +244,162 @@ class DaskSweepExecutor:
         self.worker_count = max(sum(self._client.nthreads().values()), 1)
 
     def outcomes(self, task: Task, jobs: Sequence[Job]) -> Iterator[Any]:
-        # pure=False: two jobs with equal arguments are still two runs, never deduplicated.
-        futures = [self._client.submit(task, run, ship_log, pure=False) for run, ship_log in jobs]
+        """Runs each job on a worker thread of its own, and releases each result at once.
+
+        Why: Dask keeps a finished run's result on its worker until the client releases it, and
+        recomputes it if that worker dies first; and it queues a second run on a busy single-thread
+        worker (``worker-saturation``), whose death then blames both. So each job is pinned to a
+        worker thread that runs none of our other jobs, and a thread gets its next job only after
+        this process has fetched and released the previous result: a death takes only the runs
+        executing on that worker, and no finished run is lost or computed again. A run whose worker
+        died under it (``KilledWorker``, or its pinned worker left the cluster) is re-run alone; if
+        it kills its worker again it becomes ``task.crashed(run, error)``. No wait is unbounded: a
+        run becomes ``task.crashed(run, DaskRunLost(...))`` when the scheduler forgets it, when its
+        finished result cannot be fetched within ``lost_run_timeout_s``, or when the cluster has
+        had no worker that long.
+        """
+        crashed = getattr(task, "crashed", None)
+        suspects: list[Job] = []
         try:
-            job_of = {future.key: job for future, job in zip(futures, jobs)}
-            suspects: list[Job] = []
-            for future in self._distributed.as_completed(futures, loop=self._client.loop):
-                try:
-                    yield future.result()
-                except self._distributed.KilledWorker:
-                    # Dask gave up after its retries; the runs queued on the same worker are blamed
-                    # too, so each is re-run alone to find the one that really kills its worker.
-                    if getattr(task, "crashed", None) is None:
-                        raise
-                    suspects.append(job_of[future.key])
-            for run, ship_log in suspects:
-                future = self._client.submit(task, run, ship_log, pure=False)
-                futures.append(future)
-                try:
-                    yield future.result()
-                except self._distributed.KilledWorker as error:
-                    yield task.crashed(run, error)
+            yield from self._run_bounded(task, list(jobs), crashed, suspects)
+            for job in suspects:
+                yield from self._run_bounded(task, [job], crashed, None)
         finally:
-            self._client.cancel([future for future in futures if not future.done()])
             self.close()
+
+    def _run_bounded(
+        self, task: Task, jobs: list[Job], crashed: Callable[..., Any] | None, suspects: list[Job] | None
+    ) -> Iterator[Any]:
+        """Outcomes of ``jobs``, each pinned to a free worker thread, none waiting behind another.
+
+        ``suspects`` collects the jobs whose worker died under them (``KilledWorker``, or their
+        worker left the cluster); without it (the re-runs of suspects, one at a time) such a job
+        becomes ``crashed(run, error)``.
+        """
+        distributed = self._distributed
+        queue: deque[Job] = deque(jobs)
+        in_flight: dict[Any, tuple[Job, str]] = {}  # future -> (job, address of the worker it is pinned to)
+        completed = distributed.as_completed([], loop=self._client.loop)
+        no_worker_since: float | None = None
+        try:
+            while queue or in_flight:
+                threads = self._client.nthreads()  # workers join, die and restart during a sweep
+                now = time.monotonic()
+                no_worker_since = (no_worker_since or now) if not threads else None
+                for future, (job, address) in list(in_flight.items()):
+                    if address not in threads and not future.done():
+                        # Pinned to a worker that is gone: Dask would wait for it forever (or retry
+                        # the run elsewhere, behind another run). Suspect it and run it again alone.
+                        del in_flight[future]
+                        self._client.cancel([future])
+                        future.release()
+                        error = DaskWorkerLost(f"the Dask worker {address} running this run left the cluster")
+                        if suspects is not None and crashed is not None:
+                            suspects.append(job)
+                        else:
+                            yield self._lost(crashed, job, error)
+                # Pinned (allow_other_workers=False) to a thread that runs none of our jobs: the
+                # scheduler would otherwise queue a second run on a busy worker (worker-saturation).
+                busy = Counter(address for _, address in in_flight.values())
+                free = sorted((count - busy[address], address) for address, count in threads.items())
+                while queue and free and free[-1][0] > 0:
+                    count, address = free.pop()
+                    run, ship_log = job = queue.popleft()
+                    # pure=False: two jobs with equal arguments are still two runs, never deduplicated.
+                    future = self._client.submit(
+                        task, run, ship_log, pure=False, workers=[address], allow_other_workers=False
+                    )
+                    in_flight[future] = (job, address)
+                    completed.add(future)
+                    free.append((count - 1, address))
+                    free.sort()
+                if no_worker_since is not None and now - no_worker_since > self.lost_run_timeout_s:
+                    reason = (
+                        f"the Dask cluster at {self.address!r} has had no workers for more than "
+                        f"{self.lost_run_timeout_s:g} s"
+                    )
+                    lost = [job for job, _ in in_flight.values()] + list(queue)
+                    self._client.cancel(list(in_flight))
+                    for future in in_flight:
+                        future.release()
+                    in_flight.clear()
+                    queue.clear()
+                    for job in lost:
+                        yield self._lost(crashed, job, DaskRunLost(reason))
+                    return
+                for future in self._next_done(completed):
+                    if future not in in_flight:  # cancelled above, its worker gone
+                        continue
+                    job, _ = in_flight[future]
+                    outcome = self._outcome(future, job, crashed, suspects)
+                    if outcome is _NOT_YET:
+                        completed.add(future)  # lost on its way here: Dask recomputes it; wait again
+                        continue
+                    del in_flight[future]
+                    future.release()  # its result leaves the worker: a later death cannot lose it
+                    if outcome is not _SUSPECT:
+                        yield outcome
+        finally:
+            if in_flight:
+                self._client.cancel(list(in_flight))
+                for future in in_flight:
+                    future.release()
+
+    def _next_done(self, completed: Any) -> list[Any]:
+        """The futures that completed, waiting at most ``poll_s`` for one (empty list: none yet)."""
+        deadline = time.monotonic() + self.poll_s
+        while not completed.has_ready() and time.monotonic() < deadline:
+            time.sleep(min(0.02, self.poll_s))
+        return completed.next_batch(block=False)
+
+    def _outcome(self, future: Any, job: Job, crashed: Callable[..., Any] | None, suspects: list[Job] | None) -> Any:
+        """The outcome of a completed future, ``_SUSPECT``, or ``_NOT_YET`` if Dask is computing it again."""
+        distributed = self._distributed
+        run = job[0]
+        try:
+            return future.result(timeout=self.lost_run_timeout_s)
+        except distributed.KilledWorker as error:
+            # Dask gave up after its retries; runs that were on the same worker are blamed too, so
+            # each is re-run alone to find the one that really kills its worker.
+            if crashed is None:
+                raise
+            if suspects is None:
+                return crashed(run, error)
+            suspects.append(job)
+            return _SUSPECT
+        except distributed.CancelledError as error:  # the scheduler forgot the run (e.g. it restarted)
+            return self._lost(
+                crashed, job, DaskRunLost(f"the Dask scheduler forgot this run ({type(error).__name__}: {error})")
+            )
+        except TimeoutError:
+            if future.status != "finished":
+                # Its worker died before the result reached us and Dask is computing it again:
+                # keep waiting (the no-worker check bounds a wait for a worker that never comes).
+                return _NOT_YET
+            future.cancel()
+            return self._lost(
+                crashed,
+                job,
+                DaskRunLost(
+                    f"the Dask cluster could not return this run's result within {self.lost_run_timeout_s:g} s"
+                ),
+            )
+
+    @staticmethod
+    def _lost(crashed: Callable[..., Any] | None, job: Job, error: Exception) -> Any:
+        if crashed is None:
+            raise error
+        return crashed(job[0], error)
 
     def close(self) -> None:
         if self._client is not None:
             client, self._client = self._client, None
             client.close()
+
+
+#: Sentinels of ``DaskSweepExecutor._outcome``: a run to re-run alone, a result not fetched yet.
+_SUSPECT = object()
+_NOT_YET = object()
 
 
 def make_executor(workers: int = 1, dask_address: str | None = None, connect_timeout_s: float = 5.0) -> Executor:

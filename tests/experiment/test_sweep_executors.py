@@ -3,6 +3,7 @@ on every executor: the oracle is the in-process sweep of the same runs."""
 
 import math
 import socket
+import threading
 from functools import partial
 
 import dask
@@ -10,7 +11,8 @@ import distributed
 import pytest
 import sweep_fakes  # noqa: E402
 
-from pa_compare.experiment.sweep import plan_runs, run_sweep  # noqa: E402
+from pa_compare.experiment.executors import DaskSweepExecutor  # noqa: E402
+from pa_compare.experiment.sweep import RunTask, plan_runs, run_sweep  # noqa: E402
 from pa_compare.families.single_agent.episode import METRIC_COLUMNS, SCENARIO_NAME, single_agent_episode  # noqa: E402
 from pa_compare.families.single_agent.metrics import WALL_CLOCK_METRICS  # noqa: E402
 from pa_compare.families.single_agent.scenario import SingleAgentScenario  # noqa: E402
@@ -107,22 +109,86 @@ def test_the_single_agent_episode_gives_the_same_rows_on_every_executor(tmp_path
             assert (other.logs[run].states == log.states).all()
 
 
-def test_a_run_that_kills_its_dask_worker_becomes_a_failed_row(tmp_path):
-    runs = plan_runs("fake", ["mppi"], [0.0], runs=3, seed=10, kind=ProblemKind.UNICYCLE_SINGLE)
+def crash_sweep(tmp_path, runs, allowed_failures):
+    """A sweep of ``runs`` fake runs from seed 10 on one single-thread Dask worker process; seed 11
+    kills its worker (the crash must take a process down). Returns the result and the calls per seed."""
+    planned = plan_runs("fake", ["mppi"], [0.0], runs=runs, seed=10, kind=ProblemKind.UNICYCLE_SINGLE)
     episode = partial(sweep_fakes.fake_episode, tmp_path / "calls.txt", crash_seeds={11})
-    # Worker processes (the crash must take a process down). Dask gives up on the first death
-    # (allowed-failures 0, its default is 3) with KilledWorker for every run that was on the worker; the
-    # executor re-runs each of them alone, and only the run that kills its worker again fails: that run
-    # fails, the others finish. The executor sees the same KilledWorker after any number of retries,
-    # and every retry costs a worker restart. Two workers, so that a restart never leaves the cluster
-    # without one. With one worker or one retry, the sweep sometimes never ended on a loaded 2-core
-    # machine (Dask 2026.8 waiting for a finished run's result lost with a restarted worker).
     with (
-        dask.config.set({"distributed.scheduler.allowed-failures": 0}),
-        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        dask.config.set({"distributed.scheduler.allowed-failures": allowed_failures}),
+        distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
     ):
         result = run_sweep(
-            episode, runs, tmp_path / "r.csv", sweep_fakes.METRIC_COLUMNS, dask_address=cluster.scheduler_address
+            episode, planned, tmp_path / "r.csv", sweep_fakes.METRIC_COLUMNS, dask_address=cluster.scheduler_address
         )
+        # The last death leaves the nanny restarting its worker; closing the cluster in the middle
+        # of that restart is a Dask teardown race, so let the worker come back first.
+        with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
+            client.wait_for_workers(1, timeout=60)
+    seeds = [int(line.split(",")[2]) for line in sweep_fakes.calls(tmp_path / "calls.txt")]
+    return result, {seed: seeds.count(seed) for seed in sorted(set(seeds))}
+
+
+def test_a_run_that_kills_its_dask_worker_becomes_a_failed_row(tmp_path):
+    # One worker and one retry (Dask's default is 3). Seed 11 kills its worker; the run is pinned to
+    # that worker, so Dask cannot retry it elsewhere and the executor sees its worker leave: it
+    # re-runs the run alone, which kills the new worker too, and fails it; the others finish. Before
+    # runs were pinned and results released, this setting sometimes never ended (a finished run's
+    # result lost with the dying worker while being fetched).
+    result, calls = crash_sweep(tmp_path, runs=3, allowed_failures=1)
     assert [(row["seed"], row["status"]) for row in result.rows] == [(10, "ok"), (11, "failed"), (12, "ok")]
+    error = result.rows[1]["error"]
+    assert error.startswith("worker died: DaskWorkerLost: the Dask worker tcp://"), error
+    assert error.endswith("running this run left the cluster"), error
+    assert calls == {10: 1, 11: 2, 12: 1}  # in the sweep, then alone; nothing else twice
+
+
+def test_a_worker_death_never_recomputes_a_finished_run(tmp_path):
+    # Oracle: the calls file counts executions across processes. Dask keeps a result on its worker
+    # until the client releases it and recomputes it if the worker dies first; every run that
+    # finished before (10) or after (12..14) the crashing one must have executed exactly once.
+    # No retry: Dask itself gives up on seed 11 with KilledWorker, in the sweep and when run alone.
+    result, calls = crash_sweep(tmp_path, runs=5, allowed_failures=0)
+    assert [row["seed"] for row in result.rows] == [10, 11, 12, 13, 14]
+    assert [row["status"] for row in result.rows] == ["ok", "failed", "ok", "ok", "ok"]
     assert result.rows[1]["error"].startswith("worker died: KilledWorker")
+    assert calls == {10: 1, 11: 2, 12: 1, 13: 1, 14: 1}
+
+
+def test_a_cluster_that_loses_all_its_workers_fails_the_remaining_runs_instead_of_hanging(tmp_path):
+    # Seed 10 waits at its gate on the only worker; then the worker leaves for good. Dask would keep
+    # the runs waiting for a worker forever; the executor gives each remaining run a failed row.
+    planned = plan_runs("fake", ["mppi"], [0.0], runs=3, seed=10, kind=ProblemKind.UNICYCLE_SINGLE)
+    gate = tmp_path / "gate"
+    gate.mkdir()
+    episode = partial(sweep_fakes.fake_episode, tmp_path / "calls.txt", slow_seeds={10}, marker_dir=gate)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        executor = DaskSweepExecutor(cluster.scheduler_address, connect_timeout_s=30.0, lost_run_timeout_s=2.0)
+        outcomes = executor.outcomes(RunTask(episode), [(run, False) for run in planned])
+
+        def remove_the_worker():
+            sweep_fakes.wait_for_file(gate / "started_10")
+            cluster.scale(0)
+
+        remover = threading.Thread(target=remove_the_worker)
+        remover.start()
+        try:
+            errors = {outcome.run.seed: outcome.error for outcome in outcomes}
+        finally:
+            remover.join()
+            (gate / "open_10").write_text("")
+    assert sorted(errors) == [10, 11, 12]
+    for error in errors.values():
+        assert error.startswith("worker died: DaskRunLost: the Dask cluster at ")
+        assert "has had no workers for more than 2 s" in error
+    assert sweep_fakes.calls(tmp_path / "calls.txt") == ["mppi,0.0,10"]  # 11 and 12 never started
+
+
+@pytest.mark.parametrize("field", ["connect_timeout_s", "lost_run_timeout_s", "poll_s"])
+def test_a_non_positive_dask_timeout_is_rejected_before_connecting(field, monkeypatch):
+    def no_connection(*args, **kwargs):
+        raise AssertionError("connected before checking the arguments")
+
+    monkeypatch.setattr(distributed, "Client", no_connection)
+    with pytest.raises(ValueError, match=field):
+        DaskSweepExecutor("tcp://127.0.0.1:1", **{field: 0.0})

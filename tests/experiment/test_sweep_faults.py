@@ -189,7 +189,8 @@ def test_a_pool_worker_killed_mid_run_is_run_again_and_the_sweep_completes(tmp_p
 
 
 def test_a_lost_dask_worker_loses_no_run(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed
+
     runs = planned(runs=4, lambdas=(0.0,))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         command = sweep_command(

@@ -11,8 +11,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-pytest.importorskip("casadi")
-
 from pa_compare.core.types import PlanningProblem  # noqa: E402
 from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode  # noqa: E402
 from pa_compare.costs.unicycle import evaluate_cost_terms  # noqa: E402

@@ -11,8 +11,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-pytest.importorskip("cvxpy")
-
 from pa_compare.core.types import PlanningProblem  # noqa: E402
 from pa_compare.costs.predictability_modes import (  # noqa: E402
     FIXED,

@@ -44,8 +44,7 @@ from pa_compare.prediction.road import (
 
 
 def train(*args, **kwargs):
-    """``learned_train.train`` (torch, the learn extra: these tests skip without it)."""
-    pytest.importorskip("torch")
+    """``learned_train.train`` (torch: in the dev extra, so on the README's install it is always there)."""
     from pa_compare.prediction.learned_train import train as train_with_torch
 
     return train_with_torch(*args, **kwargs)

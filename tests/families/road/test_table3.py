@@ -89,7 +89,6 @@ def test_entering_vehicle_is_absent_until_its_first_recorded_step() -> None:
 
 
 def test_entering_vehicle_is_replayed_from_its_first_step(tmp_path: Path) -> None:
-    pytest.importorskip("commonroad")
     from pa_compare.families.road.table3 import load_scene
 
     folder = _scene_dir(tmp_path, _sidecar(entering_step=4))
@@ -103,8 +102,6 @@ def test_entering_vehicle_is_replayed_from_its_first_step(tmp_path: Path) -> Non
 
 
 def test_table_3_on_a_tiny_scene_writes_the_paper_layout_and_skips_a_bad_scene(tmp_path: Path) -> None:
-    pytest.importorskip("commonroad")
-    pytest.importorskip("rerun")
     from pa_compare.families.road.table3 import load_scenes, run_table_3
 
     folder = _scene_dir(tmp_path, _sidecar(entering_step=3))
@@ -133,7 +130,6 @@ def test_table_3_on_a_tiny_scene_writes_the_paper_layout_and_skips_a_bad_scene(t
 def test_learned_predictor_ignores_the_parked_history_of_a_vehicle_that_just_entered(tmp_path: Path) -> None:
     """Before its first step an entering vehicle is parked 10^6 m away; the learned model's history must not
     take those states as its past (it predicted 10^6 m jumps for a second before the fix)."""
-    pytest.importorskip("commonroad")
     from pa_compare.families.road.closed_loop import make_road_predictor
     from pa_compare.families.road.table3 import load_scene
 
