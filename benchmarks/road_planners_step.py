@@ -32,7 +32,7 @@ The replayed problems
 How to run
     ``python benchmarks/road_planners_step.py [--json PATH] [--rounds N] [--quick] [--casadi-ad]``
 
-    ``--quick`` (CI smoke test): 2 s episodes and one round.
+    ``--quick`` (CI smoke test): 1 s episodes (10 replayed problems per sequence, 9 warm steps) and one round.
 """
 
 from __future__ import annotations
@@ -69,6 +69,9 @@ LAMBDAS = (0.0, 5.0)
 OTHERS = (1, 2)
 EGO = "minor"
 TARGET_RATIO = 3.0  # issue 12: each road planner's warm step within 3x of MPPI's
+# ``--quick``: the smoke test exercises every planner, case and field, not the timing, so a 1 s episode
+# (10 problems) suffices; it was 2 s until issue 14 (the suite's CPU time).
+QUICK_MAX_TIME_S = 1.0
 
 
 def scenario_with(others: int, max_time_s: float) -> RoadScenario:
@@ -206,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
     parser.add_argument("--rounds", type=int, default=3, help="times each planner plans each sequence (default 3)")
-    parser.add_argument("--quick", action="store_true", help="2 s episodes and one round (CI smoke test)")
+    parser.add_argument(
+        "--quick", action="store_true", help=f"{QUICK_MAX_TIME_S:g} s episodes and one round (CI smoke test)"
+    )
     parser.add_argument(
         "--casadi-ad",
         action="store_true",
@@ -217,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--rounds: must be >= 1")
     rounds = 1 if args.quick else args.rounds
     names = PLANNERS + ((AD_VARIANT,) if args.casadi_ad else ())
-    max_time_s = 2.0 if args.quick else scenario_with(1, 15.0).max_time_s
+    max_time_s = QUICK_MAX_TIME_S if args.quick else scenario_with(1, 15.0).max_time_s
     machine = {**describe(("numpy", "numba", "casadi", "osqp")), "load_average_start": load_average()}
     print(
         f"{machine['cpu']}, {machine['cores']} cores; python {machine['python']}, casadi {machine['casadi']}, "

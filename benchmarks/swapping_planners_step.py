@@ -30,7 +30,7 @@ The replayed problems
 How to run
     ``python benchmarks/swapping_planners_step.py [--json PATH] [--rounds N] [--quick]``
 
-    ``--quick`` (CI smoke test): the first 10 replayed problems and one round.
+    ``--quick`` (CI smoke test): the first 10 replayed problems (of a closed loop stopped after 10 steps) and one round.
 """
 
 from __future__ import annotations
@@ -119,6 +119,11 @@ def plan_sequences(planners_: tuple[str, ...], scenario, predictability_weight: 
 def run(rounds: int, quick: bool) -> dict[str, Any]:
     planners_ = swapping_planners()
     scenario = make_swap_scenario(SCENARIO)
+    if quick:
+        # The closed loop stopped after QUICK_STEPS steps: its first problems are those of the whole
+        # episode (nothing before a step depends on ``max_time_s``), without simulating (and solving
+        # the game for) the rest of the episode, which --quick never replays.
+        scenario = make_swap_scenario(SCENARIO, max_time_s=QUICK_STEPS * scenario.dt_s)
     problems = replayed_problems(scenario)
     if quick:
         problems = problems[:QUICK_STEPS]

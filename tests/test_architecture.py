@@ -426,8 +426,20 @@ def _pytest_with_our_conftest(tmp_path: Path, tests: str, *options: str) -> subp
     (tmp_path / "conftest.py").write_text((REPO / "tests" / "conftest.py").read_text())
     (tmp_path / "test_sample.py").write_text(tests)
     env = {**os.environ, "PYTEST_ADDOPTS": ""}
+    # Without hypothesis's plugin (the samples use no hypothesis; the conftest's skip rule does not
+    # touch it): importing it was about 1 s of CPU per process, 5 of the 5.3 s of the -n 2 session.
     return subprocess.run(
-        [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *options, "test_sample.py"],
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-p",
+            "no:cacheprovider",
+            "-p",
+            "no:hypothesispytest",
+            *options,
+            "test_sample.py",
+        ],
         cwd=tmp_path,
         env=env,
         capture_output=True,

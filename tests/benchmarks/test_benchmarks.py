@@ -10,6 +10,7 @@ their timing helpers can be wrapped to count the calls and keep the timed callab
 
 import json
 import math
+import os
 import re
 import statistics
 import subprocess
@@ -41,6 +42,35 @@ def bench(monkeypatch):
     numba.set_num_threads(threads)
     if torch is not None:
         torch.set_num_threads(torch_threads)
+
+
+# JAX's persistent compilation cache for the mppi_step test: its XLA compilations (about 30, most of
+# its CPU time) are then loaded on every later run, as numba's cached kernels are. The cache keys on
+# the program, the compile options and the jax version, so a loaded executable is the one a fresh
+# compilation would build; nothing timed or asserted depends on it. Outside the repository (like
+# numba's and pip's caches, per user); XDG_CACHE_HOME moves it.
+JAX_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pa-compare-tests" / "jax"
+
+
+@pytest.fixture
+def jax_compilation_cache(monkeypatch):
+    """Turns on JAX's persistent cache (every compilation, however short) for one test, then turns it off.
+
+    Not by importing jax here: mppi_step sets ``XLA_FLAGS`` before it imports jax, so the settings go
+    in through jax's environment variables, read at its import, unless jax is imported already.
+    """
+    settings = {"jax_compilation_cache_dir": str(JAX_CACHE), "jax_persistent_cache_min_compile_time_secs": 0.0}
+    if "jax" in sys.modules:
+        for name, value in settings.items():
+            sys.modules["jax"].config.update(name, value)
+    else:
+        for name, value in settings.items():
+            monkeypatch.setenv(name.upper(), str(value))
+    yield
+    jax = sys.modules.get("jax")
+    if jax is not None:  # jax's defaults: no persistent cache, compilations of 1 s or more
+        jax.config.update("jax_compilation_cache_dir", None)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def counting(module, monkeypatch):
@@ -112,7 +142,7 @@ def replay(planner, problem, calls):
 
 
 def test_mppi_step_benchmark_times_the_documented_planners_and_checks_the_peers_cost(
-    tmp_path, bench, monkeypatch, capsys
+    tmp_path, bench, monkeypatch, capsys, jax_compilation_cache
 ):
     mppi_step = bench("mppi_step")
     timed = counting(mppi_step, monkeypatch)

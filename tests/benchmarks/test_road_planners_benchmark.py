@@ -38,7 +38,11 @@ def test_road_planners_benchmark_writes_every_planner_next_to_mppi(tmp_path):
     }
     for case in cases:
         assert set(case) >= fields
-        assert case["warm_median_ms"] > 0 and case["warm_steps"] > 0
+        # --quick: one round, so every replayed problem but the first (cold) is a warm step.
+        assert (
+            case["warm_median_ms"] > 0 and case["warm_steps"] == report["replayed_steps"][str(case["others"] + 1)] - 1
+        )
+        assert case["warm_steps"] > 0
         mppi = next(
             c for c in cases if (c["planner"], c["others"], c["lambda"]) == ("mppi", case["others"], case["lambda"])
         )

@@ -58,18 +58,22 @@ def test_project_matches_a_dense_sampling_oracle_on_random_polylines():
         low, high = path.vertices.min(axis=0) - 5.0, path.vertices.max(axis=0) + 5.0
         points = rng.uniform(low, high, size=(40, 2))
         s, d = path.project(points)
-        for point, s_i, d_i in zip(points, s, d):
-            distances = np.linalg.norm(samples - point, axis=1)
-            nearest = distances.min()
-            # The true distance D* lies in [nearest - step/2, nearest], and the true closest point lies
-            # within step/2 (in arc length) of a sample no farther than D* + step/2 <= nearest + step/2.
-            assert nearest - DENSE_STEP_M / 2 - 1e-9 <= abs(d_i) <= nearest + 1e-9
-            candidates = sample_s[distances <= nearest + DENSE_STEP_M / 2]
-            assert candidates.min() - DENSE_STEP_M <= s_i <= candidates.max() + DENSE_STEP_M
-            # (s, d) names a point of the path at distance |d| from the point.
-            position, _ = path.pose_at(np.array(s_i))
-            assert np.linalg.norm(point - position) == pytest.approx(abs(d_i), abs=1e-9)
-            widths.append(candidates.max() - candidates.min())
+        # All 40 points against all samples at once, (40, samples): the same distances as point by point.
+        dx, dy = samples[None, :, 0] - points[:, None, 0], samples[None, :, 1] - points[:, None, 1]
+        distances = np.sqrt(dx * dx + dy * dy)
+        nearest = distances.min(axis=1)
+        # The true distance D* lies in [nearest - step/2, nearest], and the true closest point lies
+        # within step/2 (in arc length) of a sample no farther than D* + step/2 <= nearest + step/2.
+        assert np.all(nearest - DENSE_STEP_M / 2 - 1e-9 <= np.abs(d)), (points, d, nearest)
+        assert np.all(np.abs(d) <= nearest + 1e-9), (points, d, nearest)
+        near = distances <= nearest[:, None] + DENSE_STEP_M / 2
+        lowest = np.where(near, sample_s, np.inf).min(axis=1)
+        highest = np.where(near, sample_s, -np.inf).max(axis=1)
+        assert np.all(lowest - DENSE_STEP_M <= s) and np.all(s <= highest + DENSE_STEP_M), (points, s, lowest, highest)
+        # (s, d) names a point of the path at distance |d| from the point.
+        position, _ = path.pose_at(s)
+        np.testing.assert_allclose(np.linalg.norm(points - position, axis=1), np.abs(d), rtol=0.0, atol=1e-9)
+        widths.extend(highest - lowest)
     # The s check above is sharp: the near-optimal samples span a few centimetres to a few decimetres
     # (points far from the path see a flat distance around its closest point).
     assert np.median(widths) < 0.15 and np.max(widths) < 0.5
@@ -180,6 +184,7 @@ def test_windowed_projection_equals_the_global_one_along_rollouts_on_the_road():
     # As the road MPPI kernel does: a global search at the start, then a window around the previous
     # segment. Rollouts from random poses, speeds up to the maximum, the planner's noise on the controls;
     # kept while they stay within a lane width of the path (the neighbouring lanes, the junction).
+    # 100 rollouts per start (200 until issue 14: the global oracle's cost is most of the test's).
     rng = np.random.default_rng(4)
     checked = fast = 0
     for name in ("t-junction", "lane-merge"):
@@ -195,7 +200,7 @@ def test_windowed_projection_equals_the_global_one_along_rollouts_on_the_road():
                     [*position, float(heading) + rng.normal(0.0, 0.05), rng.uniform(0.0, 15.0), rng.uniform(-0.2, 0.2)]
                 )
                 controls = np.clip(
-                    rng.normal([3.0, 0.0], [4.0, math.sqrt(0.1)], size=(200, 20, 2)),
+                    rng.normal([3.0, 0.0], [4.0, math.sqrt(0.1)], size=(100, 20, 2)),
                     vehicle.control_bounds.low,
                     vehicle.control_bounds.high,
                 )
@@ -205,13 +210,18 @@ def test_windowed_projection_equals_the_global_one_along_rollouts_on_the_road():
                 segment0, s0 = locate_on_path(vertices, arc, state[0], state[1])
                 assert s0 == pytest.approx(global_s[0, 0], abs=1e-12)
                 for m in np.flatnonzero(on_road):
-                    segment = segment0
+                    segment, windowed = segment0, np.empty((states.shape[1] - 1, 2))
                     for k in range(1, states.shape[1]):
                         s, d, segment = follow_on_path(states[m, k, 0], states[m, k, 1], vertices, arc, segment, window)
-                        assert (s, d) == pytest.approx((global_s[m, k], global_d[m, k]), abs=1e-9), (name, m, k)
+                        windowed[k - 1] = s, d
+                    # |windowed - global| <= 1e-9 at every step (one array comparison, not one approx per step).
+                    np.testing.assert_allclose(
+                        windowed, np.stack((global_s[m, 1:], global_d[m, 1:]), axis=1), rtol=0.0, atol=1e-9,
+                        err_msg=f"{name}, rollout {m}",
+                    )  # fmt: skip
                     checked += 1
                     fast += np.max(states[m, :, 3]) > 14.0
-    assert checked > 2000 and fast > 300
+    assert checked > 1000 and fast > 150
 
 
 def test_extended_continues_straight_and_lanes_give_their_centre():

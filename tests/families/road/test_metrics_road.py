@@ -25,7 +25,8 @@ from pa_compare.families.road.metrics import (
     road_metrics,
 )
 
-GRID = 0.01  # m, the brute force's sampling step
+# m, the brute force's sampling step (0.01 until issue 14); near-touching pairs, within 3 steps, are skipped.
+GRID = 0.02
 
 
 def inside_convex(points: np.ndarray, corners: np.ndarray) -> np.ndarray:

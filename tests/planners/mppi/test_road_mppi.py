@@ -371,27 +371,22 @@ def test_the_thread_count_does_not_change_the_kernel_or_the_plan():
         np.testing.assert_array_equal(plan.rollouts, plans[0].rollouts)
 
 
-@numba.njit
 def _block_projection(x, y, vertices, arc_lengths, window, segment):
+    """``_follow_on_path_block`` on copies of the inputs: ``(s, d, segment)``, each ``(count,)``.
+
+    Called from Python, not through a test-local ``@numba.njit`` wrapper: the kernel's functions are
+    ``cache=True``, so this loads their compiled code from the kernel's cache instead of compiling the
+    (inlined) search again in every test run (about 9 s of CPU for the two wrappers this replaced).
+    """
     s, d = np.empty(x.shape[0]), np.empty(x.shape[0])
     segment = segment.copy()
     segments = _segment_tables(vertices, arc_lengths)
-    _follow_on_path_block(
-        x.copy(),
-        y.copy(),
-        vertices,
-        arc_lengths,
-        segments,
-        window,
-        segment,
-        s,
-        d,
-    )
+    _follow_on_path_block(x.copy(), y.copy(), vertices, arc_lengths, segments, window, segment, s, d)
     return s, d, segment
 
 
-@numba.njit
 def _one_by_one(x, y, vertices, arc_lengths, window, segment):
+    """The scalar ``follow_on_path`` point by point (the oracle): ``(s, d, segment)``, each ``(count,)``."""
     s, d, best = np.empty(x.shape[0]), np.empty(x.shape[0]), np.empty(x.shape[0], dtype=np.int64)
     for m in range(x.shape[0]):
         s[m], d[m], best[m] = follow_on_path(x[m], y[m], vertices, arc_lengths, segment[m], window)
