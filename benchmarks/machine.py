@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 
 def cpu_model() -> str:
@@ -47,3 +49,13 @@ def load_average() -> list[float] | None:
         return [round(value, 2) for value in os.getloadavg()]
     except (AttributeError, OSError):
         return None
+
+
+def write_report(path: Path, report: dict) -> None:
+    """Write a benchmark's ``report`` as indented JSON at ``path`` (folders created) and say so.
+
+    NaN (e.g. a run that did not arrive) is written as JSON's NaN token, as ``json.dumps`` does.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"\nwrote {path}")

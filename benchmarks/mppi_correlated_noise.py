@@ -34,7 +34,6 @@ How to run
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -44,7 +43,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe, load_average  # noqa: E402
+from machine import describe, load_average, write_report  # noqa: E402
 
 from pa_compare.experiment.config import apply_overrides  # noqa: E402
 from pa_compare.experiment.sweep import Run  # noqa: E402
@@ -243,10 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average at the end {machine['load_average_end']}")
     print_tables(report)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        # NaN (a run that did not arrive) is written as JSON's NaN token, as json.dumps does.
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"\nwrote {args.json}")
+        write_report(args.json, report)
     return 0
 
 

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import tempfile
 import time
@@ -44,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe  # noqa: E402
+from machine import describe, write_report  # noqa: E402
 
 from pa_compare.experiment.sweep import Run  # noqa: E402
 from pa_compare.families.swapping.closed_loop import simulate_multi_agent  # noqa: E402
@@ -230,9 +229,7 @@ def main(argv=None) -> int:
         for key, means in table["means"].items():
             print(f"| {key} | " + " | ".join(f"{value:.3f}" for value in means.values()) + " |")
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"\nwrote {args.json}")
+        write_report(args.json, report)
     return 0
 
 

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import sys
 import time
 from dataclasses import replace
@@ -49,7 +48,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe, load_average  # noqa: E402
+from machine import describe, load_average, write_report  # noqa: E402
 
 from pa_compare.costs.road import RoadPlanningProblem  # noqa: E402
 from pa_compare.families.road.closed_loop import make_road_predictor, others_for, simulate_road  # noqa: E402
@@ -255,9 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print_table(report)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"\nwrote {args.json}")
+        write_report(args.json, report)
     return 0
 
 

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import sys
 import time
 from pathlib import Path
@@ -46,7 +45,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe, load_average  # noqa: E402
+from machine import describe, load_average, write_report  # noqa: E402
 
 from pa_compare.core.types import PlanningProblem  # noqa: E402
 from pa_compare.families.swapping.closed_loop import simulate_multi_agent  # noqa: E402
@@ -221,9 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print_table(report)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"\nwrote {args.json}")
+        write_report(args.json, report)
     return 0
 
 
