@@ -31,22 +31,35 @@ sample ``m`` and ``J_m`` its task cost (every other term):
   collision radius), when a surprise costs most (Bastarache et al.'s "legibility matters when
   close", Dragan & Srinivasa's arbitration raised with the stakes). No oracle: J, K and the others'
   predictions are what the agent plans with. ``rho`` is the run's ``lambda`` column.
-- ``lexicographic``: among the samples whose task cost is within a relative slack of this step's
-  best, ``J_m <= min J + slack * (median J - min J)``, the most predictable: importance weights
-  ``exp(-(K_m - min_F K) / T_K)`` on that feasible set ``F`` (0 outside). The KL temperature
-  ``T_K`` by the rule ``lexicographic_temperature``:
+- ``lexicographic``: the most predictable weighting subject to a performance constraint, by the rule
+  ``lexicographic_rule``:
 
-  * ``ess`` (default): the ``T_K`` at which the weights' effective sample size
-    ``ESS = 1 / sum_m w_m^2`` is ``ess_fraction * |F|`` (bisection; the ESS of a softmax rises
-    monotonically with its temperature, from the number of ties at the minimum to ``|F|``), so the
-    plan is an average over a fixed share of the feasible set whatever the KL's scale or spread.
-  * ``spread`` (the rule of before): ``T_K = temperature_fraction * (median_F K - min_F K)``,
-    which measured ESS about 1 (docs/design.md): the plan jumped to one sample per step.
+  * ``constrained`` (default): an epsilon-constraint on the importance-weighted task cost over the
+    same samples, with the planner's own softmax and temperature rule:
+    ``w(lambda) = softmax(-(J + lambda K) / T(J + lambda K))`` and ``lambda*`` the largest lambda in
+    ``[0, upper]`` with ``E_{w(lambda)}[J] <= E_{w(0)}[J] + slack * (median J - min J)``: the weighting
+    whose expected task cost exceeds task-only MPPI's by at most the slack (``lambda*`` is the
+    Lagrange multiplier of that constraint). The plan is ``w(lambda*)``, i.e. a fixed-lambda MPPI step
+    at ``lambda*``, so it averages as many samples as one (the rules below average a small feasible
+    set: 1 % of the samples at slack 0.2, docs/design.md). Found by bisection on ``log lambda`` over
+    the adaptive rule's bracket ``WEIGHT_SHIFT_BRACKET * IQR(J) / IQR(K)``, to
+    ``WEIGHT_SHIFT_RESOLUTION``; ``upper`` (the bracket's top) when even it meets the constraint, 0
+    when K has no spread or the constraint fails at the bracket's bottom. The slack is relative to
+    the task's spread ``median J - min J``, not to ``|E_{w(0)}[J]|``: J carries a part common to
+    every sample (the goal distance no sample can remove within the horizon, a family's constant
+    terms), which moves ``|E[J]|`` with the distance to the goal and the family's cost offsets, not
+    with how much the samples differ; a slack on it would mean something else on every step.
+  * ``ess`` (the rule of before): among the samples within the slack of the step's best,
+    ``F = {J_m <= min J + slack * (median J - min J)}``, weights ``exp(-(K_m - min_F K) / T_K)`` on
+    ``F`` (0 outside), ``T_K`` at which the weights' effective sample size ``ESS = 1 / sum_m w_m^2``
+    is ``ess_fraction * |F|`` (bisection; the ESS of a softmax rises monotonically with its
+    temperature). ``slack -> 0`` keeps only the best (task-only MPPI's argmin); when the KL does not
+    vary on ``F`` the weights are the task cost's MPPI weights on ``F``.
+  * ``spread`` (the first rule): as ``ess`` with ``T_K = temperature_fraction * (median_F K - min_F K)``,
+    which measured ESS about 1: the plan jumped to one sample per step.
 
-  ``slack = 1`` keeps the better half of the samples (those at or below the median task cost);
-  ``slack -> 0`` keeps only the best, i.e. plain task-only MPPI's argmin. When the KL does not vary
-  on ``F`` (no prediction) the weights fall back to the task cost's MPPI weights on ``F``.
-  ``slack`` is the run's ``lambda`` column.
+  ``slack`` is the run's ``lambda`` column; the ``constrained`` rule logs ``lambda*`` as the plan's
+  ``predictability_lambda``, the other two ``nan``.
 
 One setting for all experiments (no per-task tuning): ``DEFAULT_RHO``, ``DEFAULT_CONFLICT_GAIN``,
 ``DEFAULT_SLACK``, ``DEFAULT_ESS_FRACTION`` below (and the default rules), the same in the
@@ -67,22 +80,24 @@ import numpy as np
 MODE_KINDS: tuple[str, ...] = ("fixed", "adaptive", "lexicographic")
 #: How the adaptive mode picks lambda_t (the first is the default).
 ADAPTIVE_RULES: tuple[str, ...] = ("weight_shift", "spread")
-#: How the lexicographic mode picks its KL temperature (the first is the default).
-LEXICOGRAPHIC_TEMPERATURES: tuple[str, ...] = ("ess", "spread")
+#: How the lexicographic mode weights the samples (the first is the default).
+LEXICOGRAPHIC_RULES: tuple[str, ...] = ("constrained", "ess", "spread")
 
 #: adaptive (``weight_shift``): the share of the importance weight mass (total variation) the KL moves.
 DEFAULT_RHO = 0.3
 #: adaptive (``spread``, the rule of before): the KL's spread as a fraction of the task's; its old default.
 SPREAD_RULE_RHO = 0.5
-#: adaptive (``weight_shift``): the bisection's bracket on lambda, in units of ``IQR(J) / IQR(K)``. The
+#: adaptive (``weight_shift``) and lexicographic (``constrained``): the bisection's bracket on lambda, in
+#: units of ``IQR(J) / IQR(K)``. The
 #: upper end is lambda_t when the KL cannot move ``rho`` of the mass (it agrees with the task): there
 #: the KL's spread is 100 times the task's, beyond which the task terms (collisions) would be noise.
 WEIGHT_SHIFT_BRACKET: tuple[float, float] = (1e-4, 100.0)
-#: adaptive (``weight_shift``): the bisection stops when its bracket is this ratio wide (1 %).
+#: adaptive (``weight_shift``) and lexicographic (``constrained``): the bisection stops when its bracket
+#: is this ratio wide (1 %).
 WEIGHT_SHIFT_RESOLUTION = 1.01
 #: adaptive: lambda_t is multiplied by up to 1 + this when another agent is within its collision radius.
 DEFAULT_CONFLICT_GAIN = 1.0
-#: lexicographic: relative slack on the task cost, in (0, 1].
+#: lexicographic: relative slack on the task cost (in units of the step's ``median J - min J``), in (0, 1].
 DEFAULT_SLACK = 0.2
 #: lexicographic (``spread``, the rule of before): the KL temperature as a fraction of its spread on F.
 DEFAULT_TEMPERATURE_FRACTION = 0.1
@@ -103,7 +118,7 @@ class PredictabilityMode:
         temperature_fraction: lexicographic ``spread`` rule only: the KL temperature relative to its
             spread (> 0).
         adaptive_rule: ``weight_shift`` (default) or ``spread`` (``ADAPTIVE_RULES``).
-        lexicographic_temperature: ``ess`` (default) or ``spread`` (``LEXICOGRAPHIC_TEMPERATURES``).
+        lexicographic_rule: ``constrained`` (default), ``ess`` or ``spread`` (``LEXICOGRAPHIC_RULES``).
         ess_fraction: lexicographic ``ess`` rule only: the target ESS over ``|F|``, in (0, 1).
     """
 
@@ -113,7 +128,7 @@ class PredictabilityMode:
     slack: float = DEFAULT_SLACK
     temperature_fraction: float = DEFAULT_TEMPERATURE_FRACTION
     adaptive_rule: str = ADAPTIVE_RULES[0]
-    lexicographic_temperature: str = LEXICOGRAPHIC_TEMPERATURES[0]
+    lexicographic_rule: str = LEXICOGRAPHIC_RULES[0]
     ess_fraction: float = DEFAULT_ESS_FRACTION
 
     def __post_init__(self) -> None:
@@ -122,10 +137,10 @@ class PredictabilityMode:
             raise ValueError(
                 f"predictability_adaptive_rule: unknown rule {self.adaptive_rule!r}; valid: {', '.join(ADAPTIVE_RULES)}"
             )
-        if self.lexicographic_temperature not in LEXICOGRAPHIC_TEMPERATURES:
+        if self.lexicographic_rule not in LEXICOGRAPHIC_RULES:
             raise ValueError(
-                f"predictability_lexicographic_temperature: unknown rule {self.lexicographic_temperature!r}; "
-                f"valid: {', '.join(LEXICOGRAPHIC_TEMPERATURES)}"
+                f"predictability_lexicographic_rule: unknown rule {self.lexicographic_rule!r}; "
+                f"valid: {', '.join(LEXICOGRAPHIC_RULES)}"
             )
         if not (math.isfinite(self.rho) and self.rho >= 0):
             raise ValueError(f"predictability_rho: must be finite and >= 0, got {self.rho}")
@@ -296,6 +311,54 @@ def adaptive_lambda(
     return base * (1.0 + mode.conflict_gain * closeness)
 
 
+def _expected_task(task: np.ndarray, kl: np.ndarray, weight: float, temperature_of, offset: float) -> float:
+    """``E_{w(weight)}[J] - offset`` on finite ``task`` and ``kl``, ``w`` the softmax of ``J + weight K``
+    at its own temperature (``weight`` 0: of ``J`` alone, as the planner weights task-only MPPI)."""
+    combined = task + weight * kl if weight > 0 else task
+    return float(np.dot(softmax_weights(combined, temperature_of(combined)), task - offset))
+
+
+def constrained_lambda(
+    slack: float, task_costs: np.ndarray, kl_costs: np.ndarray, temperature_of: Callable[[np.ndarray], float]
+) -> float:
+    """The lexicographic ``constrained`` rule: the largest lambda (to ``WEIGHT_SHIFT_RESOLUTION``) with
+    ``E_{w(lambda)}[J] <= E_{w(0)}[J] + slack * (median J - min J)``, ``w(lambda)`` the softmax of
+    ``J + lambda K`` at ``temperature_of(J + lambda K)`` (the planner's temperature rule), by
+    bisection on ``log lambda`` over ``WEIGHT_SHIFT_BRACKET * IQR(J) / IQR(K)`` (as
+    ``weight_shift_lambda``); the bracket's upper end if even it meets the constraint; 0 if K has no
+    spread or the constraint fails at the bracket's lower end. ``task_costs`` and ``kl_costs``
+    ``(M,)``; finite samples of both only.
+
+    ``E_w[J]`` need not be monotone in lambda (the weights move toward the low-K samples, whose task
+    cost need not rise steadily). The bisection then returns a crossing: a lambda that meets the
+    constraint with one at most ``WEIGHT_SHIFT_RESOLUTION`` times larger that does not, not
+    necessarily the largest such lambda. On a monotone ``E_w[J]`` it is the largest.
+    """
+    finite = np.isfinite(task_costs) & np.isfinite(kl_costs)
+    task, kl = task_costs[finite], kl_costs[finite]
+    kl_spread = robust_spread(kl)
+    if kl_spread <= 0:
+        return 0.0
+    task_spread = robust_spread(task)
+    # The bracket's unit: the spread ratio, or (a task cost without spread) temperature over K's spread.
+    unit = (task_spread if task_spread > 0 else temperature_of(task)) / kl_spread
+    low, high = WEIGHT_SHIFT_BRACKET[0] * unit, WEIGHT_SHIFT_BRACKET[1] * unit
+    # Expectations relative to min J: the constant offsets of J cancel before the sums (rounding).
+    best = float(task.min())
+    budget = _expected_task(task, kl, 0.0, temperature_of, best) + slack * (float(np.median(task)) - best)
+    if _expected_task(task, kl, high, temperature_of, best) <= budget:
+        return high
+    if _expected_task(task, kl, low, temperature_of, best) > budget:
+        return 0.0
+    while high / low > WEIGHT_SHIFT_RESOLUTION:  # invariant: E(low) <= budget < E(high)
+        middle = math.sqrt(low * high)
+        if _expected_task(task, kl, middle, temperature_of, best) <= budget:
+            low = middle
+        else:
+            high = middle
+    return low
+
+
 def lexicographic_feasible(task_costs: np.ndarray, slack: float) -> np.ndarray:
     """``(M,)`` bool: finite samples with ``J <= min J + slack * (median J - min J)`` (the best always is)."""
     finite = np.isfinite(task_costs)
@@ -340,15 +403,19 @@ def ess_temperature(excess: np.ndarray, fraction: float) -> float:
 def lexicographic_weights(
     mode: PredictabilityMode, task_costs: np.ndarray, kl_costs: np.ndarray, task_temperature: float
 ) -> np.ndarray:
-    """Normalised ``(M,)`` importance weights of the lexicographic mode (all 0 if no cost is finite):
-    the KL softmax on the feasible set, its temperature by ``mode.lexicographic_temperature``."""
+    """Normalised ``(M,)`` importance weights of the lexicographic ``ess`` and ``spread`` rules (all 0
+    if no cost is finite): the KL softmax on the feasible set, its temperature by
+    ``mode.lexicographic_rule``. The ``constrained`` rule is a softmax at ``constrained_lambda``
+    (``mode_sample_weights``)."""
+    if mode.lexicographic_rule == "constrained":
+        raise ValueError("lexicographic_weights: the constrained rule weights by constrained_lambda")
     feasible = lexicographic_feasible(task_costs, mode.slack) & np.isfinite(kl_costs)
     weights = np.zeros(task_costs.shape[0])
     if not feasible.any():
         return weights
     kl = kl_costs[feasible]
     excess = kl - float(kl.min())
-    if mode.lexicographic_temperature == "spread":
+    if mode.lexicographic_rule == "spread":
         spread = float(np.median(kl) - kl.min())
         temperature = mode.temperature_fraction * spread
     else:
@@ -377,11 +444,17 @@ def mode_sample_weights(
     ``K`` ``(M,)`` (``sum_k gamma^k KL_k``, lambda = 1) separately. ``temperature`` is the MPPI
     softmax temperature, a number or a function of the ``(M,)`` costs it weights (a temperature
     relative to their spread). Returns normalised weights (all zero when no sample is finite) and
-    lambda_t (adaptive), or ``nan`` (lexicographic).
+    the lambda used: lambda_t (adaptive), lambda* (lexicographic ``constrained``; the weights are then
+    the softmax of ``J + lambda* K``, of ``J`` alone at lambda* = 0), ``nan`` (lexicographic ``ess`` and
+    ``spread``, which weight no sum of the two).
     """
     temperature_of = temperature if callable(temperature) else (lambda _costs: float(temperature))
     if mode.kind == "adaptive":
         weight = adaptive_lambda(mode, task_costs, kl_costs, closeness, temperature_of)
+        costs = task_costs + weight * kl_costs if weight > 0 else task_costs
+        return softmax_weights(costs, temperature_of(costs)), weight
+    if mode.kind == "lexicographic" and mode.lexicographic_rule == "constrained":
+        weight = constrained_lambda(mode.slack, task_costs, kl_costs, temperature_of)
         costs = task_costs + weight * kl_costs if weight > 0 else task_costs
         return softmax_weights(costs, temperature_of(costs)), weight
     if mode.kind == "lexicographic":
@@ -471,8 +544,9 @@ def mode_cost_weight(kind: str, parameter: float) -> float:
 
 def planner_lambda(planner: object) -> float:
     """The predictability weight ``planner`` used in its last plan (for the episode logs): its
-    ``predictability_lambda`` if it has one (the MPPI planners: lambda_t in the adaptive mode, nan in
-    the lexicographic one), else its cost's fixed ``predictability_weight``, else nan."""
+    ``predictability_lambda`` if it has one (the MPPI planners: lambda_t in the adaptive mode, lambda*
+    in the lexicographic ``constrained`` rule, nan in its other rules), else its cost's fixed
+    ``predictability_weight``, else nan."""
     value = getattr(planner, "predictability_lambda", None)
     if value is None:
         value = getattr(getattr(planner, "cost", None), "predictability_weight", float("nan"))

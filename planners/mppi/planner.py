@@ -581,10 +581,21 @@ def mode_importance_step(
     """``importance_step`` under a non-fixed predictability ``mode`` (every MPPI planner's one copy):
     from the task cost ``task`` ``(M,)`` and the KL ``kl`` ``(M,)`` (lambda = 1) of the same samples,
     the new nominal, the effective sample size and the lambda used (adaptive: lambda_t;
-    lexicographic: nan). ``weights_out`` ``(M,)`` is written. The adaptive rule measures the KL's
-    shift of the weights with this planner's own temperature rule (``softmax_temperature``)."""
-    if mode.kind == "adaptive":
-        weight = adaptive_lambda(mode, task, kl, closeness, lambda costs: softmax_temperature(config, costs))
+    lexicographic ``constrained``: lambda*; lexicographic ``ess`` / ``spread``: nan). ``weights_out``
+    ``(M,)`` is written. The adaptive and the constrained rules measure the KL's effect on the weights
+    with this planner's own temperature rule (``softmax_temperature``), and then take this planner's
+    own importance step at their lambda (at lambda 0: the step of ``task`` alone)."""
+    # Imported here, not at the top: this function is the only part of the file this change owns.
+    from pa_compare.costs.predictability_modes import constrained_lambda
+
+    def temperature_of(costs: np.ndarray) -> float:
+        return softmax_temperature(config, costs)
+
+    if mode.kind == "adaptive" or mode.lexicographic_rule == "constrained":
+        if mode.kind == "adaptive":
+            weight = adaptive_lambda(mode, task, kl, closeness, temperature_of)
+        else:
+            weight = constrained_lambda(mode.slack, task, kl, temperature_of)
         costs = task + weight * kl if weight > 0 else task.copy()
         nominal, ess = importance_step(config, costs, controls, weights_out)
         return nominal, ess, weight

@@ -12,6 +12,7 @@ from pa_compare.costs.predictability_modes import (
     WEIGHT_SHIFT_RESOLUTION,
     PredictabilityMode,
     adaptive_lambda,
+    constrained_lambda,
     effective_sample_size,
     ess_temperature,
     lexicographic_feasible,
@@ -35,7 +36,7 @@ def _samples(seed=0, count=400):
 
 def test_lexicographic_weights_only_the_feasible_samples_and_peak_at_their_lowest_kl():
     task, kl = _samples()
-    mode = PredictabilityMode("lexicographic", slack=0.2)
+    mode = PredictabilityMode("lexicographic", slack=0.2, lexicographic_rule="ess")
     weights = lexicographic_weights(mode, task, kl, task_temperature=1.0)
     feasible = lexicographic_feasible(task, 0.2)
     assert np.all(weights[~feasible] == 0)
@@ -48,7 +49,8 @@ def test_lexicographic_weights_only_the_feasible_samples_and_peak_at_their_lowes
 
 def test_lexicographic_without_kl_spread_falls_back_to_the_task():
     task, _ = _samples()
-    weights = lexicographic_weights(PredictabilityMode("lexicographic"), task, np.zeros_like(task), 1.0)
+    mode = PredictabilityMode("lexicographic", lexicographic_rule="ess")
+    weights = lexicographic_weights(mode, task, np.zeros_like(task), 1.0)
     assert np.argmax(weights) == np.argmin(task)
 
 
@@ -95,7 +97,7 @@ def test_ess_temperature_when_the_ties_alone_reach_the_target():
 
 def test_lexicographic_ess_weights_hold_the_target_share_of_the_feasible_set():
     task, kl = _samples(3)
-    mode = PredictabilityMode("lexicographic", slack=0.5)
+    mode = PredictabilityMode("lexicographic", slack=0.5, lexicographic_rule="ess")
     feasible = lexicographic_feasible(task, 0.5)
     weights = lexicographic_weights(mode, task, kl, task_temperature=1.0)
     assert np.isclose(effective_sample_size(weights), mode.ess_fraction * feasible.sum(), rtol=1e-6)
@@ -104,7 +106,7 @@ def test_lexicographic_ess_weights_hold_the_target_share_of_the_feasible_set():
     order = np.argsort(kl[feasible])
     assert np.all(np.diff(weights[feasible][order]) <= 0)
     # the rule of before: temperature 0.1 of the KL's median - min on F, by hand
-    before = PredictabilityMode("lexicographic", slack=0.5, lexicographic_temperature="spread")
+    before = PredictabilityMode("lexicographic", slack=0.5, lexicographic_rule="spread")
     on_f = kl[feasible]
     expected = np.zeros_like(kl)
     expected[feasible] = softmax_weights(on_f - on_f.min(), 0.1 * (np.median(on_f) - on_f.min()))
@@ -181,6 +183,155 @@ def test_mode_sample_weights_adaptive_is_the_softmax_at_lambda_t():
     np.testing.assert_allclose(weights, softmax_weights(task + weight * kl, 3.0))
 
 
+# --- the lexicographic ``constrained`` rule: lambda* of E_w(lambda)[J] <= E_w(0)[J] + slack * (median J - min J)
+
+
+def _relative(costs):
+    """A spread-relative temperature (the swapping MPPI's rule, 0.2 of ``median - min``)."""
+    return 0.2 * (np.median(costs) - costs.min())
+
+
+def _absolute(_costs):
+    return 3.0
+
+
+def _excess_task(task, kl, weight, temperature_of):
+    """The constraint's left side minus its right, by hand: ``E_w(weight)[J] - E_w(0)[J] - slack * s``
+    without the slack term (the caller subtracts it)."""
+    combined = task + weight * kl
+    shifted = np.exp(-(combined - combined.min()) / temperature_of(combined))
+    base = np.exp(-(task - task.min()) / temperature_of(task))
+    return float(shifted @ task / shifted.sum() - base @ task / base.sum())
+
+
+def _correlated_samples(seed, correlation, count=300):
+    """``(J, K)`` gamma-like marginals with the given correlation of their underlying normals."""
+    rng = np.random.default_rng(seed)
+    first, second = rng.standard_normal((2, count))
+    mixed = correlation * first + np.sqrt(1.0 - correlation**2) * second
+    return 10.0 + np.exp(0.6 * first) * 4.0, np.exp(0.8 * mixed) * 6.0
+
+
+def _bracket(task, kl):
+    unit = robust_spread(task) / robust_spread(kl)
+    return WEIGHT_SHIFT_BRACKET[0] * unit, WEIGHT_SHIFT_BRACKET[1] * unit
+
+
+@pytest.mark.parametrize("slack", [0.05, 0.2, 0.6])
+def test_constrained_lambda_in_closed_form(slack):
+    # J = (0, a), K = (b, 0) at an absolute temperature T: E_w[J] = a (1 - w_0), w_0 = sigmoid((a - lambda b) / T)
+    # rises monotonically with lambda; median - min = a / 2, so the constraint binds at
+    # w_0(lambda) = w_0(0) - slack / 2: the weight-shift closed form at rho = slack / 2.
+    a, b, temperature = 2.0, 5.0, 1.5
+    found = constrained_lambda(slack, np.array([0.0, a]), np.array([b, 0.0]), lambda _costs: temperature)
+    exact = _two_sample_shift_lambda(a, b, temperature, slack / 2.0)
+    assert exact / WEIGHT_SHIFT_RESOLUTION * (1 - 1e-12) <= found <= exact
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+def test_constrained_lambda_against_a_dense_grid(temperature_of):
+    """Oracle: a log-grid over the bracket finer than the bisection's resolution. Where the grid's
+    constraint holds on a prefix (E_w[J] crosses its budget once), its largest satisfying lambda
+    brackets the bisection's answer to the resolution; always, the answer meets the constraint and a
+    lambda within the resolution above it does not (a crossing), or the answer is the bracket's top
+    where the top meets it, or 0 where the bottom does not."""
+    single_crossings = 0
+    for seed in range(12):
+        task, kl = _correlated_samples(seed, correlation=(-0.8, -0.5, -0.3, -0.1)[seed % 4])
+        slack = 0.2
+        budget = slack * (np.median(task) - task.min())
+        found = constrained_lambda(slack, task, kl, temperature_of)
+        low, high = _bracket(task, kl)
+        grid = np.geomspace(low, high, 3000)  # ratio 1.0046 per step, under the 1 % resolution
+        holds = np.array([_excess_task(task, kl, weight, temperature_of) <= budget for weight in grid])
+        if holds[-1]:
+            assert found == high
+            continue
+        if not holds[0]:
+            assert found == 0.0
+            continue
+        assert _excess_task(task, kl, found, temperature_of) <= budget
+        above = np.geomspace(found, found * WEIGHT_SHIFT_RESOLUTION, 60)[1:]
+        assert any(_excess_task(task, kl, weight, temperature_of) > budget for weight in above)
+        last = int(np.flatnonzero(holds)[-1])
+        if holds[: last + 1].all():  # a single crossing: the largest grid lambda is the answer's
+            single_crossings += 1
+            step = grid[1] / grid[0]
+            assert grid[last] / WEIGHT_SHIFT_RESOLUTION <= found * (1 + 1e-12)
+            assert found <= grid[last] * step * (1 + 1e-12)
+    assert single_crossings >= 8  # the oracle's branch is exercised
+
+
+def test_constrained_lambda_grows_with_the_slack_on_a_monotone_case():
+    # K = 40 - J: the KL pulls toward the task's worse samples, and E_w[J] (w the softmax of
+    # (1 - lambda) J / T) rises with lambda all the way (uniform at 1, then toward the worst).
+    task = np.random.default_rng(9).gamma(2.0, 3.0, 400)
+    kl = 40.0 - task
+    low, high = _bracket(task, kl)
+    expected = [_excess_task(task, kl, weight, _absolute) for weight in np.geomspace(low, high, 400)]
+    assert np.all(np.diff(expected) >= -1e-12), "the case must be monotone"
+    found = [constrained_lambda(slack, task, kl, _absolute) for slack in (0.01, 0.05, 0.1, 0.2, 0.5, 1.0)]
+    assert np.all(np.diff(found) >= 0) and found[-1] > found[0]
+
+
+def test_constrained_lambda_without_kl_spread_is_task_only_mppi():
+    task, _ = _samples(10)
+    mode = PredictabilityMode("lexicographic")
+    assert constrained_lambda(0.2, task, np.full_like(task, 7.0), _absolute) == 0.0
+    weights, weight = mode_sample_weights(mode, task, np.full_like(task, 7.0), 3.0)
+    assert weight == 0.0
+    np.testing.assert_array_equal(weights, softmax_weights(task, 3.0))
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+def test_constrained_lambda_is_the_brackets_top_when_the_kl_agrees_with_the_task(temperature_of):
+    # K an increasing affine map of J: more weight on K only sharpens (absolute T) or keeps (relative
+    # T) the task's own weights, so E_w[J] never rises above task-only MPPI's and no lambda is refused.
+    task, _ = _samples(11)
+    kl = 2.0 * task + 5.0
+    assert constrained_lambda(0.2, task, kl, temperature_of) == _bracket(task, kl)[1]
+
+
+def test_constrained_lambda_fails_at_the_bottom_without_a_budget():
+    # Half the samples tie at the best task cost (median - min = 0: no slack) and the KL prefers the
+    # worse ones: any lambda > 0 raises E_w[J] above task-only MPPI's, so lambda* is 0.
+    task = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0])
+    kl = np.array([5.0, 5.0, 5.0, 5.0, 1.0, 0.0, 0.0])
+    assert constrained_lambda(0.2, task, kl, _absolute) == 0.0
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+def test_constrained_lambda_is_scale_free(temperature_of):
+    task, kl = _correlated_samples(3, correlation=-0.3)
+    found = constrained_lambda(0.2, task, kl, temperature_of)
+    assert 0.0 < found < _bracket(task, kl)[1]
+
+    def scaled(costs, scale):
+        return lambda values: scale * temperature_of(values / scale)
+
+    # J, K and the temperature times 4 (a power of two: every product and sum scales exactly):
+    # the same lambda*, bit for bit; J and the temperature times 4 alone: lambda* times 4.
+    assert constrained_lambda(0.2, 4.0 * task, 4.0 * kl, scaled(task, 4.0)) == found
+    assert constrained_lambda(0.2, 4.0 * task, kl, scaled(task, 4.0)) == 4.0 * found
+    # Another factor: the same to the bisection's resolution (rounding may move a decision).
+    rtol = WEIGHT_SHIFT_RESOLUTION - 1.0
+    assert np.isclose(constrained_lambda(0.2, 3.7 * task, kl, scaled(task, 3.7)), 3.7 * found, rtol=rtol)
+    assert np.isclose(constrained_lambda(0.2, task, 3.7 * kl, temperature_of), found / 3.7, rtol=rtol)
+
+
+@pytest.mark.parametrize("temperature", [3.0, _relative], ids=["absolute", "relative"])
+def test_mode_sample_weights_constrained_is_the_softmax_at_lambda_star(temperature):
+    task, kl = _correlated_samples(5, correlation=-0.2)
+    temperature_of = temperature if callable(temperature) else (lambda _costs: temperature)
+    weights, weight = mode_sample_weights(PredictabilityMode("lexicographic"), task, kl, temperature)
+    assert weight == constrained_lambda(0.2, task, kl, temperature_of) > 0
+    combined = task + weight * kl
+    np.testing.assert_array_equal(weights, softmax_weights(combined, temperature_of(combined)))
+    # the constraint it stands for, with the planner's softmax: E_w[J] within the slack of task-only's
+    base = softmax_weights(task, temperature_of(task))
+    assert weights @ task <= base @ task + 0.2 * (np.median(task) - task.min()) + 1e-12
+
+
 def test_mode_usage_errors_name_the_setting():
     with pytest.raises(ValueError, match="predictability: unknown mode"):
         PredictabilityMode("sometimes")
@@ -197,8 +348,10 @@ def test_mode_usage_errors_name_the_setting():
     assert PredictabilityMode("adaptive", rho=1.5, adaptive_rule="spread").rho == 1.5  # a ratio there
     with pytest.raises(ValueError, match="predictability_adaptive_rule"):
         PredictabilityMode("adaptive", adaptive_rule="iqr")
-    with pytest.raises(ValueError, match="predictability_lexicographic_temperature"):
-        PredictabilityMode("lexicographic", lexicographic_temperature="hot")
+    with pytest.raises(ValueError, match="predictability_lexicographic_rule: unknown rule 'hot'; valid: constrained"):
+        PredictabilityMode("lexicographic", lexicographic_rule="hot")
+    with pytest.raises(ValueError, match="constrained rule"):
+        lexicographic_weights(PredictabilityMode("lexicographic"), np.ones(3), np.ones(3), 1.0)
     for fraction in (0.0, 1.0, float("nan")):
         with pytest.raises(ValueError, match="predictability_ess_fraction"):
             PredictabilityMode("lexicographic", ess_fraction=fraction)

@@ -86,8 +86,52 @@ def test_single_agent_log_holds_each_plans_lambda(kind, parameter):
         np.testing.assert_array_equal(lambdas, 5.0)
     elif kind == "adaptive":
         assert np.all(np.isfinite(lambdas)) and np.all(lambdas >= 0) and np.ptp(lambdas) > 0
-    else:
-        assert np.all(np.isnan(lambdas))
+    else:  # the constrained rule's lambda*, per plan
+        assert np.all(np.isfinite(lambdas)) and np.all(lambdas >= 0) and np.ptp(lambdas) > 0
+
+
+def test_unicycle_lexicographic_is_the_planners_softmax_at_lambda_star_and_deterministic():
+    """Unicycle MPPI's lexicographic path: lambda* recomputed from the last iteration's samples with
+    the planner's temperature rule, the weights its own ``importance_step`` on ``J + lambda* K`` (bit
+    for bit), the same plans and lambda* for the same seed; the ``ess`` rule logs nan."""
+    from pa_compare.core.types import PlanningProblem
+    from pa_compare.costs.predictability_modes import PredictabilityMode, constrained_lambda
+    from pa_compare.prediction.observer import GoalObserver
+    from planners.mppi.planner import importance_step, softmax_temperature
+
+    scenario = _short_single_agent()
+    state = np.asarray(scenario.start_state, dtype=float)
+    problem = PlanningProblem(
+        state=state,
+        goal=np.array(scenario.goals[1]),
+        ego_prediction=GoalObserver(scenario.observer_config()).predict(state[:2]),
+    )
+    runs = []
+    for _ in range(2):
+        planner = make_planner(
+            "mppi",
+            scenario.planner_spec(1.0, 0),
+            **scenario.planner_options["mppi"],
+            predictability=PredictabilityMode("lexicographic"),
+        )
+        plan = planner.plan(problem)
+        task, kl = planner._costs.copy(), planner._kl_costs.copy()
+        expected = constrained_lambda(0.2, task, kl, lambda costs: softmax_temperature(planner.config, costs))
+        assert planner.predictability_lambda == expected > 0
+        weights = np.empty_like(task)
+        importance_step(planner.config, task + expected * kl, planner._controls, weights)
+        np.testing.assert_array_equal(planner._weights, weights)
+        runs.append((plan, planner.predictability_lambda))
+    np.testing.assert_array_equal(runs[0][0].states, runs[1][0].states)
+    assert runs[0][1] == runs[1][1]
+    ess_rule = make_planner(
+        "mppi",
+        scenario.planner_spec(1.0, 0),
+        **scenario.planner_options["mppi"],
+        predictability=PredictabilityMode("lexicographic", lexicographic_rule="ess"),
+    )
+    ess_rule.plan(problem)
+    assert np.isnan(ess_rule.predictability_lambda)
 
 
 def test_swapping_log_holds_each_plans_lambda_and_nan_while_parked():
@@ -99,6 +143,12 @@ def test_swapping_log_holds_each_plans_lambda_and_nan_while_parked():
         Run("swap-sym", "mppi", DEFAULT_RHO, 0, 0, "adaptive"), {"swap-sym": scenario}
     )
     assert np.all(np.isfinite(adaptive.predictability_lambdas))
+    _, lexicographic = run_multi_agent_episode(
+        Run("swap-sym", "mppi", 0.2, 0, 0, "lexicographic"), {"swap-sym": scenario}
+    )
+    assert lexicographic.predictability_lambdas.shape == (lexicographic.num_steps, lexicographic.num_agents)
+    assert np.all(np.isfinite(lexicographic.predictability_lambdas))
+    assert np.all(lexicographic.predictability_lambdas >= 0)
 
 
 def test_planner_lambda_falls_back_to_the_costs_fixed_weight():

@@ -1,17 +1,19 @@
-"""Issue 13, missed goal (b): is the lexicographic mode's jitter a low effective sample size (ESS)?
+"""Issue 13: the effective sample size (ESS) of each predictability mode's importance weights.
 
 Runs single-agent and swap-sym episodes in this process (the same ``Run`` as ``pa-compare run``
 would, seeds ``0 .. runs-1``) with the MPPI weighting functions of ``planners.mppi.planner`` wrapped,
 so every importance step of every agent is measured: the feasible-set size ``|F|`` and the ESS
 ``1 / sum w^2`` of the lexicographic weights, the ESS of the task stage's own softmax over ``F``
-(what the task temperature would give on the same set), and for the adaptive mode lambda_t, the two
-spreads behind it and the ESS of the combined weights. Fixed lambda runs give the reference ESS.
+(what the task temperature would give on the same set), for the adaptive mode lambda_t, the two
+spreads behind it and the ESS of the combined weights, and for the lexicographic ``constrained`` rule
+lambda* and the ESS of its weights. Fixed lambda runs give the reference ESS.
 Nothing is changed in the planners: the wrappers call the originals and return their results.
-Each mode runs twice, with the rules of before (``adaptive_rule="spread"`` at rho 0.5,
-``lexicographic_temperature="spread"``) and with the defaults (``VARIANTS``); the results are in
-docs/design.md, "Predictability modes". About 12 min at load 7-13 on the 2 shared cores.
+The modes run with the rules of before (``adaptive_rule="spread"`` at rho 0.5,
+``lexicographic_rule="spread"`` and ``"ess"``) and with the defaults (``VARIANTS``); the results are in
+docs/design.md, "Predictability modes".
 
     .venv/bin/python docs/studies/predictability_modes/ess.py [--runs 3] [--out ess.json]
+        [--variants lexicographic,fixed] [single-agent swap-sym t-junction]
 
 Prints one table per experiment (medians and 10/90 % over every importance step of the episodes,
 warm-up iterations included) and writes the raw per-step arrays' summaries to JSON.
@@ -31,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 import planners.mppi.planner as mppi
+import planners.mppi.road_planner as road_mppi
 from pa_compare.costs import predictability_modes as modes
 from pa_compare.experiment.sweep import Run
 
@@ -44,16 +47,17 @@ VARIANTS: tuple[tuple[str, str, float, dict], ...] = (
     ("adaptive before (spread, rho 0.5)", "adaptive", modes.SPREAD_RULE_RHO, {"adaptive_rule": "spread"}),
     (f"adaptive now (weight_shift, rho {modes.DEFAULT_RHO:g})", "adaptive", modes.DEFAULT_RHO, {}),
     (
-        "lexicographic before (spread T_K)",
+        "lexicographic first rule (spread T_K)",
         "lexicographic",
         modes.DEFAULT_SLACK,
-        {"lexicographic_temperature": "spread"},
+        {"lexicographic_rule": "spread"},
     ),
-    ("lexicographic now (ESS T_K)", "lexicographic", modes.DEFAULT_SLACK, {}),
+    ("lexicographic before (ESS T_K)", "lexicographic", modes.DEFAULT_SLACK, {"lexicographic_rule": "ess"}),
+    ("lexicographic now (constrained)", "lexicographic", modes.DEFAULT_SLACK, {}),
 )
 EXPERIMENTS = ("single-agent", "swap-sym")
 #: The closed-loop metrics kept per seed (mean in the printed table).
-METRICS = ("planning_effort", "mean_prediction_kl", "time_to_goal_s", "t_belief_0p5_s", "collision")
+METRICS = ("planning_effort", "mean_prediction_kl", "time_to_goal_s", "t_belief_0p5_s", "collision", "deadlock")
 
 
 def ess(weights: np.ndarray) -> float:
@@ -71,6 +75,10 @@ class Probe:
         self._originals = {
             name: getattr(mppi, name) for name in ("importance_step", "lexicographic_weights", "adaptive_lambda")
         }
+        # mode_importance_step imports it from the modes module at each call: wrapped there.
+        self._original_constrained = modes.constrained_lambda
+        # The road MPPI's fixed path weights inside one compiled call: its iteration is wrapped.
+        self._original_road_iterate = road_mppi.RoadMPPIPlanner._iterate
 
     def install(self) -> None:
         original_step = self._originals["importance_step"]
@@ -109,13 +117,39 @@ class Probe:
             }
             return value
 
+        original_constrained = self._original_constrained
+
+        def constrained_lambda(slack, task, kl, temperature_of):
+            value = original_constrained(slack, task, kl, temperature_of)
+            self._pending = {"lambda_star": float(value), "iqr_task": modes.robust_spread(task)}
+            self._pending["iqr_kl"] = modes.robust_spread(kl)
+            self._pending["task_ess_all"] = ess(modes.softmax_weights(task, temperature_of(task)))
+            finite = np.isfinite(task) & np.isfinite(kl)
+            top = modes.WEIGHT_SHIFT_BRACKET[1] * modes.robust_spread(task[finite]) / modes.robust_spread(kl[finite])
+            # isclose: the rule computes the top in another order of the same operations (1 ulp)
+            self._pending["lambda_star_at_top"] = float(np.isclose(value, top, rtol=1e-12, atol=0.0))
+            self._pending["lambda_star_zero"] = float(value == 0.0)
+            return value
+
+        modes.constrained_lambda = constrained_lambda
         mppi.importance_step = importance_step
+        original_road_iterate = self._original_road_iterate
+        records = self.records
+
+        def road_iterate(planner, inputs):
+            nominal, value = original_road_iterate(planner, inputs)
+            records.append({"ess": float(value), "samples": float(np.isfinite(planner._costs).sum())})
+            return nominal, value
+
+        road_mppi.RoadMPPIPlanner._iterate = road_iterate
         mppi.lexicographic_weights = lexicographic_weights
         mppi.adaptive_lambda = adaptive_lambda
 
     def uninstall(self) -> None:
         for name, function in self._originals.items():
             setattr(mppi, name, function)
+        modes.constrained_lambda = self._original_constrained
+        road_mppi.RoadMPPIPlanner._iterate = self._original_road_iterate
 
 
 def episode(experiment: str, run: Run) -> dict[str, object]:
@@ -124,6 +158,11 @@ def episode(experiment: str, run: Run) -> dict[str, object]:
         from pa_compare.families.single_agent.scenario import SingleAgentScenario
 
         metrics, _ = single_agent_episode(SingleAgentScenario(), run)
+        return metrics
+    if experiment == "t-junction":
+        from pa_compare.families.road.episode import run_road_episode
+
+        metrics, _ = run_road_episode(run)
         return metrics
     from pa_compare.families.swapping.episode import run_multi_agent_episode
 
@@ -136,7 +175,13 @@ def quantiles(values: list[float]) -> dict[str, float]:
     if array.size == 0:
         return {"p10": float("nan"), "median": float("nan"), "p90": float("nan"), "n": 0}
     p10, p50, p90 = np.percentile(array, (10, 50, 90))
-    return {"p10": float(p10), "median": float(p50), "p90": float(p90), "n": int(array.size)}
+    return {
+        "p10": float(p10),
+        "median": float(p50),
+        "p90": float(p90),
+        "mean": float(array.mean()),
+        "n": int(array.size),
+    }
 
 
 @contextlib.contextmanager
@@ -155,9 +200,11 @@ def mode_rules(overrides: dict):
         modes.PredictabilityMode.for_run = original
 
 
-def measure(experiment: str, runs: int) -> dict[str, dict]:
+def measure(experiment: str, runs: int, prefixes: list[str] | None = None) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for label, kind, parameter, overrides in VARIANTS:
+        if prefixes and not any(label.startswith(prefix) for prefix in prefixes):
+            continue
         probe = Probe()
         probe.install()
         metrics_per_seed = []
@@ -195,16 +242,21 @@ def table(experiment: str, result: dict[str, dict]) -> str:
         "task_ess_on_feasible",
         "task_ess_all",
         "lambda_t",
+        "lambda_star",
         "iqr_task",
         "iqr_kl",
     )
-    header = [*keys, *(f"mean {name}" for name in METRICS)]
+    shares = ("lambda_star_at_top", "lambda_star_zero")  # 0/1 per step: their mean is a share of steps
+    header = [*keys, *(f"share {name}" for name in shares), *(f"mean {name}" for name in METRICS)]
     lines = [f"## {experiment}", "", "| variant | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
     for label, entry in result.items():
         cells = []
         for key in keys:
             q = entry["steps"].get(key)
             cells.append("-" if q is None or q["n"] == 0 else f"{q['median']:.3g} ({q['p10']:.3g}-{q['p90']:.3g})")
+        for key in shares:
+            q = entry["steps"].get(key)
+            cells.append("-" if q is None or q["n"] == 0 else f"{q['mean']:.2f}")
         for name in METRICS:
             values = [seed[name] for seed in entry["metrics"] if name in seed]
             cells.append(f"{np.mean(values):.4g}" if values else "-")
@@ -216,12 +268,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--out", type=Path, default=HERE / "ess.json")
-    parser.add_argument("experiments", nargs="*", default=list(EXPERIMENTS))
+    parser.add_argument("--variants", default="", help="comma-separated labels' prefixes to run (default: all)")
+    parser.add_argument("experiments", nargs="*", default=list(EXPERIMENTS), help="also: t-junction")
     args = parser.parse_args(argv)
-    results = {name: measure(name, args.runs) for name in args.experiments}
+    prefixes = [prefix for prefix in args.variants.split(",") if prefix]
+    results = {name: measure(name, args.runs, prefixes) for name in args.experiments}
     for name, result in results.items():
         print(table(name, result), "\n", sep="")
-    args.out.write_text(json.dumps(results, indent=1))
+    # Merged into an existing file per experiment and variant (a rerun of some replaces only those).
+    merged = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    for name, result in results.items():
+        merged.setdefault(name, {}).update(result)
+    args.out.write_text(json.dumps(merged, indent=1))
     print("wrote", args.out)
     return 0
 

@@ -35,7 +35,7 @@ IMAGES = REPO / "docs" / "images"
 EXPERIMENTS: dict[str, dict] = {
     "single-agent": {
         "lambdas": "0,2,5,10,15,20,40",
-        "runs": 3,
+        "runs": 5,
         "task": ("time_to_goal_s", "time to B (s)"),
         "summary": (
             "reached_goal",
@@ -47,7 +47,7 @@ EXPERIMENTS: dict[str, dict] = {
     },
     "swap-sym": {
         "lambdas": "0,2.5,5",
-        "runs": 3,
+        "runs": 10,
         "task": ("time_to_goal_s", "time to goal (s)"),
         "summary": ("collision", "reached_fraction", "min_separation_m", "mean_prediction_kl", "planning_effort"),
     },

@@ -64,8 +64,6 @@ def test_the_road_log_holds_each_plans_lambda(kind, parameter):
     assert np.isfinite(metrics["mean_prediction_kl"]) and metrics["mean_prediction_kl"] >= 0
     if kind == "fixed":
         np.testing.assert_array_equal(log.predictability_lambdas, 2.5)
-    elif kind == "adaptive":
+    else:  # adaptive: lambda_t; lexicographic (constrained rule): lambda*; both move online
         assert np.all(np.isfinite(log.predictability_lambdas)) and np.all(log.predictability_lambdas >= 0)
-        assert np.ptp(log.predictability_lambdas) > 0  # it moves online
-    else:
-        assert np.all(np.isnan(log.predictability_lambdas))
+        assert np.ptp(log.predictability_lambdas) > 0

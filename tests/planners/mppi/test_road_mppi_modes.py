@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from pa_compare.core.types import Prediction
-from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode
+from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode, constrained_lambda
 from pa_compare.costs.road import PredictedVehicles, RoadCostConfig, RoadCostTables, RoadPlanningProblem
+from planners.mppi.planner import importance_step, softmax_temperature
 from planners.mppi.road_kernel import road_rollout_costs
 from tests.planners.mppi.test_road_mppi import (
     DT,
@@ -80,11 +81,45 @@ def test_the_non_fixed_modes_pull_the_plan_toward_the_ego_prediction(kind):
         pulled = planner.plan(problem)
         assert np.all(np.isfinite(pulled.states)) and pulled.status == "ok"
         assert plan_kl(pulled, prediction) < plan_kl(free, prediction)
-        if kind == "adaptive":
-            assert np.isfinite(planner.predictability_lambda) and planner.predictability_lambda > 0
-            assert np.isfinite(pulled.cost_breakdown["predictability"])
-        else:
-            assert np.isnan(planner.predictability_lambda)
+        # adaptive: lambda_t; lexicographic (constrained rule): lambda*, both > 0 when the KL pulls
+        assert np.isfinite(planner.predictability_lambda) and planner.predictability_lambda > 0
+        assert np.isfinite(pulled.cost_breakdown["predictability"])
+
+
+def test_the_lexicographic_ess_rule_logs_no_lambda():
+    problem, _ = _slowing_problem()
+    mode = PredictabilityMode("lexicographic", lexicographic_rule="ess")
+    planner = planner_for(RoadCostConfig(predictability_weight=1.0), predictability=mode)
+    assert np.all(np.isfinite(planner.plan(problem).states))
+    assert np.isnan(planner.predictability_lambda)
+
+
+def test_the_lexicographic_step_is_the_planners_own_softmax_at_lambda_star():
+    """The last iteration's weights against a second computation from the same samples: lambda* by
+    ``constrained_lambda`` with this planner's temperature rule, then the planner's own
+    ``importance_step`` on ``J + lambda* K`` (bit for bit); and a second planner of the same seed
+    gives the same plans and lambda* (determinism)."""
+    problem, _ = turning_problem(np.random.default_rng(2))
+    cost = replace(EVERY_TERM, predictability_weight=1.0)
+    runs = []
+    for _ in range(2):
+        planner = planner_for(cost, seed=4, predictability=PredictabilityMode("lexicographic"))
+        plans, lambdas = [], []
+        for _step in range(3):
+            plans.append(planner.plan(problem))
+            lambdas.append(planner.predictability_lambda)
+            task, kl = planner._costs.copy(), planner._kl_costs.copy()
+            expected = constrained_lambda(0.2, task, kl, lambda costs: softmax_temperature(planner.config, costs))
+            assert planner.predictability_lambda == expected
+            weights = np.empty_like(task)
+            importance_step(planner.config, task + expected * kl if expected > 0 else task, planner._controls, weights)
+            np.testing.assert_array_equal(planner._weights, weights)
+        runs.append((plans, lambdas))
+    assert np.all(np.isfinite(runs[0][1]))
+    assert runs[0][1] == runs[1][1]
+    for first, second in zip(runs[0][0], runs[1][0]):
+        np.testing.assert_array_equal(first.states, second.states)
+        np.testing.assert_array_equal(first.rollout_weights, second.rollout_weights)
 
 
 def test_adaptive_closeness_is_one_inside_another_vehicle_and_zero_without_others():
