@@ -207,7 +207,8 @@ class EpisodeLog:
         beliefs: ``(T + 1, G)`` the observer's belief before the first and after every step.
         reached_goal: whether the agent ended within tolerance of the true goal.
         predictability_lambdas: ``(T,)`` the predictability weight of each step's plan (the fixed
-            lambda, or the adaptive mode's lambda_t; nan for the lexicographic mode); empty if not logged.
+            lambda, the adaptive mode's lambda_t, the lexicographic ``constrained`` rule's lambda*; nan for the
+            lexicographic ``ess`` and ``spread`` rules); empty if not logged.
     """
 
     dt_s: float
@@ -262,7 +263,8 @@ class MultiAgentEpisodeLog:
         game_statuses: ``T`` game solver statuses; game_iterations: ``(T,)``; game_solve_times_s: ``(T,)``.
         arrival_steps: ``(N,)`` the step whose state first lies within tolerance of the goal, -1 if never.
         predictability_lambdas: ``(T, N)`` the predictability weight of each plan (fixed lambda, or
-            the adaptive mode's lambda_t; nan for lexicographic and for parked agents); empty if not logged.
+            the adaptive mode's lambda_t, the lexicographic ``constrained`` rule's lambda*; nan for the lexicographic
+            ``ess`` and ``spread`` rules and for parked agents); empty if not logged.
     """
 
     scenario: str
@@ -340,7 +342,8 @@ class RoadEpisodeLog:
         replayed_prediction_means: ``(T, M, H, 2)`` the prediction model's means of the dynamic ones (NaN
             for static or absent ones). All empty (``M = 0``) for scenarios without replayed vehicles.
         predictability_lambdas: ``(T, N)`` the predictability weight of each plan (fixed lambda, or the
-            adaptive mode's lambda_t; nan for lexicographic); empty if not logged.
+            adaptive mode's lambda_t, the lexicographic ``constrained`` rule's lambda*; nan for the lexicographic
+            ``ess`` and ``spread`` rules); empty if not logged.
     """
 
     scenario: str

@@ -75,13 +75,13 @@ def clearance(plan, problem):
     return np.linalg.norm(plan.states[1:, None, :2] - problem.obstacles.centres[:HORIZON], axis=-1)
 
 
-def precise(name, spec):
+def precise(name, spec, qp_iterations=300):
     if name == "casadi_mpc":
         return make_planner(name, spec, tolerance=1e-12, acceptable_tolerance=1e-12)
     return make_planner(
         name,
         spec,
-        first_step_iterations=300,
+        first_step_iterations=qp_iterations,
         convergence_tolerance=1e-10,
         model_decrease_tolerance=1e-14,
         osqp_tolerance=1e-10,
@@ -134,7 +134,10 @@ def test_with_the_collision_active_the_plan_keeps_the_separation(name):
 
 def test_with_the_collision_active_the_two_planners_find_the_same_plan():
     problem, spec = head_on_problem(), game_spec(0.0)
-    qp_plan = precise("convex_qp", spec).plan(problem)
+    # The SQP takes all its iterations here (no stopping rule fires), about 10 ms each. After 100 it is
+    # 6e-8 (relative cost) and 3e-4 m from IPOPT's plan, after 300 4e-11 and 1e-5 m: well inside the
+    # tolerances below either way, and a third of the time.
+    qp_plan = precise("convex_qp", spec, qp_iterations=100).plan(problem)
     ipopt_plan = precise("casadi_mpc", spec).plan(problem)
     assert qp_plan.total_cost == pytest.approx(ipopt_plan.total_cost, rel=1e-4)
     np.testing.assert_allclose(qp_plan.states[1:, :2], ipopt_plan.states[1:, :2], atol=0.02)

@@ -30,7 +30,11 @@ def scenes(tmp_path_factory):
     from commonroad.common.util import FileFormat
     from commonroad.common.writer.file_writer_interface import OverwriteExistingFile
 
-    recording = record_scene("t-junction", seed=0, duration_s=25.0)
+    # Seed 36 (25 s): five other vehicles, one there from the first step, four entering later and one of
+    # those leaving before the end, so format 1 mixes XML and sidecar vehicles and has an entering window
+    # that ends early. Seed 0 had ten (also one from the first step leaving early), and Table 3's loader,
+    # finding every pair's conflict point, took about 3 s of CPU per format there, 1 s here.
+    recording = record_scene("t-junction", seed=36, duration_s=25.0)
     folder = tmp_path_factory.mktemp("scenes")
     (folder / "v2").mkdir()
     new, _ = write_scene(recording, folder / "v2" / "scene_000.xml")
@@ -55,6 +59,7 @@ def scenes(tmp_path_factory):
             cr_scenario.remove_obstacle(obstacle)
             del sidecar["obstacles"][str(obstacle.obstacle_id)]
     assert entering, "the scene should have vehicles entering after time 0"
+    assert any(recording.track(name).last_step < last for name in entering), "and one leaving before the end"
     writer = CommonRoadFileWriter(
         cr_scenario, problems, "a", "b", "c", set(), decimal_precision=6, file_format=FileFormat.XML
     )

@@ -474,7 +474,7 @@ def _send_road_series(stream: rr.RecordingStream, variant: str, log: RoadEpisode
         "acceleration_mps2": (steps[:-1], accelerations(log)),
         "yaw_rate_radps": (steps[:-1], yaw_rates(log)),
         "plan_cost": (steps[:-1], log.plan_costs),
-        # (T, N); empty (not sent) for logs made before it was logged; nan for the lexicographic mode.
+        # (T, N); empty (not sent) for logs made before it was logged; nan for the lexicographic ess/spread rules.
         "predictability_lambda": (steps[: log.predictability_lambdas.shape[0]], log.predictability_lambdas),
     }
     series = [

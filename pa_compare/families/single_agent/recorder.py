@@ -297,7 +297,7 @@ def _send_series(stream: rr.RecordingStream, variant: str, log: EpisodeLog) -> N
         ("metrics/distance_to_true_goal_m", state_steps, distances),
         ("metrics/plan_cost", plan_steps, log.plan_costs),
         ("metrics/plan_change_m2", change_steps, plan_changes_aligned(log.plan_states[..., :2])),
-        # Empty for logs made before it was logged (then not sent); nan for the lexicographic mode.
+        # Empty for logs made before it was logged (then not sent); nan for the lexicographic ess/spread rules.
         (
             "metrics/predictability_lambda",
             plan_steps[: log.predictability_lambdas.shape[0]],

@@ -23,9 +23,16 @@ from pa_compare.families.road.traffic.record import DT_S, record_scene
 ATOL = 1e-6  # the XML has 6 decimals
 
 
+# Seeds whose scenes have few obstacles, among them vehicles entering and leaving during the scene, and in
+# the intersection one vehicle recorded at one step only (the sidecar's "not_in_xml"): 6 and 4 obstacles.
+# Seed 0 had 11 and 12 (none at one step), and importing it (a conflict search over every pair of
+# vehicles) took most of the ego-route test's time.
+SEEDS = {"intersection": 8, "lane-merge": 13}
+
+
 @pytest.fixture(scope="module", params=["intersection", "lane-merge"])
 def scene(request, tmp_path_factory):
-    recording = record_scene(request.param, seed=0, duration_s=25.0)  # 4 and 3 obstacles
+    recording = record_scene(request.param, seed=SEEDS[request.param], duration_s=25.0)
     path, sidecar = write_scene(recording, tmp_path_factory.mktemp("scene") / "scene_000.xml")
     return recording, path, sidecar
 
@@ -113,7 +120,9 @@ def test_a_vehicle_entering_and_leaving_late_is_an_obstacle_with_its_own_time_wi
     scene ends is a dynamic obstacle from its first to its last recorded step (positions of the middle of the
     car, speeds), and the road family replays it present exactly then."""
     fcd = tmp_path / "fcd.xml"
-    recording = record_scene("t-junction", seed=0, duration_s=25.0, fcd_output=fcd)
+    # Seed 36: five other vehicles, one of them entering at step 21 and leaving at 159 of 171 (seed 0: ten,
+    # two such); the import's conflict search over every pair of vehicles was most of the test's time.
+    recording = record_scene("t-junction", seed=36, duration_s=25.0, fcd_output=fcd)
     path, _ = write_scene(recording, tmp_path / "scene_000.xml")
     sumo = _fcd_tracks(fcd)
     ego_first = int(sumo[recording.ego][0, 0])
