@@ -285,8 +285,11 @@ def _riccati(Q, R, S, E, A, B, q, r, c, num_agents, gains, feedforward):
     ns = nx + nu
     P = np.zeros((ns, ns))
     p = np.zeros(ns)
-    P[:nx, :nx] = Q[horizon]
-    p[:nx] = q[horizon]
+    for row in range(nx):  # P[:nx, :nx] = Q[H], p[:nx] = q[H] (loops: a slice assignment compiles numba's
+        # shape-mismatch error message, seconds of a cold compilation)
+        for col in range(nx):
+            P[row, col] = Q[horizon, row, col]
+        p[row] = q[horizon, row]
     U = np.empty((ns, nu))
     G = np.empty((nu, nu))
     N = np.empty((nu, ns + 1))
@@ -573,14 +576,81 @@ def _state_row_multipliers(gx, A, J, y_c, pair_i, pair_j, lam):
 
 
 @numba.njit(cache=True)
-def _step_to_boundary(values, step, tau):
-    """Largest ``alpha <= 1`` with ``values + alpha step >= (1 - tau) values`` (``values > 0``)."""
+def _step_to_boundary(values, step, tau, sign):
+    """Largest ``alpha <= 1`` with ``values + alpha sign step >= (1 - tau) values`` (``values > 0``).
+
+    ``sign`` is 1.0 or -1.0: -1.0 stands for the negated step without an array for it (the negation is
+    exact). Always passed (an omitted default would be a second compiled signature).
+    """
     alpha = 1.0
     flat_v, flat_s = values.ravel(), step.ravel()
     for n in range(flat_v.size):
-        if flat_s[n] < 0.0:
-            alpha = min(alpha, -tau * flat_v[n] / flat_s[n])
+        signed = sign * flat_s[n]
+        if signed < 0.0:
+            alpha = min(alpha, -tau * flat_v[n] / signed)
     return alpha
+
+
+# Loops instead of numpy array expressions in the interior-point loop: each array expression is a
+# broadcasting loop nest with a temporary, and their number made ``_interior_point`` the largest part of
+# the module's cold compilation (issue 14). The sums run over the rows ``first..`` in C order from 0.0,
+# as numba's ``np.sum`` does, and every element is the same expression: the values are bit-identical.
+
+
+@numba.njit(cache=True)
+def _sum_of_products(a, b, first):
+    """``np.sum(a[first:] * b[first:])`` of two 2-D arrays of one shape."""
+    total = 0.0
+    for row in range(first, a.shape[0]):
+        for col in range(a.shape[1]):
+            total += a[row, col] * b[row, col]
+    return total
+
+
+@numba.njit(cache=True)
+def _sum_of_ratios(a, b, first):
+    """``np.sum(a[first:] / b[first:])`` of two 2-D arrays of one shape."""
+    total = 0.0
+    for row in range(first, a.shape[0]):
+        for col in range(a.shape[1]):
+            total += a[row, col] / b[row, col]
+    return total
+
+
+@numba.njit(cache=True)
+def _sum_of_weighted_squares(y, h, d, first):
+    """``np.sum(y[first:] / h[first:] * d[first:] ** 2)`` of 2-D arrays of one shape."""
+    total = 0.0
+    for row in range(first, y.shape[0]):
+        for col in range(y.shape[1]):
+            total += y[row, col] / h[row, col] * (d[row, col] * d[row, col])
+    return total
+
+
+@numba.njit(cache=True)
+def _sum_of_abs(a):
+    """``np.sum(np.abs(a))`` of a 2-D array."""
+    total = 0.0
+    for row in range(a.shape[0]):
+        for col in range(a.shape[1]):
+            total += abs(a[row, col])
+    return total
+
+
+@numba.njit(cache=True)
+def _scaled_step(out, x, alpha, d, first):
+    """``out[first:] = x[first:] + alpha * d[first:]`` (2-D arrays of one shape; ``out`` may be ``x``)."""
+    for row in range(first, x.shape[0]):
+        for col in range(x.shape[1]):
+            out[row, col] = x[row, col] + alpha * d[row, col]
+
+
+@numba.njit(cache=True)
+def _copy_rows(out, x, first):
+    """``out[first:] = x[first:]`` (2-D arrays of one shape)."""
+    for row in range(first, x.shape[0]):
+        for col in range(x.shape[1]):
+            out[row, col] = x[row, col]
 
 
 @numba.njit(cache=True)
@@ -647,9 +717,14 @@ def _interior_point(
         J[:1],
     )
     Xt, Ut, St = X.copy(), U.copy(), Sl.copy()
+    # runtime values, not the literals True/False and 0/1: numba compiles a function once per literal
+    # argument value (two _evaluate, the module's second-largest function, and two of every helper)
+    row0 = horizon - horizon
+    row1 = row0 + 1
+    with_derivatives = row0 == 0
     h_lo, h_hi = np.empty((horizon, nu)), np.empty((horizon, nu))
     if cold:
-        _evaluate(X, U, Sl, goals, weights, dt, d2, pair_i, pair_j, lam, y_c, out, True)
+        _evaluate(X, U, Sl, goals, weights, dt, d2, pair_i, pair_j, lam, y_c, out, with_derivatives)
         _state_row_multipliers(gx, A, J, y_c, pair_i, pair_j, lam)
     nu_merit = 0.0
     delta_last = 0.0
@@ -657,7 +732,7 @@ def _interior_point(
     iterations = 0
     num_ineq = 2 * horizon * nu + 2 * horizon * num_pairs
     while True:
-        f = _evaluate(X, U, Sl, goals, weights, dt, d2, pair_i, pair_j, lam, y_c, out, True)
+        f = _evaluate(X, U, Sl, goals, weights, dt, d2, pair_i, pair_j, lam, y_c, out, with_derivatives)
         for k in range(horizon):
             for m in range(nu):
                 h_lo[k, m] = U[k, m] - lower[m]
@@ -685,7 +760,7 @@ def _interior_point(
                 dual = max(dual, abs(total))
         primal = np.max(np.abs(defects))
         ineq_l1 = np.sum(y_lo) + np.sum(y_hi) + np.sum(y_s[1:]) + np.sum(y_c[1:])
-        s_d = max(100.0, (np.sum(np.abs(lam)) + ineq_l1) / (lam.size + num_ineq)) / 100.0
+        s_d = max(100.0, (_sum_of_abs(lam) + ineq_l1) / (lam.size + num_ineq)) / 100.0
         s_c = max(100.0, ineq_l1 / num_ineq) / 100.0
         complementarity = 0.0
         barrier_complementarity = 0.0
@@ -748,29 +823,41 @@ def _interior_point(
                     total += J[k, p, col] * dX[k, col]
                 dc[k, p] = total
         alpha = min(
-            _step_to_boundary(h_lo, dU, tau),
-            _step_to_boundary(h_hi, -dU, tau),
-            _step_to_boundary(Sl[1:], dS[1:], tau),
-            _step_to_boundary(sep[1:], dc[1:], tau),
+            _step_to_boundary(h_lo, dU, tau, 1.0),
+            _step_to_boundary(h_hi, dU, tau, -1.0),
+            _step_to_boundary(Sl[1:], dS[1:], tau, 1.0),
+            _step_to_boundary(sep[1:], dc[1:], tau, 1.0),
         )
         alpha_dual = min(
-            _step_to_boundary(y_lo, dy_lo, tau),
-            _step_to_boundary(y_hi, dy_hi, tau),
-            _step_to_boundary(y_s[1:], dy_s[1:], tau),
-            _step_to_boundary(y_c[1:], dy_c[1:], tau),
+            _step_to_boundary(y_lo, dy_lo, tau, 1.0),
+            _step_to_boundary(y_hi, dy_hi, tau, 1.0),
+            _step_to_boundary(y_s[1:], dy_s[1:], tau, 1.0),
+            _step_to_boundary(y_c[1:], dy_c[1:], tau, 1.0),
         )
         # l1 merit; directional derivative of its barrier part and the curvature along the step
-        slope = np.sum(gx[1:] * dX[1:]) + np.sum(gu * dU) + np.sum(gs[1:] * dS[1:])
-        slope -= mu * (np.sum(dU / h_lo) - np.sum(dU / h_hi) + np.sum(dS[1:] / Sl[1:]) + np.sum(dc[1:] / sep[1:]))
-        infeasibility = np.sum(np.abs(defects))
+        slope = _sum_of_products(gx, dX, row1) + _sum_of_products(gu, dU, row0) + _sum_of_products(gs, dS, row1)
+        slope -= mu * (
+            _sum_of_ratios(dU, h_lo, row0)
+            - _sum_of_ratios(dU, h_hi, row0)
+            + _sum_of_ratios(dS, Sl, row1)
+            + _sum_of_ratios(dc, sep, row1)
+        )
+        infeasibility = _sum_of_abs(defects)
         if infeasibility > 0.0:
-            curvature = delta * (np.sum(dX * dX) + np.sum(dU * dU))
-            curvature += np.sum((y_lo / h_lo + y_hi / h_hi) * dU * dU)
-            curvature += np.sum(y_s[1:] / Sl[1:] * dS[1:] ** 2) + np.sum(y_c[1:] / sep[1:] * dc[1:] ** 2)
+            curvature = delta * (_sum_of_products(dX, dX, row0) + _sum_of_products(dU, dU, row0))
+            box = 0.0  # np.sum((y_lo / h_lo + y_hi / h_hi) * dU * dU)
+            for k in range(horizon):
+                for m in range(nu):
+                    box += (y_lo[k, m] / h_lo[k, m] + y_hi[k, m] / h_hi[k, m]) * dU[k, m] * dU[k, m]
+            curvature += box
+            curvature += _sum_of_weighted_squares(y_s, Sl, dS, row1) + _sum_of_weighted_squares(y_c, sep, dc, row1)
             rows = np.empty(nx)
             for k in range(1, horizon + 1):
                 _hessian_times_states(Q, S, C, dX, dU, k, rows)
-                curvature += np.sum(rows * dX[k])
+                total = 0.0  # np.sum(rows * dX[k])
+                for col in range(nx):
+                    total += rows[col] * dX[k, col]
+                curvature += total
             for k in range(horizon):  # the u rows: R du + S dx + E du_k-1 (+ E^T du_k+1)
                 for m in range(nu):
                     total = 0.0
@@ -790,17 +877,19 @@ def _interior_point(
         merit0 = f - mu * _barrier_sum(U, Sl, sep, lower, upper) + nu_merit * infeasibility
         accepted = False
         if _TRACE:
-            print("  alpha_max", alpha, "box", _step_to_boundary(h_lo, dU, tau), _step_to_boundary(h_hi, -dU, tau),
-                  "slack", _step_to_boundary(Sl[1:], dS[1:], tau), "sep", _step_to_boundary(sep[1:], dc[1:], tau),
+            print("  alpha_max", alpha, "box", _step_to_boundary(h_lo, dU, tau, 1.0), _step_to_boundary(h_hi, dU, tau, -1.0),
+                  "slack", _step_to_boundary(Sl[1:], dS[1:], tau, 1.0), "sep", _step_to_boundary(sep[1:], dc[1:], tau, 1.0),
                   "directional", directional, "nu", nu_merit, "max|dX|", np.max(np.abs(dX)), "max|dU|", np.max(np.abs(dU)))  # fmt: skip
         for _ in range(_MAX_BACKTRACKS):
-            Xt[1:] = X[1:] + alpha * dX[1:]
-            Ut[:] = U + alpha * dU
-            St[1:] = Sl[1:] + alpha * dS[1:]
-            f_t = _evaluate(Xt, Ut, St, goals, weights, dt, d2, pair_i, pair_j, lam, y_c, trial_out, False)
+            _scaled_step(Xt, X, alpha, dX, row1)
+            _scaled_step(Ut, U, alpha, dU, row0)
+            _scaled_step(St, Sl, alpha, dS, row1)
+            f_t = _evaluate(
+                Xt, Ut, St, goals, weights, dt, d2, pair_i, pair_j, lam, y_c, trial_out, not with_derivatives
+            )
             barrier = _barrier_sum(Ut, St, trial_out[4], lower, upper)
             if barrier > -np.inf:
-                merit_t = f_t - mu * barrier + nu_merit * np.sum(np.abs(trial_out[3]))
+                merit_t = f_t - mu * barrier + nu_merit * _sum_of_abs(trial_out[3])
                 if merit_t <= merit0 + _ARMIJO * alpha * directional:
                     accepted = True
                     break
@@ -810,14 +899,16 @@ def _interior_point(
                   "primal", primal, "dual", dual / s_d, "compl", complementarity / s_c, "accepted", accepted)  # fmt: skip
         if not accepted:
             return 4, iterations
-        X[1:] = Xt[1:]
-        U[:] = Ut
-        Sl[1:] = St[1:]
-        lam += alpha * (lam_new - lam)
-        y_lo += alpha_dual * dy_lo
-        y_hi += alpha_dual * dy_hi
-        y_s[1:] += alpha_dual * dy_s[1:]
-        y_c[1:] += alpha_dual * dy_c[1:]
+        _copy_rows(X, Xt, row1)
+        _copy_rows(U, Ut, row0)
+        _copy_rows(Sl, St, row1)
+        for k in range(horizon):  # lam += alpha * (lam_new - lam)
+            for col in range(nx):
+                lam[k, col] += alpha * (lam_new[k, col] - lam[k, col])
+        _scaled_step(y_lo, y_lo, alpha_dual, dy_lo, row0)
+        _scaled_step(y_hi, y_hi, alpha_dual, dy_hi, row0)
+        _scaled_step(y_s, y_s, alpha_dual, dy_s, row1)
+        _scaled_step(y_c, y_c, alpha_dual, dy_c, row1)
         for k in range(horizon):
             for m in range(nu):
                 h_lo[k, m] = U[k, m] - lower[m]

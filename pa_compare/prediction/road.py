@@ -187,15 +187,20 @@ def find_conflicts(
         horizon_m: per vehicle, only arc lengths below this are searched (default: the whole path).
     """
     conflicts = []
+    # Recorded traffic repeats routes: many pairs share their vertices, so each distinct pair of
+    # vertex arrays is measured once (keyed by their bytes).
+    near_paths: dict[tuple[bytes, bytes], np.ndarray] = {}
     for i in range(len(references)):
         for j in range(i + 1, len(references)):
             path_i, path_j = references[i].path, references[j].path
             limit_i = path_i.length_m if horizon_m is None else horizon_m[i]
             limit_j = path_j.length_m if horizon_m is None else horizon_m[j]
             # Only the part of path j up to its own limit can be in conflict.
-            part_j = Polyline(path_j.vertices[path_j.arc_lengths <= limit_j + 1e-9])
-            near = part_j.distance(path_i.vertices) < conflict_distance_m
-            near &= path_i.arc_lengths <= limit_i
+            part_j = path_j.vertices[path_j.arc_lengths <= limit_j + 1e-9]
+            key = (path_i.vertices.tobytes(), part_j.tobytes())
+            if key not in near_paths:
+                near_paths[key] = _near_vertices(path_i.vertices, part_j, conflict_distance_m)
+            near = near_paths[key] & (path_i.arc_lengths <= limit_i)
             if not np.any(near):
                 continue
             index = int(np.argmax(near))
@@ -207,6 +212,19 @@ def find_conflicts(
             shared = bool(path_j.distance(ahead_i) < conflict_distance_m)
             conflicts.append(Conflict(i, j, s_i, s_j, shared))
     return tuple(conflicts)
+
+
+def _near_vertices(vertices: np.ndarray, other: np.ndarray, distance_m: float) -> np.ndarray:
+    """``(V,)`` bool: which of ``vertices`` ``(V, 2)`` lie closer than ``distance_m`` to the polyline through
+    ``other`` ``(W, 2)``. A vertex outside ``other``'s bounding box widened by ``distance_m`` is farther
+    than that from every point of it, so only the vertices inside are measured (``Polyline.distance``,
+    the same numbers as measuring all of them); paths that never come near cost no distance at all."""
+    near = np.zeros(vertices.shape[0], dtype=bool)
+    low, high = other.min(axis=0) - distance_m, other.max(axis=0) + distance_m
+    inside = np.all((vertices >= low) & (vertices <= high), axis=1)
+    if np.any(inside):
+        near[inside] = Polyline(other).distance(vertices[inside]) < distance_m
+    return near
 
 
 class RuleBasedRoadPredictor:

@@ -342,3 +342,36 @@ def test_bounds_without_an_interior_are_rejected():
     layout = VariableLayout(2, HORIZON, ((0, 1),))
     with pytest.raises(ValueError, match="bounds: the newton game solver needs low < high"):
         game_newton.build_newton_solvers(GameConfig(), layout, DT, ControlBounds(low=(0.0, 0.0), high=(1.0, 0.0)))
+
+
+def _sequential_sum(values):
+    """The oracle of the loop helpers: a sum in C order from 0.0 (numba's ``np.sum``), in Python."""
+    total = 0.0
+    for value in np.ravel(values):
+        total += float(value)
+    return total
+
+
+@pytest.mark.parametrize("first", [0, 1])
+def test_the_interior_points_loops_equal_the_array_expressions_they_replace_to_the_bit(first):
+    rng = np.random.default_rng(first)
+    a, b, c = rng.normal(size=(3, 7, 5))
+    h = rng.uniform(0.1, 2.0, size=(7, 5))
+    assert game_newton._sum_of_products(a, b, first) == _sequential_sum(a[first:] * b[first:])
+    assert game_newton._sum_of_ratios(a, h, first) == _sequential_sum(a[first:] / h[first:])
+    assert game_newton._sum_of_weighted_squares(c, h, a, first) == _sequential_sum(
+        c[first:] / h[first:] * a[first:] ** 2
+    )
+    assert game_newton._sum_of_abs(a[first:].copy()) == _sequential_sum(np.abs(a[first:]))
+    out = b.copy()
+    game_newton._scaled_step(out, a, 0.37, c, first)
+    np.testing.assert_array_equal(out[first:], a[first:] + 0.37 * c[first:])
+    np.testing.assert_array_equal(out[:first], b[:first])  # rows before first untouched
+    out = b.copy()
+    game_newton._copy_rows(out, a, first)
+    np.testing.assert_array_equal(out, np.concatenate([b[:first], a[first:]]))
+    for sign in (1.0, -1.0):  # the largest alpha <= 1 keeping values + alpha sign step >= (1 - tau) values
+        alpha = game_newton._step_to_boundary(h, c, 0.99, sign)
+        shrinking = sign * c < 0.0
+        expected = min(1.0, np.min(-0.99 * h[shrinking] / (sign * c[shrinking])))
+        assert alpha == expected

@@ -292,6 +292,43 @@ def test_paths_that_never_meet_have_no_conflict():
     np.testing.assert_array_equal(out.go_weights, [1.0, 1.0])
 
 
+def _conflicts_by_measuring_every_vertex(references, distance_m, horizon_m):
+    """The conflict search measured the plain way: every vertex of path i against the whole of path j."""
+    found = []
+    for i in range(len(references)):
+        for j in range(i + 1, len(references)):
+            path_i, path_j = references[i].path, references[j].path
+            part_j = Polyline(path_j.vertices[path_j.arc_lengths <= horizon_m[j] + 1e-9])
+            near = (part_j.distance(path_i.vertices) < distance_m) & (path_i.arc_lengths <= horizon_m[i])
+            if near.any():
+                index = int(np.argmax(near))
+                s_j = float(path_j.project(path_i.vertices[index])[0])
+                ahead, _ = path_i.pose_at(np.array(path_i.arc_lengths[index] + 10.0))
+                shared = bool(path_j.distance(ahead) < distance_m)
+                found.append((i, j, float(path_i.arc_lengths[index]), s_j, shared))
+    return found
+
+
+def test_the_pruned_and_cached_conflict_search_finds_what_measuring_every_vertex_finds():
+    # Random wiggly paths, some repeated (recorded traffic shares routes), some far away, some crossing.
+    rng = np.random.default_rng(7)
+    paths = []
+    for _ in range(6):
+        start, heading = rng.uniform(-15.0, 15.0, 2), rng.uniform(-math.pi, math.pi)
+        turns = np.cumsum(rng.normal(0.0, 0.05, 120))
+        steps = 0.8 * np.stack((np.cos(heading + turns), np.sin(heading + turns)), axis=1)
+        paths.append(Polyline(start + np.cumsum(steps, axis=0)))
+    paths += [paths[0], paths[2], Polyline(paths[1].vertices + [500.0, 0.0])]
+    room = lambda path: np.full(len(path.vertices), 1.75)  # noqa: E731
+    references = [ReferencePath(path, room(path), room(path), 0.8) for path in paths]
+    horizons = rng.uniform(20.0, 100.0, len(references))
+    for distance_m, horizon_m in ((2.0, horizons), (4.0, [path.length_m for path in paths])):
+        expected = _conflicts_by_measuring_every_vertex(references, distance_m, horizon_m)
+        found = find_conflicts(references, distance_m, horizon_m)
+        assert [(c.first, c.second, c.first_s_m, c.second_s_m, c.shared_downstream) for c in found] == expected
+        assert len(expected) >= 4  # the random paths do meet, so the comparison is not vacuous
+
+
 def test_bad_input_is_rejected_naming_the_field():
     references = crossing_references()
     predictor = RuleBasedRoadPredictor(references, [True, False], LENGTH_M, HORIZON, DT)
