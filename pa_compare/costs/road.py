@@ -263,10 +263,37 @@ class CollisionTables:
     scales: np.ndarray
 
     @classmethod
-    def build(cls, others: PredictedVehicles, ego_radius_m: float, config: RoadCostConfig) -> CollisionTables:
+    def build(
+        cls, others: PredictedVehicles, ego_radius_m: float, config: RoadCostConfig, cache: dict | None = None
+    ) -> CollisionTables:
+        """The tables of ``others``; with ``cache`` (a dict the caller keeps, e.g. one per planner), the
+        tables of exactly equal inputs are built once and returned again (read-only): the predictor
+        repeats its covariances from step to step (a vehicle whose modes agree), and LAPACK's ``inv``
+        and ``det`` of the same numbers give the same numbers. At most ``COLLISION_CACHE_SIZE`` entries,
+        the oldest dropped first."""
+        if cache is None:
+            return cls._compute(others, ego_radius_m, config)
+        covariances = others.covariances
+        key = (config, float(ego_radius_m), float(others.radius_m), covariances.shape, covariances.tobytes())
+        tables = cache.get(key)
+        if tables is None:
+            tables = cls._compute(others, ego_radius_m, config)
+            _frozen(tables.inverses)
+            _frozen(tables.scales)
+            if len(cache) >= COLLISION_CACHE_SIZE:
+                del cache[next(iter(cache))]
+            cache[key] = tables
+        return tables
+
+    @classmethod
+    def _compute(cls, others: PredictedVehicles, ego_radius_m: float, config: RoadCostConfig) -> CollisionTables:
         length_sq, planned, kernel = _collision_constants(config, ego_radius_m, others.radius_m)
         total = others.covariances + planned + kernel
         return cls(np.linalg.inv(total), length_sq / np.sqrt(np.linalg.det(total)))
+
+
+#: Entries of a ``CollisionTables.build`` cache (a few seconds of one vehicle's predictions).
+COLLISION_CACHE_SIZE = 64
 
 
 def predictability_step_weights(config: RoadCostConfig, horizon_steps: int) -> np.ndarray:
@@ -320,6 +347,14 @@ def _kl_quadratic_form(config: RoadCostConfig, cov_p: np.ndarray) -> tuple[np.nd
     cov_p = np.asarray(cov_p, float)
     if cov_p.shape != planned.shape:
         return gaussian_kl_quadratic_form(config.planned_covariance, cov_p)
+    # Imported here: building scenarios and listing planners should not load numba.
+    from pa_compare.compiled.kl import kl_quadratic_form_2d
+
+    # The same numbers compiled (a dozen small numpy calls fewer per planning step), unless the 2x2
+    # formulas fail and LAPACK takes over below.
+    precision, offsets = np.empty(cov_p.shape), np.empty(cov_p.shape[0])
+    if kl_quadratic_form_2d(cov_p, planned, logdet_q, precision, offsets):
+        return precision, offsets
     precision, logdet_p = _inverse_and_logdet(cov_p)
     trace_term = np.einsum("...ij,...ji->...", precision, planned)
     return precision, 0.5 * (trace_term - 2 + logdet_p - logdet_q)
@@ -344,11 +379,18 @@ class RoadCostTables:
     kl_offsets: np.ndarray
 
     @classmethod
-    def build(cls, problem: RoadPlanningProblem, config: RoadCostConfig, horizon_steps: int) -> RoadCostTables:
+    def build(
+        cls,
+        problem: RoadPlanningProblem,
+        config: RoadCostConfig,
+        horizon_steps: int,
+        collision_cache: dict | None = None,
+    ) -> RoadCostTables:
+        """The tables of ``problem``; ``collision_cache``: see ``CollisionTables.build``."""
         others = problem.others
         if others.count and others.circles.shape[0] < horizon_steps:
             raise ValueError(f"others: predicted over {others.circles.shape[0]} steps, the plan needs {horizon_steps}")
-        collision = CollisionTables.build(others, problem.footprint.radius_m, config)
+        collision = CollisionTables.build(others, problem.footprint.radius_m, config, collision_cache)
         prediction = problem.ego_prediction
         if prediction is None or config.predictability_weight == 0:
             return cls(collision, *_kl_off(horizon_steps))

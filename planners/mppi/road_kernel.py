@@ -32,7 +32,14 @@ import numpy as np
 
 from pa_compare.compiled.projection import project_points_pruned, project_window
 from pa_compare.compiled.rollouts import bicycle_advance
-from planners.mppi.kernel import NOISE_STREAMS, SERIES_ROTATION_MAX_ANGLE, _block_bounds, _cos_sin_small
+from pa_compare.compiled.sfc64 import sfc64_standard_normals
+from planners.mppi.kernel import (
+    _FAST_MATH,
+    NOISE_STREAMS,
+    SERIES_ROTATION_MAX_ANGLE,
+    _block_bounds,
+    _cos_sin_small,
+)
 
 
 class RoadKernelInputs(NamedTuple):
@@ -101,6 +108,101 @@ def road_rollout_costs(inputs, controls, costs_out, states_out):
         costs_out[lo:hi] = rollout[9]
 
 
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def road_sample_and_cost(
+    inputs,
+    nominal,
+    noise_chol,
+    noise_states,
+    normals,
+    low,
+    high,
+    correlation,
+    controls_out,
+    costs_out,
+):
+    """``MPPIWarmStart._sample_controls`` (numpy noise) and ``road_rollout_costs`` in one call: the same
+    draws, samples and costs, to the bit.
+
+    Args:
+        inputs: the ``RoadKernelInputs`` of the planning call.
+        nominal: ``(H, 2)`` the warm start; noise_chol: ``(2, 2)`` the noise's Cholesky factor ``L``;
+            low, high: ``(2,)`` the control bounds; correlation: the AR(1) coefficient rho (0: white).
+        noise_states: the ``NOISE_STREAMS`` generators' SFC64 state words (``sfc64_state``, ``(4,)``
+            ``uint64`` each), advanced by the draws: block ``c`` draws from generator ``c``.
+        normals: ``(2 H (M - 2),)`` scratch, written: the raw normals: block
+            ``c``'s samples ``max(lo, 2) .. hi`` as ``(H, n_c, 2)`` in C order, the order in which
+            ``planners.mppi.kernel.sample_controls`` draws them from the same generators.
+        controls_out: ``(H, 2, M)`` written: ``clip(nominal + L z)`` (``L y``, ``y`` the AR(1) filter of
+            ``z``, for rho > 0), sample 0 the nominal, sample 1 the zero action.
+        costs_out: ``(M,)`` written: total cost per sample.
+
+    Why: the sampling kernel takes the tuple of generators, whose unboxing costs numba some 50 us per
+    call, and draws each number through the bit generator's function pointer; ``sfc64_standard_normals``
+    draws the same numbers inline at about 1.7x numpy's own speed, and one call here instead of two
+    saves a dispatch and a thread-pool round. The importance update stays a call of its own: compiled
+    into this function, ``importance_update``'s reassociated sums came out differently for some sample
+    counts (401: the weights by 1 ulp), so it would not be the same numbers.
+    """
+    num_samples = controls_out.shape[2]
+    horizon = controls_out.shape[0]
+    segments = _segment_tables(inputs.vertices, inputs.arc_lengths)
+    no_states = np.empty((0, horizon, 5))
+    for block in numba.prange(NOISE_STREAMS):
+        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
+        first = max(lo, 2)
+        start = 2 * horizon * (first - 2)  # the normals of the samples 2 .. first - 1 come before
+        drawn = max(hi - first, 0)
+        sfc64_standard_normals(noise_states[block], normals[start : start + 2 * horizon * drawn])
+        y0, y1 = np.empty(drawn), np.empty(drawn)  # the AR(1) filter's state (rho > 0)
+        rollout = _start_road_rollouts(hi - lo, inputs)
+        for k in range(horizon):
+            _controls_from_normals(
+                k, lo, hi, first, nominal, noise_chol, normals[start + 2 * drawn * k :], low, high, correlation, y0,
+                y1, controls_out,
+            )  # fmt: skip
+            _road_step(k, lo, controls_out, inputs, segments, rollout, no_states)
+        costs_out[lo:hi] = rollout[9]
+
+
+@numba.njit(cache=True, fastmath=_FAST_MATH)
+def _controls_from_normals(
+    k, lo, hi, first, nominal, noise_chol, normals, low, high, correlation, y0, y1, controls_out
+):  # fmt: skip
+    """Step ``k`` of samples ``[lo, hi)``: ``_sample_step`` / ``_correlated_sample_step`` of
+    ``planners/mppi/kernel.py`` with the draws read from ``normals`` (step ``k``'s ``(n, 2)`` pairs of
+    samples ``first .. hi``). Compiled on its own with the sampling kernel's ``fastmath`` flags, so
+    the same arithmetic (its contractions into fused multiply-adds) gives the same bits."""
+    v0, w0 = nominal[k, 0], nominal[k, 1]
+    if lo <= 0 < hi:
+        controls_out[k, 0, 0] = min(max(v0, low[0]), high[0])
+        controls_out[k, 1, 0] = min(max(w0, low[1]), high[1])
+    if lo <= 1 < hi:
+        controls_out[k, 0, 1] = min(max(0.0, low[0]), high[0])
+        controls_out[k, 1, 1] = min(max(0.0, low[1]), high[1])
+    l00, l10, l11 = noise_chol[0, 0], noise_chol[1, 0], noise_chol[1, 1]
+    if correlation > 0.0:
+        innovation = math.sqrt(1.0 - correlation * correlation)
+        for j in range(hi - first):
+            z0, z1 = normals[2 * j], normals[2 * j + 1]
+            if k == 0:
+                y0[j], y1[j] = z0, z1
+            else:
+                y0[j] = correlation * y0[j] + innovation * z0
+                y1[j] = correlation * y1[j] + innovation * z1
+            v = v0 + l00 * y0[j]
+            w = w0 + l10 * y0[j] + l11 * y1[j]
+            controls_out[k, 0, first + j] = min(max(v, low[0]), high[0])
+            controls_out[k, 1, first + j] = min(max(w, low[1]), high[1])
+    else:
+        for j in range(hi - first):
+            z0, z1 = normals[2 * j], normals[2 * j + 1]
+            v = v0 + l00 * z0
+            w = w0 + l10 * z0 + l11 * z1
+            controls_out[k, 0, first + j] = min(max(v, low[0]), high[0])
+            controls_out[k, 1, first + j] = min(max(w, low[1]), high[1])
+
+
 @numba.njit(cache=True)
 def road_plan_outputs(inputs, controls, samples, order, states_out, terms_out, logged_out):
     """What a planning step returns besides its controls, in one compiled call (each call with the
@@ -138,6 +240,54 @@ def road_plan_outputs(inputs, controls, samples, order, states_out, terms_out, l
         road_plan_terms(inputs, states_out, controls, terms_out)
     road_logged_rollouts(state, inputs.dt_s, inputs.parameters, samples, order, logged_out)
     return finite
+
+
+@numba.njit(cache=True)
+def road_step_outputs(inputs, controls, samples, weights, count, states_out, terms_out, logged_out, order_out):
+    """``road_plan_outputs`` with the ``count`` samples to log chosen here: ``order_out`` ``(count,)``
+    written with ``planners.mppi.planner.heaviest(weights, count)``, which is unique (so equal to
+    numpy's ``argpartition``) when the ``count + 1`` largest weights are distinct.
+
+    Returns:
+        ``(finite, chosen)``: ``road_plan_outputs``' flag, and whether the order was chosen here; when
+        not (a tie among the largest weights, or ``count >= M``), nothing is written and the caller
+        runs ``heaviest`` and ``road_plan_outputs`` itself.
+    """
+    if not _heaviest_distinct(weights, count, order_out):
+        return False, False
+    return road_plan_outputs(inputs, controls, samples, order_out, states_out, terms_out, logged_out), True
+
+
+@numba.njit(cache=True)
+def _heaviest_distinct(weights, count, order_out):
+    """``order_out`` ``(count,)``: the indices of the ``count`` largest of ``weights`` ``(M,)``, heaviest
+    first, if the ``count + 1`` largest (with multiplicity) are all distinct, so that the set and its
+    order are unique (else False: which of tied indices numpy's selection keeps, and in which order, is
+    its own business). Insertion into a sorted list of ``count + 1``: O(M) for the typical weights,
+    most of which fall below the list's smallest at once."""
+    kept = count + 1
+    if count <= 0 or kept > weights.shape[0]:
+        return count <= 0
+    values, indices = np.empty(kept), np.empty(kept, dtype=np.int64)
+    size = 0
+    for m in range(weights.shape[0]):
+        w = weights[m]
+        if not w == w:  # NaN: numpy's order is its own
+            return False
+        if size == kept and not w > values[kept - 1]:
+            continue  # at most the (count + 1)-th largest: neither the kept set nor its order depends on it
+        position = size if size < kept else kept - 1
+        while position > 0 and not values[position - 1] >= w:
+            if position < kept:
+                values[position], indices[position] = values[position - 1], indices[position - 1]
+            position -= 1
+        values[position], indices[position] = w, m
+        size = min(size + 1, kept)
+    for i in range(kept - 1):
+        if not values[i] > values[i + 1]:  # a tie within the kept or at the cut
+            return False
+    order_out[:] = indices[:count]
+    return True
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -254,14 +404,23 @@ def road_plan_terms(inputs, states, controls, terms_out):
 
 @numba.njit(cache=True, inline="always")
 def _segment_tables(vertices, arc_lengths):
-    """Per segment ``j``: its direction ``(ex, ey)`` and squared length, as ``project_window`` computes them."""
+    """Per segment ``j``: its start ``(ax, ay)`` (the vertex, copied into arrays of their own so that
+    consecutive segments are consecutive numbers), direction ``(ex, ey)`` and squared length, as
+    ``project_window`` computes them."""
     count = vertices.shape[0] - 1
+    ax, ay = np.empty(count), np.empty(count)
     ex, ey, length_sq = np.empty(count), np.empty(count), np.empty(count)
     for j in range(count):
+        ax[j], ay[j] = vertices[j, 0], vertices[j, 1]
         ex[j], ey[j] = vertices[j + 1, 0] - vertices[j, 0], vertices[j + 1, 1] - vertices[j, 1]
         length = arc_lengths[j + 1] - arc_lengths[j]
         length_sq[j] = length * length
-    return ex, ey, length_sq
+    return ax, ay, ex, ey, length_sq
+
+
+#: Segments the projection's first window reads at once (``_follow_on_path_block``): the window of the
+#: default road settings is 7 segments (``search_window`` 5 plus the one behind and the start).
+_WINDOW_LANES = 8
 
 
 @numba.njit(cache=True, inline="always")
@@ -370,25 +529,49 @@ def _follow_on_path_block(x, y, vertices, arc_lengths, segments, window, segment
     segment is at the window's edge redoes the whole search with ``follow_on_path``. Same numbers,
     same tie-breaking as ``project_window``.
     """
-    segment_ex, segment_ey, segment_length_sq = segments
+    segment_ax, segment_ay, segment_ex, segment_ey, segment_length_sq = segments
     last_segment = vertices.shape[0] - 2
+    lanes_fit = window + 2 <= _WINDOW_LANES
+    gaps, ts = np.empty(_WINDOW_LANES), np.empty(_WINDOW_LANES)
     for m in range(x.shape[0]):
         xm, ym, start = x[m], y[m], segment[m]
         low, high = max(start - 1, 0), min(start + window, last_segment)
         best_gap, best_t, best = 1e300, 0.0, low
-        for offset in range(window + 2):
-            j = min(low + offset, high)
-            ax, ay, ex, ey = vertices[j, 0], vertices[j, 1], segment_ex[j], segment_ey[j]
-            t = ((xm - ax) * ex + (ym - ay) * ey) / segment_length_sq[j]
-            t = 0.0 if (t < 0.0) & (j > 0) else t
-            t = 1.0 if (t > 1.0) & (j < last_segment) else t
-            px, py = xm - ax - t * ex, ym - ay - t * ey
-            gap = px * px + py * py
-            # Selects, not a branch (which segment wins is unpredictable).
-            better = gap < best_gap
-            best_gap = gap if better else best_gap
-            best_t = t if better else best_t
-            best = j if better else best
+        if lanes_fit and low + _WINDOW_LANES - 1 <= last_segment:
+            # The window's segments are consecutive: the candidates of 8 of them at once (one vector
+            # division, contiguous loads), each with the scalar loop's arithmetic; then the scalar
+            # loop's selection over the window's entries, ``min(offset, high - low)`` reproducing its
+            # clamp at the path's end (the 8th candidate is beyond the window and never read).
+            for lane in range(_WINDOW_LANES):
+                j = low + lane
+                ax, ay, ex, ey = segment_ax[j], segment_ay[j], segment_ex[j], segment_ey[j]
+                t = ((xm - ax) * ex + (ym - ay) * ey) / segment_length_sq[j]
+                t = 0.0 if (t < 0.0) & (j > 0) else t
+                t = 1.0 if (t > 1.0) & (j < last_segment) else t
+                px, py = xm - ax - t * ex, ym - ay - t * ey
+                gaps[lane], ts[lane] = px * px + py * py, t
+            span = high - low
+            for offset in range(window + 2):
+                lane = min(offset, span)
+                gap = gaps[lane]
+                better = gap < best_gap
+                best_gap = gap if better else best_gap
+                best_t = ts[lane] if better else best_t
+                best = low + lane if better else best
+        else:
+            for offset in range(window + 2):
+                j = min(low + offset, high)
+                ax, ay, ex, ey = segment_ax[j], segment_ay[j], segment_ex[j], segment_ey[j]
+                t = ((xm - ax) * ex + (ym - ay) * ey) / segment_length_sq[j]
+                t = 0.0 if (t < 0.0) & (j > 0) else t
+                t = 1.0 if (t > 1.0) & (j < last_segment) else t
+                px, py = xm - ax - t * ex, ym - ay - t * ey
+                gap = px * px + py * py
+                # Selects, not a branch (which segment wins is unpredictable).
+                better = gap < best_gap
+                best_gap = gap if better else best_gap
+                best_t = t if better else best_t
+                best = j if better else best
         if (best == high and high < last_segment) or (best == low and low > 0):
             s_out[m], d_out[m], segment[m] = follow_on_path(xm, ym, vertices, arc_lengths, start, window)
         elif best_gap < 1e300:
@@ -451,8 +634,22 @@ def _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, smallest, cost):
                         dx, dy = x[m] + offset * cos_yaw[m] - ox, y[m] + offset * sin_yaw[m] - oy
                         smallest[m] = min(smallest[m], a * dx * dx + b * dx * dy + c * dy * dy)
         scale = collision_weight * scales[k, o]
-        for m in range(count):
-            cost[m] += scale * math.exp(-0.5 * smallest[m])
+        if math.isfinite(scale):
+            # Beyond the underflow of exp (e^x is exactly +0 for x < -745.2), the sample adds exactly
+            # 0 and exp is not called: a far vehicle costs no library call (a cost is never -0, so
+            # ``cost + 0`` is ``cost``). In the replayed t-junction-3 turn a fifth of the logged
+            # rollouts' (step, vehicle) pairs are that far, in t-junction nearly half.
+            for m in range(count):
+                if not smallest[m] > _EXP_ZERO_QUADRATIC:
+                    cost[m] += scale * math.exp(-0.5 * smallest[m])
+        else:
+            for m in range(count):
+                cost[m] += scale * math.exp(-0.5 * smallest[m])
+
+
+#: A quadratic form beyond which ``exp(-q / 2)`` is exactly +0 (``e^-746`` is below half the smallest
+#: subnormal, 2.47e-324 = e^-745.13).
+_EXP_ZERO_QUADRATIC = 1492.0
 
 
 @numba.njit(cache=True, inline="always")

@@ -5,10 +5,11 @@ sample 0 the nominal and sample 1 the zero action; cost; softmax weights; weight
 cost-spread temperature and Savitzky-Golay smoothing; shift one step), with the controls
 ``[acceleration, steering rate]`` and the road cost of ``pa_compare.costs.road``, computed by the
 compiled kernel ``planners/mppi/road_kernel.py``. Defaults are the authors' road settings: 400
-samples, 20 steps of 0.1 s, temperature 1.7, noise ``diag(4, 0.1)``. The samples are drawn by the
-unicycle planner's sampler (``MPPIWarmStart._sample_controls``), so ``MPPIConfig.noise`` (``numpy``
+samples, 20 steps of 0.1 s, temperature 1.7, noise ``diag(4, 0.1)``. The samples are the unicycle
+planner's sampler's (``MPPIWarmStart._sample_controls``), so ``MPPIConfig.noise`` (``numpy``
 generators or the counter-based ``philox``) and ``noise_correlation`` (AR(1) along the horizon) mean
-the same here.
+the same here; with the numpy noise (the default) the road kernel draws those same numbers itself, from
+the generators' own state, and costs them in the same call (``road_sample_and_cost``).
 
 ``MPPIConfig.predictability`` (issue 13, ``pa_compare.costs.predictability_modes``): ``fixed`` is the
 code path above, unchanged. ``adaptive`` and ``lexicographic`` cost the same samples twice with the same
@@ -20,15 +21,17 @@ lambda_t (adaptive), ``nan`` (lexicographic) or the fixed lambda.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import replace
 from typing import Any
 
+import numba
 import numpy as np
 
 from pa_compare.compiled.rollouts import bicycle_rollout
+from pa_compare.compiled.sfc64 import sfc64_state
 from pa_compare.core.dynamics import BicycleParameters
-from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan
 from pa_compare.costs.predictability_modes import conflict_closeness
 from pa_compare.costs.road import (
@@ -57,6 +60,8 @@ from planners.mppi.road_kernel import (
     locate_on_path,
     road_plan_outputs,
     road_rollout_costs,
+    road_sample_and_cost,
+    road_step_outputs,
     search_window,
 )
 
@@ -83,10 +88,22 @@ class RoadMPPIPlanner(MPPIWarmStart):
         self._controls = np.empty((horizon, 2, samples))
         self._costs = np.empty(samples)
         self._weights = np.empty(samples)
+        # Scratch: the numpy noise's raw normals of one sampling pass (``road_sample_and_cost``).
+        self._normals = np.empty(2 * horizon * (samples - 2))
         # (0, H, 5): the kernel stores no rollouts; the few logged ones are re-rolled (``road_plan_outputs``).
         self._states = np.empty((0, horizon, 5))
         self._parameters = read_only(vehicle.as_array())
         self._path_inputs: tuple[tuple[Any, ...], dict[str, Any]] | None = None  # see _constant_inputs
+        # (the generators, views of their SFC64 state words), rebuilt when ``reset`` replaces them.
+        self._noise_states: tuple[Any, tuple[np.ndarray, ...]] = (None, ())
+        # The collision tables of this planner's recent predictions (``CollisionTables.build``).
+        self._collision_cache: dict = {}
+        # (the footprint, its half width, its circle offsets) of the last problem (``_kernel_inputs``).
+        self._footprint_inputs: tuple[Any, float, np.ndarray] = (None, 0.0, np.zeros(0))
+        # The kernels' thread count (``_kernel_threads``).
+        self._thread_count = (
+            None if config.num_threads is None else min(config.num_threads, numba.config.NUMBA_NUM_THREADS)
+        )
         self._mode = config.predictability
         #: the predictability weight of the last plan (adaptive: lambda_t; lexicographic: nan).
         self.predictability_lambda = float(cost.predictability_weight)
@@ -101,15 +118,13 @@ class RoadMPPIPlanner(MPPIWarmStart):
         config = self.config
         if not self._mode.is_fixed:
             return self._plan_mode(problem, started)
-        tables = RoadCostTables.build(problem, self.cost, config.horizon_steps)
+        tables = RoadCostTables.build(problem, self.cost, config.horizon_steps, self._collision_cache)
         inputs = self._kernel_inputs(problem, tables)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         failures, last_ess, final_ok = 0, float("nan"), False
-        with kernel_threads(config.num_threads):
+        with self._kernel_threads():
             for _ in range(iterations):
-                self._sample_controls()  # config.noise and noise_correlation (MPPIWarmStart)
-                road_rollout_costs(inputs, self._controls, self._costs, self._states)
-                nominal, ess = importance_step(config, self._costs, self._controls, self._weights)
+                nominal, ess = self._iterate(inputs)
                 final_ok = nominal is not None
                 if nominal is None:
                     failures += 1
@@ -121,12 +136,62 @@ class RoadMPPIPlanner(MPPIWarmStart):
             problem, started, self.cost, tables, inputs, failures, iterations, final_ok, last_ess
         )
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles rebuild the views of the generators' state words (``_sample_and_cost``):
+        a copied view would hold a copy of the words, no longer the copied generators' own."""
+        state = self.__dict__.copy()
+        state["_noise_states"] = (None, ())
+        return state
+
+    def _kernel_threads(self):
+        """``kernel_threads(config.num_threads)``, or nothing to do when numba already runs that many
+        (the planner's usual case: one check instead of setting the count and back, some 12 us)."""
+        count = self._thread_count
+        if count is None or numba.get_num_threads() == count:
+            return contextlib.nullcontext()
+        return kernel_threads(count)
+
+    def _iterate(self, inputs: RoadKernelInputs) -> tuple[np.ndarray | None, float]:
+        """Sample and cost one iteration, then ``importance_step``'s ``(nominal, ess)`` (``(None, 0)``
+        when no sample cost is finite)."""
+        self._sample_and_cost(inputs, self._costs)
+        return importance_step(self.config, self._costs, self._controls, self._weights)
+
+    def _sample_and_cost(self, inputs: RoadKernelInputs, costs_out: np.ndarray) -> None:
+        """Draw ``_controls`` ``(H, 2, M)`` as ``MPPIWarmStart._sample_controls`` does (``config.noise``,
+        ``noise_correlation``) and write their costs under ``inputs`` to ``costs_out`` ``(M,)``.
+
+        The numpy noise (the default): the compiled ``road_sample_and_cost`` draws from the generators'
+        own SFC64 states (``sfc64_state``: the same numbers, and the generators move on as if they had
+        drawn them), builds the samples and costs them in one call. The Philox noise samples in its own
+        kernel first.
+        """
+        config = self.config
+        if config.noise == "numpy":
+            if self._noise_states[0] is not self._generators:  # the generators were replaced (reset)
+                self._noise_states = (self._generators, tuple(sfc64_state(g) for g in self._generators))
+            road_sample_and_cost(
+                inputs,
+                self._nominal,
+                self._noise_chol,
+                self._noise_states[1],
+                self._normals,
+                self._low,
+                self._high,
+                config.noise_correlation,
+                self._controls,
+                costs_out,
+            )
+        else:
+            self._sample_controls()  # config.noise and noise_correlation (MPPIWarmStart)
+            road_rollout_costs(inputs, self._controls, costs_out, self._states)
+
     # --- the non-fixed predictability modes (pa_compare.costs.predictability_modes) -----------------
 
     def _plan_mode(self, problem: RoadPlanningProblem, started: float) -> Plan:
         """``plan`` under a non-fixed mode: the same samples costed as ``J`` (KL off) and ``K`` (KL alone)."""
         config = self.config
-        tables = RoadCostTables.build(problem, self._mode_cost, config.horizon_steps)
+        tables = RoadCostTables.build(problem, self._mode_cost, config.horizon_steps, self._collision_cache)
         full_inputs = self._kernel_inputs(problem, tables)
         task_inputs, kl_inputs = self._split_mode_inputs(full_inputs)
         closeness = self._closeness(problem) if self._mode.kind == "adaptive" else 0.0
@@ -134,8 +199,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
             for _ in range(iterations):
-                self._sample_controls()  # config.noise and noise_correlation (MPPIWarmStart)
-                road_rollout_costs(task_inputs, self._controls, self._costs, self._states)
+                self._sample_and_cost(task_inputs, self._costs)
                 # Same samples: only the KL is summed.
                 road_rollout_costs(kl_inputs, self._controls, self._kl_costs, self._states)
                 nominal, ess, self.predictability_lambda = mode_importance_step(
@@ -182,18 +246,28 @@ class RoadMPPIPlanner(MPPIWarmStart):
         controls = self._nominal.copy()
         # The plan's states, its cost breakdown and the logged rollouts in one compiled call.
         count = min(config.num_logged_rollouts, config.num_samples) if final_ok else 0
-        order = heaviest(self._weights, count) if count else np.zeros(0, dtype=np.int64)
+        order = np.empty(count, dtype=np.int64)
         states = np.empty((config.horizon_steps + 1, 5))
         terms = np.empty(len(PLAN_TERM_NAMES))
         rollouts = np.empty((count, config.horizon_steps + 1, 5))
-        if road_plan_outputs(inputs, controls, self._controls, order, states, terms, rollouts):
+        # The logged samples chosen in the same call when the heaviest weights are distinct.
+        finite, chosen = road_step_outputs(
+            inputs, controls, self._controls, self._weights, count, states, terms, rollouts, order
+        )
+        if not chosen:
+            order = heaviest(self._weights, count) if count else np.zeros(0, dtype=np.int64)
+            finite = road_plan_outputs(inputs, controls, self._controls, order, states, terms, rollouts)
+        if finite:
             breakdown = dict(zip(PLAN_TERM_NAMES, terms))
         else:  # a non-finite plan: the evaluator's global projection handles non-finite points
             breakdown = road_cost_terms(states, controls, problem, cost, tables)
         if predictability_scale is not None:
             breakdown["predictability"] = breakdown["predictability"] * predictability_scale
         rollout_weights = self._weights[order]
-        self._nominal = shift_one_step(self._nominal)
+        # shift_one_step's warm start (drop step 0, repeat the last), without its index arrays and concatenate.
+        shifted = np.empty_like(self._nominal)
+        shifted[:-1], shifted[-1] = self._nominal[1:], self._nominal[-1]
+        self._nominal = shifted
         self._first_step = False
         return Plan(
             states=states,
@@ -260,6 +334,10 @@ class RoadMPPIPlanner(MPPIWarmStart):
             constant["vertices"], constant["arc_lengths"], float(problem.state[0]), float(problem.state[1])
         )
         frozen = read_only
+        footprint = problem.footprint
+        if self._footprint_inputs[0] is not footprint:  # the closed loop passes one footprint object
+            self._footprint_inputs = (footprint, float(footprint.width_m / 2), frozen(footprint.offsets_m))
+        _, footprint_half_width, footprint_offsets = self._footprint_inputs
         return RoadKernelInputs(
             state=frozen(problem.state),
             dt_s=config.dt_s,
@@ -267,8 +345,8 @@ class RoadMPPIPlanner(MPPIWarmStart):
             start_segment=segment,
             start_progress=progress,
             # The problem's footprint, not the planner's vehicle: a caller may plan for another box.
-            half_width_m=float(problem.footprint.width_m / 2),
-            circle_offsets=frozen(problem.footprint.offsets_m),
+            half_width_m=footprint_half_width,
+            circle_offsets=footprint_offsets,
             other_circles=frozen(problem.others.circles[:horizon]),
             collision_inverses=frozen(tables.collision.inverses[:horizon]),
             collision_scales=frozen(tables.collision.scales[:horizon]),

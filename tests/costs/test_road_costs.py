@@ -373,3 +373,42 @@ def test_tables_with_the_cached_constants_equal_the_plain_expressions_to_the_bit
     np.testing.assert_array_equal(off.kl_step_weights, np.zeros(horizon))
     np.testing.assert_array_equal(off.kl_precisions, np.broadcast_to(np.eye(2), (horizon, 2, 2)))
     assert not off.kl_precisions.flags.writeable  # shared between steps: read-only
+
+
+def test_the_collision_cache_returns_the_tables_of_equal_inputs_and_builds_the_rest():
+    """``CollisionTables.build(..., cache)``: the plain build's numbers for every input; exactly equal
+    inputs (another array with the same covariances) get the cached tables back, read-only; any
+    changed number, radius or config builds anew; the cache keeps at most ``COLLISION_CACHE_SIZE``."""
+    from pa_compare.costs.road import COLLISION_CACHE_SIZE
+
+    rng = np.random.default_rng(8)
+    config = RoadCostConfig()
+    cache: dict = {}
+
+    def others_with(covariances, radius=1.2):
+        return PredictedVehicles(np.zeros((10, 2, 3, 2)), covariances, radius)
+
+    factors = rng.normal(size=(10, 2, 2, 2))
+    covariances = factors @ np.swapaxes(factors, -1, -2) + 0.1 * np.eye(2)
+    first = CollisionTables.build(others_with(covariances), FOOTPRINT.radius_m, config, cache)
+    plain = CollisionTables.build(others_with(covariances), FOOTPRINT.radius_m, config)
+    np.testing.assert_array_equal(first.inverses, plain.inverses)
+    np.testing.assert_array_equal(first.scales, plain.scales)
+    assert not first.inverses.flags.writeable and not first.scales.flags.writeable
+    assert CollisionTables.build(others_with(covariances.copy()), FOOTPRINT.radius_m, config, cache) is first
+    nudged = covariances.copy()
+    nudged[3, 1, 0, 0] = np.nextafter(nudged[3, 1, 0, 0], np.inf)
+    changed = [
+        (others_with(nudged), FOOTPRINT.radius_m, config),
+        (others_with(covariances, radius=1.3), FOOTPRINT.radius_m, config),
+        (others_with(covariances), FOOTPRINT.radius_m + 0.1, config),
+        (others_with(covariances), FOOTPRINT.radius_m, RoadCostConfig(collision_length_fraction=0.7)),
+    ]
+    for args in changed:
+        cached = CollisionTables.build(*args, cache)
+        assert cached is not first
+        np.testing.assert_array_equal(cached.inverses, CollisionTables.build(*args).inverses)
+        np.testing.assert_array_equal(cached.scales, CollisionTables.build(*args).scales)
+    for step in range(2 * COLLISION_CACHE_SIZE):
+        CollisionTables.build(others_with(covariances + step * np.eye(2)), FOOTPRINT.radius_m, config, cache)
+        assert len(cache) <= COLLISION_CACHE_SIZE

@@ -6,6 +6,7 @@ samples where every term is active; the stage cost's own optimum speed on a free
 for "does not collide"; the KL of the plan for the pull toward the ego prediction.
 """
 
+import math
 from dataclasses import replace
 
 import numba
@@ -30,11 +31,13 @@ from pa_compare.families.road.metrics import box_overlap
 from pa_compare.families.road.scenario import make_road_scenario
 from pa_compare.planning.interface import RoadPlannerSpec
 from pa_compare.planning.registry import make_planner
-from planners.mppi.planner import kernel_threads
+from planners.mppi.planner import heaviest, kernel_threads
 from planners.mppi.road_kernel import (
+    _EXP_ZERO_QUADRATIC,
     PLAN_TERM_NAMES,
     RoadKernelInputs,
     _follow_on_path_block,
+    _heaviest_distinct,
     _segment_tables,
     follow_on_path,
     road_logged_rollouts,
@@ -393,9 +396,12 @@ def _one_by_one(x, y, vertices, arc_lengths, window, segment):
     return s, d, best
 
 
-def test_the_block_projection_equals_follow_on_path_bit_for_bit():
+@pytest.mark.parametrize("window", [2, 5, 6, 9])
+def test_the_block_projection_equals_follow_on_path_bit_for_bit(window):
     """The kernel's vectorised window search (with its fallback at the window's edges) against the scalar one,
-    from every segment of the turning path, for points on and off the road, ahead of and behind the segment."""
+    from every segment of the turning path, for points on and off the road, ahead of and behind the segment.
+    Windows of up to 6 (8 segments) take the eight-at-once search away from the path's end, wider ones
+    the scalar loop; the default road settings' window is 5."""
     path = make_road_scenario("t-junction").references[1].path
     vertices, arc = path.vertices, path.arc_lengths
     rng = np.random.default_rng(9)
@@ -405,7 +411,6 @@ def test_the_block_projection_equals_follow_on_path_bit_for_bit():
     centre, yaw = path.pose_at(np.clip(along, 0.0, arc[-1]))
     lateral = rng.normal(0.0, 3.0, count)
     x, y = centre[:, 0] - lateral * np.sin(yaw), centre[:, 1] + lateral * np.cos(yaw)
-    window = 5
     block = _block_projection(x, y, vertices, arc, window, segment)
     scalar = _one_by_one(x, y, vertices, arc, window, segment)
     for ours, theirs in zip(block, scalar):
@@ -559,3 +564,77 @@ def test_the_plans_states_breakdown_and_logged_rollouts_come_from_one_call_as_be
     expected = np.empty_like(logged)
     road_logged_rollouts(inputs.state, inputs.dt_s, inputs.parameters, planner._controls, order, expected)
     np.testing.assert_array_equal(logged, expected)
+
+
+def test_the_compiled_choice_of_logged_samples_is_heaviest_or_declines_on_ties():
+    """``_heaviest_distinct`` against ``planners.mppi.planner.heaviest``: equal whenever it accepts, and
+    it accepts exactly when the ``count + 1`` largest weights are distinct (a tie there leaves the
+    choice to numpy's selection: the planner then calls ``heaviest``)."""
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        size = int(rng.integers(1, 60))
+        weights = rng.random(size)
+        if trial % 3 == 1:  # coarse values: ties everywhere, at the cut and inside
+            weights = np.round(weights * 8) / 8
+        if trial % 3 == 2:  # mostly underflowed to 0, as a peaked softmax gives
+            weights[rng.random(size) < 0.8] = 0.0
+        count = int(rng.integers(0, size + 1))
+        order = np.empty(count, dtype=np.int64)
+        accepted = _heaviest_distinct(weights, count, order)
+        largest = np.sort(weights)[::-1][: count + 1]
+        distinct = count == 0 or (count < size and bool(np.all(largest[:-1] > largest[1:])))
+        assert accepted == distinct
+        if accepted and count:
+            np.testing.assert_array_equal(order, heaviest(weights, count))
+
+
+def test_plans_log_the_heaviest_samples_whichever_way_they_were_chosen():
+    """The plan's logged rollouts and weights are those of ``heaviest`` of the last iteration's weights,
+    and equal ``road_logged_rollouts`` of them: chosen in the compiled call, and by the fallback when
+    the heaviest weights tie (weights set by hand, then the plan's outputs built from them)."""
+    reference = make_road_scenario("t-junction").references[1]
+    position, heading = reference.path.pose_at(np.array(40.0))
+    state = np.array([*position, float(heading), 5.0, 0.0])
+    problem = RoadPlanningProblem(state, reference, None, PredictedVehicles.none(HORIZON), FOOTPRINT)
+    planner = planner_for(RoadCostConfig(), seed=1)
+    count = planner.config.num_logged_rollouts
+
+    def check(plan):
+        order = heaviest(planner._weights, count)
+        np.testing.assert_array_equal(plan.rollout_weights, planner._weights[order])
+        expected = np.empty_like(plan.rollouts)
+        road_logged_rollouts(state, DT, VEHICLE.as_array(), planner._controls, order, expected)
+        np.testing.assert_array_equal(plan.rollouts, expected)
+
+    for _ in range(3):
+        weights_before = planner._weights.copy()
+        check(planner.plan(problem))
+        assert not np.array_equal(weights_before, planner._weights)
+    tables = RoadCostTables.build(problem, planner.cost, HORIZON)
+    inputs = planner._kernel_inputs(problem, tables)
+    planner._weights[:] = np.round(planner._weights * 50) / 50  # ties among the heaviest
+    assert not _heaviest_distinct(planner._weights, count, np.empty(count, dtype=np.int64))
+    check(planner._finished_plan(problem, 0.0, planner.cost, tables, inputs, 0, 1, True, 1.0))
+
+
+def test_the_collision_exponentials_the_kernel_skips_are_exactly_zero():
+    """The kernel skips ``exp(-q / 2)`` beyond ``_EXP_ZERO_QUADRATIC``: there it is exactly +0 (checked
+    densely from the threshold on, and at the far end), so a vehicle that far changes no cost by a bit
+    (the costs equal those without it), while one at the threshold's near side still counts."""
+    beyond = np.concatenate(
+        (_EXP_ZERO_QUADRATIC + np.linspace(0.0, 200.0, 200_001), np.geomspace(1.6e3, 1e300, 1001), [np.inf])
+    )
+    values = np.array([math.exp(-0.5 * q) for q in beyond])
+    assert np.all(values == 0.0) and not np.any(np.signbit(values))
+    assert math.exp(-0.5 * 1480.0) > 0.0  # the threshold is at the edge, not far inside the zeros
+    rng = np.random.default_rng(21)
+    problem, _ = turning_problem(rng, others_count=1)
+    controls = sampled_controls(rng, 64)
+    planner = planner_for(EVERY_TERM)
+    alone = replace(problem, others=PredictedVehicles.none(HORIZON))
+    baseline, _ = kernel_costs(planner, alone, controls)
+    covariances = np.broadcast_to(0.5 * np.eye(2), (HORIZON, 1, 2, 2)).copy()
+    for shift_m, counts in ((2000.0, False), (0.0, True)):  # q about 2e6 (skipped), or overlapping
+        moved = PredictedVehicles(problem.others.circles + np.array([shift_m, 0.0]), covariances, 1.0)
+        costs, _ = kernel_costs(planner, replace(problem, others=moved), controls)
+        assert np.array_equal(costs, baseline) != counts

@@ -5,13 +5,15 @@ Oracles: the raw counter-based normals of the planner's key and iteration counte
 ``test_mppi_options.py``) and a numpy reimplementation of the numpy generators' block order, turned
 into samples by hand (``clip(nominal + L y)`` with ``y`` the normals or their AR(1) filter, sample 0
 the nominal and 1 the zero action); determinism, seed dependence and thread-count independence by
-construction; ``reset`` against a fresh planner.
+construction; ``reset`` against a fresh planner. The default one-call iteration
+(``road_sample_and_cost``) against the separate compiled sampler, kernel and importance update.
 """
 
 import numba
 import numpy as np
 import pytest
 
+from pa_compare.compiled.sfc64 import sfc64_state
 from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.types import Prediction
 from pa_compare.costs.predictability_modes import PredictabilityMode
@@ -19,8 +21,9 @@ from pa_compare.costs.road import Footprint, PredictedVehicles, RoadCostConfig, 
 from pa_compare.families.road.scenario import make_road_scenario
 from pa_compare.planning.interface import RoadPlannerSpec
 from pa_compare.planning.registry import make_planner
-from planners.mppi.kernel import NOISE_STREAMS, philox_normals
+from planners.mppi.kernel import NOISE_STREAMS, importance_update, philox_normals, sample_controls
 from planners.mppi.planner import noise_generators, philox_key
+from planners.mppi.road_kernel import road_rollout_costs, road_sample_and_cost
 from planners.mppi.road_planner import ROAD_MPPI_DEFAULTS, RoadMPPIPlanner
 
 VEHICLE = BicycleParameters()
@@ -159,3 +162,73 @@ def test_reset_restarts_the_philox_counter_of_the_road_planner():
         replanned = planner.plan(problem)
         np.testing.assert_array_equal(replanned.controls, plan.controls)
         np.testing.assert_array_equal(replanned.rollouts, plan.rollouts)
+
+
+@pytest.mark.parametrize("correlation", [0.0, 0.7])
+@pytest.mark.parametrize("samples", [2, 3, 5, 9, 401])
+def test_the_one_call_sampling_and_costing_equals_the_separate_sampler_and_kernel_to_the_bit(samples, correlation):
+    """``road_sample_and_cost`` (draws from the generators' SFC64 words, samples and costs in one call)
+    against the compiled sampler with the generators themselves (``kernel.sample_controls``) and
+    ``road_rollout_costs``: samples and costs equal, and the generators left in the same state, over
+    three passes, for block sizes with and without samples 0 and 1, a full noise covariance (every
+    Cholesky entry counts) and AR(1) noise."""
+    problem = road_problem()
+    planner = planner_for(COST, seed=4, num_samples=samples, noise_covariance=((3.0, 0.4), (0.4, 0.2)))
+    planner.plan(problem)  # a warm nominal, clipped somewhere
+    inputs = planner._kernel_inputs(problem)
+    config = planner.config
+    reference = noise_generators(9)
+    compiled = noise_generators(9)
+    states = tuple(sfc64_state(generator) for generator in compiled)
+    nominal = planner._nominal
+    for _ in range(3):
+        around = nominal
+        controls, costs = np.empty((HORIZON, 2, samples)), np.empty(samples)
+        sample_controls(nominal, planner._noise_chol, reference, planner._low, planner._high, controls, correlation)
+        road_rollout_costs(inputs, controls, costs, np.empty((0, HORIZON, 5)))
+        got_controls, got_costs = np.empty_like(controls), np.empty_like(costs)
+        road_sample_and_cost(
+            inputs,
+            nominal,
+            planner._noise_chol,
+            states,
+            np.empty(2 * HORIZON * (samples - 2)),
+            planner._low,
+            planner._high,
+            correlation,
+            got_controls,
+            got_costs,
+        )
+        np.testing.assert_array_equal(got_controls, controls)
+        np.testing.assert_array_equal(got_costs, costs)
+        for mine, theirs in zip(compiled, reference):
+            np.testing.assert_array_equal(
+                mine.bit_generator.state["state"]["state"], theirs.bit_generator.state["state"]["state"]
+            )
+        weights, mean = np.empty(samples), np.empty((HORIZON, 2))
+        assert importance_update(costs, controls, config.temperature, weights, mean) > 0
+        nominal = config.bounds.clip(mean)  # the next pass around the new mean
+    if samples > 2:  # the noise moved the drawn samples off the nominal they were drawn around
+        assert np.any(controls[:, :, 2:] != config.bounds.clip(around)[:, :, None])
+
+
+def test_a_copied_or_pickled_road_planner_draws_from_its_own_generators():
+    """The planner keeps views of its generators' SFC64 words; a deep copy and a pickle round trip plan
+    what the original plans, and their generators (not the original's) move on."""
+    import copy
+    import pickle
+
+    problem = road_problem()
+    original = planner_for(COST, seed=3)
+    original.plan(problem)
+    copies = [copy.deepcopy(original), pickle.loads(pickle.dumps(original))]
+    words = [g.bit_generator.state["state"]["state"].copy() for g in original._generators]
+    expected = original.plan(problem)
+    for twin in copies:
+        before = [g.bit_generator.state["state"]["state"].copy() for g in twin._generators]
+        np.testing.assert_array_equal(before, words)
+        plan = twin.plan(problem)
+        np.testing.assert_array_equal(plan.controls, expected.controls)
+        np.testing.assert_array_equal(plan.rollouts, expected.rollouts)
+        after = [g.bit_generator.state["state"]["state"] for g in twin._generators]
+        assert not np.array_equal(after, before)  # the twin's own generators drew
