@@ -5,9 +5,9 @@ What is measured
        "fatrop", "newton"), on the same replayed closed-loop joint states: for 4 agents the states of the two
        ``swap-sym`` closed loops of item 1 (lambda = 0 and 2.5), for 8 agents those of a ``circle-8``
        closed loop at lambda = 2.5. Every solver runs its own warm-start chain over each episode's
-       states, interleaved state by state with the other solver so machine load hits both alike;
-       "warm" is every solve after the first of an episode. One entry per (agents, solver):
-       ``warm_median_ms``, ``warm_p90_ms``, ``fallbacks`` (solves that did not converge), plus the
+       states (``--quick``: its first 6), interleaved state by state with the other solvers so machine
+       load hits them alike; "warm" is every solve after the first of an episode. One entry per
+       (agents, solver): ``warm_median_ms``, ``warm_p90_ms``, ``fallbacks`` (solves that did not converge), plus the
        solve count and the median iterations; the printed table adds the ratio to the reference.
     1. ``game_closed_loop``: wall-clock time of one warm-started game solve (4 agents of ``swap-sym``, 20 steps,
        the joint NLP of ``pa_compare.prediction.game``) from the states a closed loop produces: a
@@ -23,7 +23,10 @@ What is measured
        (R = 50 by default), through ``pa_compare.families.swapping.experiment.run_multi_agent_experiment``
        without recordings, and the resulting trend table.
 
-``--quick`` (CI smoke test): 3 s ``swap-sym`` and 2 s ``circle-N`` episodes and R = 1, in well under a minute.
+``--quick`` (CI smoke test): 3 s ``swap-sym`` and 1 s ``circle-N`` episodes (15 and 5 steps), the first
+6 states of each episode replayed through every game solver, R = 1: every solver at 4 and 8 agents,
+every JSON field, in well under a minute (most of it the game solvers' construction and the 8-agent
+solves, about 0.2-0.3 s each for IPOPT and fatrop).
 
 How to run
     ``python benchmarks/multi_agent.py [--quick] [--runs R] [--skip-table] [--json PATH]``
@@ -52,6 +55,10 @@ from pa_compare.families.swapping.experiment import run_multi_agent_experiment  
 from pa_compare.families.swapping.scenario import DEFAULT_LAMBDAS, TABLE_1_SCENARIOS, make_swap_scenario  # noqa: E402
 from pa_compare.prediction.game import GAME_SOLVERS, GamePredictionModel  # noqa: E402
 
+# --quick replays the first 6 states of every episode through each game solver (the 8-agent solves
+# of IPOPT and fatrop, 0.2-0.3 s each, were most of the smoke test's time); the full run replays all.
+QUICK_REPLAYED_STATES = 6
+
 
 def _stats_ms(seconds) -> dict[str, float]:
     values = 1e3 * np.asarray(seconds, dtype=float)
@@ -79,12 +86,19 @@ def bench_game(max_time_s: float, predictability_weight: float, episodes: list |
     }
 
 
-def bench_game_solvers(agents: int, episodes: list) -> list[dict]:
-    """Replay each episode's joint states ``(T, N, 3)`` through every game solver, interleaved."""
+def bench_game_solvers(agents: int, episodes: list, max_states: int | None = None) -> list[dict]:
+    """Replay each episode's joint states ``(T, N, 3)`` through every game solver, interleaved.
+
+    ``max_states``: replay only the first ones of each episode (consecutive, so that every warm start
+    is the one a closed loop gives); ``None``: all of them.
+    """
+    if max_states is not None and max_states < 2:
+        raise ValueError(f"max_states: expected at least 2 (a cold and a warm solve), got {max_states}")
     times = {solver: [] for solver in GAME_SOLVERS}
     iterations = {solver: [] for solver in GAME_SOLVERS}
     fallbacks = dict.fromkeys(GAME_SOLVERS, 0)
     for scenario, states in episodes:
+        states = states[:max_states]
         models = {
             solver: GamePredictionModel(
                 dataclasses.replace(scenario.game, solver=solver),
@@ -182,6 +196,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     args = parser.parse_args(argv)
     runs = args.runs if args.runs is not None else (1 if args.quick else 50)
+    replayed = QUICK_REPLAYED_STATES if args.quick else None
     report = {"machine": describe(("numpy", "numba", "casadi")), "quick": args.quick}
     # The game sees harder states when the agents ignore its prediction (lambda = 0): both are timed.
     four_agents: list = []
@@ -195,7 +210,7 @@ def main(argv=None) -> int:
         )
     eight_agents: list = []
     report["control_cycle"] = [
-        bench_control_cycle(n, 2.0 if args.quick else 10.0, eight_agents if n == 8 else None) for n in (2, 4, 8)
+        bench_control_cycle(n, 1.0 if args.quick else 10.0, eight_agents if n == 8 else None) for n in (2, 4, 8)
     ]
     print("\n| agents | steps | MPPI cycle median (ms) | p90 (ms) | game median (ms) | game p90 (ms) |")
     print("|---:|---:|---:|---:|---:|---:|")
@@ -205,7 +220,7 @@ def main(argv=None) -> int:
             f"| {case['agents']} | {case['steps']} | {cycle['median_ms']:.2f} | {cycle['p90_ms']:.2f} | "
             f"{solve['median_ms']:.1f} | {solve['p90_ms']:.1f} |"
         )
-    report["game"] = bench_game_solvers(4, four_agents) + bench_game_solvers(8, eight_agents)
+    report["game"] = bench_game_solvers(4, four_agents, replayed) + bench_game_solvers(8, eight_agents, replayed)
     print("\nGame solvers on the same replayed closed-loop states (4 agents: swap-sym lambda = 0 and 2.5; 8: circle-8)")
     print("| agents | solver | warm median (ms) | warm p90 (ms) | median iterations | fallbacks | median vs ipopt |")
     print("|---:|---|---:|---:|---:|---:|---:|")

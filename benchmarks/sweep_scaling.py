@@ -1,6 +1,6 @@
 """Wall time of one small single-agent sweep in this process, on a spawn pool and on a local Dask cluster.
 
-    python benchmarks/sweep_scaling.py [--repeats 3] [--runs 2] [--max-time-s S] [--json PATH]
+    python benchmarks/sweep_scaling.py [--repeats 3] [--runs 2] [--max-time-s S] [--workers 2] [--json PATH]
 
 The sweep: the single-agent experiment (default scenario, 60 s limit; ``--max-time-s`` shortens the
 episodes, for the smoke test) at lambda 0, 5, 10 and 40 with
@@ -8,7 +8,10 @@ episodes, for the smoke test) at lambda 0, 5, 10 and 40 with
 results table. What is timed is ``run_sweep`` end to end: for the pool that includes starting the
 spawn workers (each imports numpy, numba and loads the cached kernel); for Dask it includes
 connecting to an already started ``LocalCluster`` of 2 single-thread worker processes, whose own
-start-up time is reported separately. The compiled kernel is cached by one warm-up run first.
+start-up time is reported separately. ``--workers W`` sets both counts (default 2; the executors are
+then named ``pool-W`` and ``dask-W``): the smoke test uses 1, since every worker process imports the
+project (about 2 s of CPU) and one per executor shows the same rows. The compiled kernel is cached by
+one warm-up run first.
 Medians over the repeats (the repeats alternate between executors, so a slow spell of a shared
 machine falls on all of them alike).
 """
@@ -35,13 +38,24 @@ from pa_compare.families.single_agent.scenario import SingleAgentScenario
 from pa_compare.planning.interface import ProblemKind
 
 LAMBDAS = (0.0, 5.0, 10.0, 40.0)
-EXECUTORS = ("in-process", "pool-2", "dask-2")
+WORKERS = 2  # the pool's worker processes and the Dask cluster's single-thread workers (--workers)
+
+
+def executor_names(workers: int = WORKERS) -> tuple[str, str, str]:
+    """The executors timed, in the order of every repeat: in this process, a spawn pool, Dask."""
+    return ("in-process", f"pool-{workers}", f"dask-{workers}")
 
 
 def time_sweep(
-    runs, executor: str, dask_address: str | None, folder: Path, scenario: SingleAgentScenario | None = None
+    runs,
+    executor: str,
+    dask_address: str | None,
+    folder: Path,
+    scenario: SingleAgentScenario | None = None,
+    workers: int = WORKERS,
 ) -> float:
-    options: dict[str, Any] = {"in-process": {}, "pool-2": {"workers": 2}, "dask-2": {"dask_address": dask_address}}[
+    in_process, pool, dask = executor_names(workers)
+    options: dict[str, Any] = {in_process: {}, pool: {"workers": workers}, dask: {"dask_address": dask_address}}[
         executor
     ]
     episode = partial(single_agent_episode, scenario if scenario is not None else SingleAgentScenario())
@@ -61,8 +75,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--max-time-s", type=float, default=None, help="episode time limit (default: the scenario's, 60 s)"
     )
+    parser.add_argument(
+        "--workers", type=int, default=WORKERS, help="pool processes and Dask worker processes (default 2)"
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
     args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error(f"--workers: expected at least 1, got {args.workers}")
+    executors = executor_names(args.workers)
     scenario = SingleAgentScenario() if args.max_time_s is None else SingleAgentScenario(max_time_s=args.max_time_s)
     import distributed
 
@@ -70,15 +90,17 @@ def main(argv: list[str] | None = None) -> int:
     single_agent_episode(SingleAgentScenario(max_time_s=1.0), runs[0])  # compile / load the kernel cache
     started = time.perf_counter()
     cluster = distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+        n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
     )
     cluster_start_s = time.perf_counter() - started
-    times: dict[str, list[float]] = {name: [] for name in EXECUTORS}
+    times: dict[str, list[float]] = {name: [] for name in executors}
     try:
         for repeat in range(args.repeats):
-            for name in EXECUTORS:
+            for name in executors:
                 with tempfile.TemporaryDirectory() as folder:
-                    times[name].append(time_sweep(runs, name, cluster.scheduler_address, Path(folder), scenario))
+                    times[name].append(
+                        time_sweep(runs, name, cluster.scheduler_address, Path(folder), scenario, args.workers)
+                    )
     finally:
         cluster.close()
     medians = {name: statistics.median(values) for name, values in times.items()}
@@ -89,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             "runs_per_lambda": args.runs,
             "total_runs": len(runs),
             "max_time_s": scenario.max_time_s,
+            "workers": args.workers,
         },
         "machine": {
             "cpu": cpu_model(),
@@ -104,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
                 "all_s": times[name],
                 "speedup_vs_in_process": medians["in-process"] / medians[name],
             }
-            for name in EXECUTORS
+            for name in executors
         ],
     }
     print(

@@ -18,7 +18,9 @@ sample ``m`` and ``J_m`` its task cost (every other term):
     ``w(C)`` the planner's own softmax of costs ``C`` (its temperature rule included) and TV the
     total variation distance; found by bisection on ``log lambda`` in ``[1e-4, 100] * IQR(J) /
     IQR(K)``. When even the upper end moves less than ``rho`` (the KL ranks the samples like the task
-    does, so a larger weight costs the task nothing), lambda_t is that upper end. It is scale-free
+    does, so a larger weight costs the task nothing), lambda_t is that upper end (``saturation`` 1,
+    the default) or, with ``saturation < 1`` (opt-in), the smallest lambda that already moves
+    ``saturation`` of the upper end's shift (``weight_shift_search``). It is scale-free
     (multiply ``J`` and the temperature by c and lambda_t is multiplied by c) and, unlike a ratio of
     spreads, it sees how far the KL *changes the decision*: where K and J are strongly correlated
     (swap-sym) a large lambda changes little, where they disagree (single agent) a small one does.
@@ -43,8 +45,11 @@ sample ``m`` and ``J_m`` its task cost (every other term):
     at ``lambda*``, so it averages as many samples as one (the rules below average a small feasible
     set: 1 % of the samples at slack 0.2, docs/design.md). Found by bisection on ``log lambda`` over
     the adaptive rule's bracket ``WEIGHT_SHIFT_BRACKET * IQR(J) / IQR(K)``, to
-    ``WEIGHT_SHIFT_RESOLUTION``; ``upper`` (the bracket's top) when even it meets the constraint, 0
-    when K has no spread or the constraint fails at the bracket's bottom. The slack is relative to
+    ``WEIGHT_SHIFT_RESOLUTION``; ``upper`` (the bracket's top) when even it meets the constraint
+    (``saturation`` 1, the default) or, with ``saturation < 1`` (opt-in), a third lexicographic level
+    there: the smallest lambda whose weighted KL ``E_w[K]`` gets ``saturation`` of the reduction
+    ``E_{w(0)}[K] - E_{w(upper)}[K]`` (``constrained_search``); 0 when K has no spread or the
+    constraint fails at the bracket's bottom. The slack is relative to
     the task's spread ``median J - min J``, not to ``|E_{w(0)}[J]|``: J carries a part common to
     every sample (the goal distance no sample can remove within the horizon, a family's constant
     terms), which moves ``|E[J]|`` with the distance to the goal and the family's cost offsets, not
@@ -62,8 +67,10 @@ sample ``m`` and ``J_m`` its task cost (every other term):
   ``predictability_lambda``, the other two ``nan``.
 
 One setting for all experiments (no per-task tuning): ``DEFAULT_RHO``, ``DEFAULT_CONFLICT_GAIN``,
-``DEFAULT_SLACK``, ``DEFAULT_ESS_FRACTION`` below (and the default rules), the same in the
-single-agent, swapping and road experiments.
+``DEFAULT_SLACK``, ``DEFAULT_ESS_FRACTION``, ``DEFAULT_SATURATION`` below (and the default rules), the
+same in the single-agent, swapping and road experiments. ``DEFAULT_SATURATION`` is 1 (the bracket's
+top): 0.9 was measured (docs/design.md, "Predictability modes", saturation) and helps the single
+agent's and the road's lexicographic mode but not swap-sym, so it stays opt-in.
 
 Everything here is plain numpy over the per-sample arrays, so every sampling planner (unicycle and
 road MPPI) calls the same helpers: ``mode_sample_weights``.
@@ -95,6 +102,12 @@ WEIGHT_SHIFT_BRACKET: tuple[float, float] = (1e-4, 100.0)
 #: adaptive (``weight_shift``) and lexicographic (``constrained``): the bisection stops when its bracket
 #: is this ratio wide (1 %).
 WEIGHT_SHIFT_RESOLUTION = 1.01
+#: adaptive (``weight_shift``) and lexicographic (``constrained``): where the rule's criterion no longer
+#: binds inside the bracket (the KL cannot move ``rho`` of the mass; the constraint holds at the top),
+#: lambda is the smallest one that already gets this share of what the bracket's top gets (adaptive:
+#: of the top's weight shift; lexicographic: of the attainable reduction of ``E_w[K]``). 1 is the rule
+#: of before: the bracket's top itself. Read at call time when a call passes no saturation.
+DEFAULT_SATURATION = 1.0
 #: adaptive: lambda_t is multiplied by up to 1 + this when another agent is within its collision radius.
 DEFAULT_CONFLICT_GAIN = 1.0
 #: lexicographic: relative slack on the task cost (in units of the step's ``median J - min J``), in (0, 1].
@@ -120,6 +133,9 @@ class PredictabilityMode:
         adaptive_rule: ``weight_shift`` (default) or ``spread`` (``ADAPTIVE_RULES``).
         lexicographic_rule: ``constrained`` (default), ``ess`` or ``spread`` (``LEXICOGRAPHIC_RULES``).
         ess_fraction: lexicographic ``ess`` rule only: the target ESS over ``|F|``, in (0, 1).
+        saturation: adaptive ``weight_shift`` and lexicographic ``constrained`` rules: the share of the
+            bracket's top's effect that suffices where the rule's criterion does not bind, in (0, 1]
+            (1: the bracket's top, the rule of before); ``None``: ``DEFAULT_SATURATION`` at call time.
     """
 
     kind: str = "fixed"
@@ -130,6 +146,7 @@ class PredictabilityMode:
     adaptive_rule: str = ADAPTIVE_RULES[0]
     lexicographic_rule: str = LEXICOGRAPHIC_RULES[0]
     ess_fraction: float = DEFAULT_ESS_FRACTION
+    saturation: float | None = None
 
     def __post_init__(self) -> None:
         check_mode_kind(self.kind)
@@ -151,6 +168,8 @@ class PredictabilityMode:
         if not (math.isfinite(self.conflict_gain) and self.conflict_gain >= 0):
             raise ValueError(f"predictability_conflict_gain: must be finite and >= 0, got {self.conflict_gain}")
         check_slack(self.slack)
+        if self.saturation is not None:
+            check_saturation(self.saturation)
         if not (math.isfinite(self.temperature_fraction) and self.temperature_fraction > 0):
             raise ValueError(
                 f"predictability_temperature_fraction: must be finite and > 0, got {self.temperature_fraction}"
@@ -174,6 +193,18 @@ class PredictabilityMode:
         if kind == "lexicographic":
             return cls(kind, slack=float(parameter))
         return cls(kind)
+
+
+def check_saturation(saturation: float) -> float:
+    """``saturation`` if it is in (0, 1], else a ``ValueError`` naming the setting."""
+    if not (math.isfinite(saturation) and 0 < saturation <= 1):
+        raise ValueError(f"predictability_saturation: must be in (0, 1], got {saturation}")
+    return float(saturation)
+
+
+def _saturation(saturation: float | None) -> float:
+    """The saturation a call uses: its own, else the module's ``DEFAULT_SATURATION`` (read now)."""
+    return check_saturation(DEFAULT_SATURATION if saturation is None else saturation)
 
 
 def check_mode_kind(kind: str) -> str:
@@ -258,33 +289,72 @@ def _shift(task: np.ndarray, kl: np.ndarray, base: np.ndarray, weight: float, te
 
 
 def weight_shift_lambda(
-    rho: float, task_costs: np.ndarray, kl_costs: np.ndarray, temperature_of: Callable[[np.ndarray], float]
+    rho: float,
+    task_costs: np.ndarray,
+    kl_costs: np.ndarray,
+    temperature_of: Callable[[np.ndarray], float],
+    saturation: float | None = None,
 ) -> float:
+    """The ``weight_shift`` rule's lambda: ``weight_shift_search(...)[0]``."""
+    return weight_shift_search(rho, task_costs, kl_costs, temperature_of, saturation)[0]
+
+
+def weight_shift_search(
+    rho: float,
+    task_costs: np.ndarray,
+    kl_costs: np.ndarray,
+    temperature_of: Callable[[np.ndarray], float],
+    saturation: float | None = None,
+) -> tuple[float, str]:
     """The ``weight_shift`` rule: the smallest lambda (to ``WEIGHT_SHIFT_RESOLUTION``) with
     ``weight_shift(J, K, lambda) >= rho``, by bisection on ``log lambda`` over
-    ``WEIGHT_SHIFT_BRACKET * IQR(J) / IQR(K)``; the bracket's upper end if even it moves less than
-    ``rho``; 0 if K has no spread or ``rho`` is 0. ``temperature_of`` maps ``(M,)`` costs to the
-    planner's softmax temperature for them (absolute, or relative to their spread).
+    ``WEIGHT_SHIFT_BRACKET * IQR(J) / IQR(K)``; 0 if K has no spread or ``rho`` is 0.
+    ``temperature_of`` maps ``(M,)`` costs to the planner's softmax temperature for them (absolute,
+    or relative to their spread). Returns the lambda and which branch gave it: ``crossing`` (the
+    shift crosses ``rho`` inside the bracket), ``bottom`` (the bracket's lower end already moves
+    ``rho``), ``zero``, ``top`` or ``saturated``.
+
+    If even the bracket's upper end moves less than ``rho`` (the KL ranks the samples as the task
+    does; more weight buys no more shift), the target becomes ``saturation * shift(top)``: the
+    smallest lambda that already moves that share of what the top moves (branch ``saturated``; the
+    bracket's lower end if it already does). At ``saturation`` 1 (``None``: ``DEFAULT_SATURATION``)
+    it is the upper end itself (branch ``top``, the rule of before). The result outside this branch
+    does not depend on ``saturation``.
 
     Bisection assumes the shift grows with lambda (it does for the measured steps; where it does
-    not, the result is still a lambda at which the shift crosses ``rho``)."""
+    not, the result is still a lambda at which the shift crosses its target)."""
+    saturation = _saturation(saturation)
     finite = np.isfinite(task_costs) & np.isfinite(kl_costs)
     kl_spread = robust_spread(kl_costs[finite])
     if kl_spread <= 0 or rho <= 0:
-        return 0.0
+        return 0.0, "zero"
     task_spread = robust_spread(task_costs[finite])
     # The bracket's unit: the spread ratio, or (a task cost without spread) temperature over K's spread.
     unit = (task_spread if task_spread > 0 else temperature_of(task_costs[finite])) / kl_spread
     low, high = WEIGHT_SHIFT_BRACKET[0] * unit, WEIGHT_SHIFT_BRACKET[1] * unit
     task, kl = task_costs[finite], kl_costs[finite]
     base = softmax_weights(task, temperature_of(task))
-    if _shift(task, kl, base, high, temperature_of) < rho:
-        return high
-    if _shift(task, kl, base, low, temperature_of) >= rho:
-        return low
-    while high / low > WEIGHT_SHIFT_RESOLUTION:  # invariant: shift(low) < rho <= shift(high)
+
+    def shift(weight: float) -> float:
+        return _shift(task, kl, base, weight, temperature_of)
+
+    target, branch = rho, "crossing"
+    at_top = shift(high)
+    if at_top < rho:
+        if saturation >= 1.0:
+            return high, "top"
+        target, branch = saturation * at_top, "saturated"
+    if shift(low) >= target:
+        return low, ("bottom" if branch == "crossing" else branch)
+    return _smallest_reaching(shift, target, low, high), branch
+
+
+def _smallest_reaching(function: Callable[[float], float], target: float, low: float, high: float) -> float:
+    """Bisection on ``log lambda`` to ``WEIGHT_SHIFT_RESOLUTION`` for ``function(lambda) >= target``,
+    given ``function(low) < target <= function(high)``: the upper end of the final bracket."""
+    while high / low > WEIGHT_SHIFT_RESOLUTION:  # invariant: function(low) < target <= function(high)
         middle = math.sqrt(low * high)
-        if _shift(task, kl, base, middle, temperature_of) >= rho:
+        if function(middle) >= target:
             high = middle
         else:
             low = middle
@@ -307,7 +377,7 @@ def adaptive_lambda(
     else:
         if temperature_of is None:
             raise ValueError("adaptive_lambda: the weight_shift rule needs the planner's temperature_of")
-        base = weight_shift_lambda(mode.rho, task_costs, kl_costs, temperature_of)
+        base = weight_shift_lambda(mode.rho, task_costs, kl_costs, temperature_of, mode.saturation)
     return base * (1.0 + mode.conflict_gain * closeness)
 
 
@@ -318,45 +388,104 @@ def _expected_task(task: np.ndarray, kl: np.ndarray, weight: float, temperature_
     return float(np.dot(softmax_weights(combined, temperature_of(combined)), task - offset))
 
 
+def _expected_kl(task: np.ndarray, kl: np.ndarray, weight: float, temperature_of, offset: float) -> float:
+    """``E_{w(weight)}[K] - offset``, ``w`` as in ``_expected_task``."""
+    combined = task + weight * kl if weight > 0 else task
+    return float(np.dot(softmax_weights(combined, temperature_of(combined)), kl - offset))
+
+
 def constrained_lambda(
-    slack: float, task_costs: np.ndarray, kl_costs: np.ndarray, temperature_of: Callable[[np.ndarray], float]
+    slack: float,
+    task_costs: np.ndarray,
+    kl_costs: np.ndarray,
+    temperature_of: Callable[[np.ndarray], float],
+    saturation: float | None = None,
 ) -> float:
+    """The lexicographic ``constrained`` rule's lambda*: ``constrained_search(...)[0]``."""
+    return constrained_search(slack, task_costs, kl_costs, temperature_of, saturation)[0]
+
+
+def constrained_search(
+    slack: float,
+    task_costs: np.ndarray,
+    kl_costs: np.ndarray,
+    temperature_of: Callable[[np.ndarray], float],
+    saturation: float | None = None,
+) -> tuple[float, str]:
     """The lexicographic ``constrained`` rule: the largest lambda (to ``WEIGHT_SHIFT_RESOLUTION``) with
     ``E_{w(lambda)}[J] <= E_{w(0)}[J] + slack * (median J - min J)``, ``w(lambda)`` the softmax of
     ``J + lambda K`` at ``temperature_of(J + lambda K)`` (the planner's temperature rule), by
     bisection on ``log lambda`` over ``WEIGHT_SHIFT_BRACKET * IQR(J) / IQR(K)`` (as
-    ``weight_shift_lambda``); the bracket's upper end if even it meets the constraint; 0 if K has no
-    spread or the constraint fails at the bracket's lower end. ``task_costs`` and ``kl_costs``
-    ``(M,)``; finite samples of both only.
+    ``weight_shift_lambda``); 0 if K has no spread or the constraint fails at the bracket's lower
+    end. ``task_costs`` and ``kl_costs`` ``(M,)``; finite samples of both only. Returns lambda* and
+    its branch: ``crossing`` (the constraint binds inside the bracket), ``zero``, ``top`` or
+    ``saturated``.
 
-    ``E_w[J]`` need not be monotone in lambda (the weights move toward the low-K samples, whose task
-    cost need not rise steadily). The bisection then returns a crossing: a lambda that meets the
-    constraint with one at most ``WEIGHT_SHIFT_RESOLUTION`` times larger that does not, not
-    necessarily the largest such lambda. On a monotone ``E_w[J]`` it is the largest.
+    If even the bracket's upper end meets the constraint, the constraint does not choose; the next
+    lexicographic level is the predictability objective itself, the weighted KL ``E_w(lambda)[K]``:
+    lambda* is the smallest lambda whose ``E_w[K]`` is within ``1 - saturation`` of the whole
+    attainable reduction, ``E_w[K] <= E_top[K] + (1 - saturation) (E_0[K] - E_top[K])`` (``E_0`` of
+    task-only MPPI's weights, ``E_top`` at the bracket's top): among the (nearly) most predictable
+    weightings, the one that moves task-only MPPI's least (branch ``saturated``; the bracket's lower
+    end if it already meets it, and the top if the lambda found breaks the task constraint, which a
+    non-monotone ``E_w[J]`` allows). At ``saturation`` 1 (``None``: ``DEFAULT_SATURATION``) lambda*
+    is the top (branch ``top``, the rule of before). Outside this branch the result does not depend
+    on ``saturation``.
+
+    ``E_w[J]`` and ``E_w[K]`` need not be monotone in lambda (the weights move toward the low-K
+    samples, whose task cost need not rise steadily; a spread-relative temperature rescales with
+    lambda). The bisection then returns a crossing: a lambda that meets its condition with one at
+    most ``WEIGHT_SHIFT_RESOLUTION`` times larger (constraint) or smaller (KL target) that does not,
+    not necessarily the extreme such lambda. On a monotone function it is the extreme one.
     """
+    saturation = _saturation(saturation)
     finite = np.isfinite(task_costs) & np.isfinite(kl_costs)
     task, kl = task_costs[finite], kl_costs[finite]
     kl_spread = robust_spread(kl)
     if kl_spread <= 0:
-        return 0.0
+        return 0.0, "zero"
     task_spread = robust_spread(task)
     # The bracket's unit: the spread ratio, or (a task cost without spread) temperature over K's spread.
     unit = (task_spread if task_spread > 0 else temperature_of(task)) / kl_spread
     low, high = WEIGHT_SHIFT_BRACKET[0] * unit, WEIGHT_SHIFT_BRACKET[1] * unit
-    # Expectations relative to min J: the constant offsets of J cancel before the sums (rounding).
+    # Expectations relative to min J (min K): the constant offsets cancel before the sums (rounding).
     best = float(task.min())
     budget = _expected_task(task, kl, 0.0, temperature_of, best) + slack * (float(np.median(task)) - best)
     if _expected_task(task, kl, high, temperature_of, best) <= budget:
-        return high
+        if saturation >= 1.0:
+            return high, "top"
+        return _saturated_kl_lambda(task, kl, temperature_of, saturation, low, high, best, budget), "saturated"
     if _expected_task(task, kl, low, temperature_of, best) > budget:
-        return 0.0
+        return 0.0, "zero"
     while high / low > WEIGHT_SHIFT_RESOLUTION:  # invariant: E(low) <= budget < E(high)
         middle = math.sqrt(low * high)
         if _expected_task(task, kl, middle, temperature_of, best) <= budget:
             low = middle
         else:
             high = middle
-    return low
+    return low, "crossing"
+
+
+def _saturated_kl_lambda(task, kl, temperature_of, saturation: float, low: float, high: float, best: float, budget):
+    """``constrained_search``'s ``saturated`` branch on finite ``task`` and ``kl`` (the constraint
+    holds at ``high``): the smallest lambda in ``[low, high]`` with ``E_w[K]`` within ``1 - saturation``
+    of the reduction ``E_0[K] - E_high[K]``, or ``high`` if that lambda breaks the constraint."""
+    floor = float(kl.min())
+    at_zero = _expected_kl(task, kl, 0.0, temperature_of, floor)
+    at_top = _expected_kl(task, kl, high, temperature_of, floor)
+    # The target as "reduction achieved >= saturation * attainable": the negated E_w[K] must reach it.
+    target = -(at_top + (1.0 - saturation) * max(at_zero - at_top, 0.0))
+
+    def reduction(weight: float) -> float:
+        return -_expected_kl(task, kl, weight, temperature_of, floor)
+
+    if reduction(low) >= target:
+        found = low
+    else:
+        found = _smallest_reaching(reduction, target, low, high)
+    if found < high and _expected_task(task, kl, found, temperature_of, best) > budget:
+        return high  # the task constraint comes first (lexicographic): the top meets it
+    return found
 
 
 def lexicographic_feasible(task_costs: np.ndarray, slack: float) -> np.ndarray:
@@ -454,7 +583,7 @@ def mode_sample_weights(
         costs = task_costs + weight * kl_costs if weight > 0 else task_costs
         return softmax_weights(costs, temperature_of(costs)), weight
     if mode.kind == "lexicographic" and mode.lexicographic_rule == "constrained":
-        weight = constrained_lambda(mode.slack, task_costs, kl_costs, temperature_of)
+        weight = constrained_lambda(mode.slack, task_costs, kl_costs, temperature_of, mode.saturation)
         costs = task_costs + weight * kl_costs if weight > 0 else task_costs
         return softmax_weights(costs, temperature_of(costs)), weight
     if mode.kind == "lexicographic":

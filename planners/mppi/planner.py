@@ -29,7 +29,6 @@ from typing import Any
 
 import numba
 import numpy as np
-from scipy.signal import savgol_filter
 
 from pa_compare.compiled.rollouts import unicycle_rollout
 from pa_compare.core.dynamics import ControlBounds
@@ -41,6 +40,7 @@ from pa_compare.costs.predictability_modes import (
     PredictabilityMode,
     adaptive_lambda,
     conflict_closeness,
+    constrained_lambda,
     lexicographic_weights,
 )
 from pa_compare.costs.terms import UNICYCLE_TERMS, weights_of
@@ -561,12 +561,19 @@ def importance_step(
     if ess == 0.0:
         return None, 0.0
     if config.control_smoothing_window:
-        nominal = config.bounds.clip(
-            savgol_filter(
-                nominal, config.control_smoothing_window, config.control_smoothing_order, axis=0, mode="interp"
-            )
-        )
+        nominal = config.bounds.clip(smoothed(config, nominal))
     return nominal, ess
+
+
+def smoothed(config: MPPIConfig, nominal: np.ndarray) -> np.ndarray:
+    """The ``(H, 2)`` nominal through the configured Savitzky-Golay filter along the horizon."""
+    # Imported on first use: scipy.signal (and the scipy.stats it loads) costs about 0.8 s of CPU per
+    # process, and smoothing is off by default (every pool worker and CLI run would pay it for nothing).
+    from scipy.signal import savgol_filter
+
+    return savgol_filter(
+        nominal, config.control_smoothing_window, config.control_smoothing_order, axis=0, mode="interp"
+    )
 
 
 def mode_importance_step(
@@ -585,8 +592,6 @@ def mode_importance_step(
     ``(M,)`` is written. The adaptive and the constrained rules measure the KL's effect on the weights
     with this planner's own temperature rule (``softmax_temperature``), and then take this planner's
     own importance step at their lambda (at lambda 0: the step of ``task`` alone)."""
-    # Imported here, not at the top: this function is the only part of the file this change owns.
-    from pa_compare.costs.predictability_modes import constrained_lambda
 
     def temperature_of(costs: np.ndarray) -> float:
         return softmax_temperature(config, costs)
@@ -595,7 +600,7 @@ def mode_importance_step(
         if mode.kind == "adaptive":
             weight = adaptive_lambda(mode, task, kl, closeness, temperature_of)
         else:
-            weight = constrained_lambda(mode.slack, task, kl, temperature_of)
+            weight = constrained_lambda(mode.slack, task, kl, temperature_of, saturation=mode.saturation)
         costs = task + weight * kl if weight > 0 else task.copy()
         nominal, ess = importance_step(config, costs, controls, weights_out)
         return nominal, ess, weight
@@ -613,9 +618,7 @@ def weighted_step(config: MPPIConfig, weights: np.ndarray, controls: np.ndarray)
         return None, 0.0
     nominal = np.einsum("hcm,m->hc", controls, weights)
     if config.control_smoothing_window:
-        nominal = savgol_filter(
-            nominal, config.control_smoothing_window, config.control_smoothing_order, axis=0, mode="interp"
-        )
+        nominal = smoothed(config, nominal)
     return config.bounds.clip(nominal), 1.0 / squares
 
 

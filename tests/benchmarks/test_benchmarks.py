@@ -4,8 +4,9 @@ Beyond the JSON's shape, each test checks what a broken benchmark would get wron
 are the documented planners (their next plan equals that of a planner built here from the documented
 settings, called as often), each is timed exactly the requested number of times, the peers' cost-parity
 checks ran, passed their tolerance and fail on a problem that differs, and every figure is a positive,
-finite number. mppi_step, legibility_step and sweep_scaling run in this process (``main``), so that
-their timing helpers can be wrapped to count the calls and keep the timed callables.
+finite number. mppi_step, legibility_step, planner_step and sweep_scaling run in this process
+(``main``), so that their timing helpers can be wrapped to count the calls and keep the timed
+callables (and so that they do not import the project a second time, in a subprocess).
 """
 
 import json
@@ -18,7 +19,6 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import numba
 import numpy as np
 import pytest
 
@@ -29,19 +29,6 @@ WARMUP_CALLS = 5  # the scripts' untimed calls before timing (docstrings: "a few
 
 def positive_finite(value):
     return isinstance(value, float | int) and math.isfinite(value) and value > 0
-
-
-@pytest.fixture
-def bench(monkeypatch):
-    """Imports a benchmark script as a module; restores the thread counts its ``main`` sets."""
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    threads = numba.get_num_threads()
-    torch = sys.modules.get("torch")
-    torch_threads = torch.get_num_threads() if torch is not None else None
-    yield __import__
-    numba.set_num_threads(threads)
-    if torch is not None:
-        torch.set_num_threads(torch_threads)
 
 
 # JAX's persistent compilation cache for the mppi_step test: its XLA compilations (about 30, most of
@@ -247,22 +234,38 @@ def test_legibility_step_benchmark_times_the_documented_set_ups(tmp_path, bench,
     assert not np.array_equal(numba_plan.controls, plan.controls)  # the legibility cost, not the KL one
 
 
-def test_planner_step_benchmark_times_every_registered_planner(tmp_path):
+def test_planner_step_benchmark_times_every_registered_planner(tmp_path, bench, monkeypatch, record_plans):
     from pa_compare.planning.registry import available_planners
 
-    out = tmp_path / "planner_step.json"
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / "planner_step.py"
-    completed = subprocess.run(
-        [sys.executable, str(script), "--steps", "4", "--rounds", "1", "--json", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert completed.returncode == 0, completed.stderr
+    planner_step = bench("planner_step")
+    real_make_planner, built = planner_step.make_planner, []
+
+    def make_planner(name, spec, **options):
+        planner = real_make_planner(name, spec, **options)
+        built.append((name, record_plans(planner)))
+        return planner
+
+    monkeypatch.setattr(planner_step, "make_planner", make_planner)
+    out, steps = tmp_path / "planner_step.json", 4
+    assert planner_step.main(["--steps", str(steps), "--rounds", "1", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    assert [entry["planner"] for entry in report["planners"]] == sorted(available_planners())
+    names = sorted(available_planners())
+    assert [entry["planner"] for entry in report["planners"]] == names
+    # The reference closed loop's mppi first, then one fresh planner per registered name (one round),
+    # each planning the closed loop's first problems: its states and the observer's predictions.
+    (_, closed_loop), *timed = built
+    assert [name for name, _ in timed] == names and report["problems"] == steps
+    for _, problems in timed:
+        assert len(problems) == steps
+        for problem, expected in zip(problems, closed_loop):
+            np.testing.assert_array_equal(problem.state, expected.state)
+            np.testing.assert_array_equal(problem.goal, expected.goal)
+            for field in ("weights", "means", "covariances"):
+                np.testing.assert_array_equal(
+                    getattr(problem.ego_prediction, field), getattr(expected.ego_prediction, field)
+                )
     for entry in report["planners"]:
-        assert entry["warm_steps"] == 3
+        assert entry["warm_steps"] == steps - 1
         assert 0 < entry["warm_median_ms"] <= entry["warm_p90_ms"] <= entry["warm_max_ms"]
         assert entry["failed_steps"] == 0
 
@@ -275,20 +278,28 @@ def test_sweep_scaling_benchmark_times_the_same_sweep_on_every_executor(tmp_path
 
     def run_sweep(episode, runs, path, columns, **options):
         result = real_run_sweep(episode, runs, path, columns, **options)
-        sweeps.append((path.stem, episode.args[0].max_time_s, result))
+        sweeps.append((path.stem, episode.args[0].max_time_s, result, options))
         return result
 
     monkeypatch.setattr(sweep_scaling, "run_sweep", run_sweep)
+    # One worker process per executor (each costs its import of the project; one shows the same
+    # rows as two would: tests/experiment/test_sweep_executors.py covers a pool of 2).
     out, repeats = tmp_path / "sweep.json", 1
-    assert sweep_scaling.main(["--repeats", str(repeats), "--runs", "1", "--max-time-s", "2", "--json", str(out)]) == 0
+    argv = ["--repeats", str(repeats), "--runs", "1", "--max-time-s", "2", "--workers", "1", "--json", str(out)]
+    assert sweep_scaling.main(argv) == 0
     report = json.loads(out.read_text())
-    executors = ["in-process", "pool-2", "dask-2"]
+    executors = ["in-process", "pool-1", "dask-1"]
     assert [entry["executor"] for entry in report["executors"]] == executors
     assert report["sweep"]["total_runs"] == 4 and report["sweep"]["max_time_s"] == 2.0
-    # What is timed is the real sweep of the same 4 runs, --repeats times per executor, in alternation;
-    # every executor gives the in-process rows (wall-clock columns aside), all ok.
-    assert [name for name, _, _ in sweeps] == executors * repeats
-    assert {max_time for _, max_time, _ in sweeps} == {2.0}
+    assert report["sweep"]["workers"] == 1
+    # What is timed is the real sweep of the same 4 runs, --repeats times per executor, in alternation,
+    # on the executor its name says; every executor gives the in-process rows (wall-clock columns
+    # aside), all ok.
+    assert [name for name, _, _, _ in sweeps] == executors * repeats
+    assert {max_time for _, max_time, _, _ in sweeps} == {2.0}
+    options = {name: options for name, _, _, options in sweeps}
+    assert options["in-process"] == {} and options["pool-1"] == {"workers": 1}
+    assert list(options["dask-1"]) == ["dask_address"] and options["dask-1"]["dask_address"].startswith("tcp://")
 
     def behaviour(result):
         return [
@@ -299,13 +310,21 @@ def test_sweep_scaling_benchmark_times_the_same_sweep_on_every_executor(tmp_path
 
     reference = behaviour(sweeps[0][2])
     assert len(reference) == 4 and all(row["status"] == "ok" for row in reference)
-    assert all(behaviour(result) == reference for _, _, result in sweeps)
+    assert all(behaviour(result) == reference for _, _, result, _ in sweeps)
     assert positive_finite(report["dask_cluster_start_s"])
     in_process = report["executors"][0]["median_s"]
     for entry in report["executors"]:
         assert len(entry["all_s"]) == repeats and all(positive_finite(value) for value in entry["all_s"])
         assert entry["median_s"] == statistics.median(entry["all_s"])
         assert entry["speedup_vs_in_process"] == pytest.approx(in_process / entry["median_s"], rel=1e-12)
+
+
+def test_sweep_scaling_refuses_fewer_than_one_worker_before_starting_anything(bench, monkeypatch, capsys):
+    sweep_scaling = bench("sweep_scaling")
+    monkeypatch.setattr(sweep_scaling, "run_sweep", None)  # nothing may run
+    with pytest.raises(SystemExit):
+        sweep_scaling.main(["--workers", "0"])
+    assert "--workers: expected at least 1, got 0" in capsys.readouterr().err
 
 
 def test_road_mppi_step_benchmark_quick_writes_its_json(tmp_path):

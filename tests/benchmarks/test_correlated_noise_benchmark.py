@@ -1,4 +1,5 @@
-"""``benchmarks/mppi_correlated_noise.py --quick`` runs end to end and writes the JSON its docstring promises.
+"""``benchmarks/mppi_correlated_noise.py --quick`` runs end to end (in this process) and writes the JSON its
+docstring promises.
 
 Oracles: the rho = 0 rows against the executed speeds of the same seeded episodes simulated here
 without the script (the default scenario, no planner override: so the ``noise_correlation = 0``
@@ -6,10 +7,11 @@ override is also checked to be the default), |acc| and |jerk| computed from thos
 the summary and the paired changes against numpy over the JSON's own rows.
 """
 
+import contextlib
+import importlib
+import io
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,12 +40,16 @@ ROW_KEYS = {
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
+    """The --quick study's JSON, run once for this module in this process (``main``; a subprocess would
+    import the project a second time)."""
     out = tmp_path_factory.mktemp("correlated") / "study.json"
-    completed = subprocess.run(
-        [sys.executable, str(SCRIPT), "--quick", "--json", str(out)], capture_output=True, text=True, timeout=600
-    )
-    assert completed.returncode == 0, completed.stderr
-    assert "| lambda | rho |" in completed.stdout  # the table is printed
+    printed = io.StringIO()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.syspath_prepend(str(SCRIPT.parent))
+        script = importlib.import_module(SCRIPT.stem)
+        with contextlib.redirect_stdout(printed):
+            assert script.main(["--quick", "--json", str(out)]) == 0
+    assert "| lambda | rho |" in printed.getvalue()  # the table is printed
     return json.loads(out.read_text())
 
 

@@ -1,22 +1,31 @@
-"""``benchmarks/road_planners_step.py`` runs end to end and writes the JSON its docstring promises (no timing)."""
+"""``benchmarks/road_planners_step.py`` runs end to end and writes the JSON its docstring promises (no timing).
+
+It runs in this process (``main``), so that the planners it builds can be followed: every planner of
+every case plans exactly the replayed problems of the ego's closed loop of its scene, in order, once.
+"""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
-
-BENCHMARK = Path(__file__).resolve().parents[2] / "benchmarks" / "road_planners_step.py"
 
 
-def test_road_planners_benchmark_writes_every_planner_next_to_mppi(tmp_path):
+def test_road_planners_benchmark_writes_every_planner_next_to_mppi(tmp_path, bench, planners_built):
+    script = bench("road_planners_step")
+    built, replays = planners_built(script)
     out = tmp_path / "road_planners.json"
-    completed = subprocess.run(
-        [sys.executable, str(BENCHMARK), "--quick", "--json", str(out)], capture_output=True, text=True, timeout=900
-    )
-    assert completed.returncode == 0, completed.stderr
+    assert script.main(["--quick", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["settings"]["quick"] is True
     assert report["settings"]["planners"] == ["mppi", "casadi_mpc", "convex_qp"]
+    # --quick: one round; per case (others, lambda) a fresh planner of every kind replays the ego's
+    # problems of that scene's closed loop (1 other vehicle: t-junction, 2: t-junction-3).
+    assert [len(problems) for problems in replays] == [report["replayed_steps"][str(others + 1)] for others in (1, 2)]
+    assert all(len(problems) > 1 for problems in replays)
+    cases_in_order = [(others, value) for others in (1, 2) for value in (0.0, 5.0)]
+    assert [(name, value) for name, value, _ in built] == [
+        (name, value) for _, value in cases_in_order for name in report["settings"]["planners"]
+    ]
+    for index, (_, _, problems) in enumerate(built):
+        replayed = replays[cases_in_order[index // len(report["settings"]["planners"])][0] - 1]
+        assert len(problems) == len(replayed) and all(a is b for a, b in zip(problems, replayed))
     cases = report["cases"]
     assert {(case["planner"], case["others"], case["lambda"]) for case in cases} == {
         (planner, others, value)
@@ -43,6 +52,7 @@ def test_road_planners_benchmark_writes_every_planner_next_to_mppi(tmp_path):
             case["warm_median_ms"] > 0 and case["warm_steps"] == report["replayed_steps"][str(case["others"] + 1)] - 1
         )
         assert case["warm_steps"] > 0
+        assert 0 < case["warm_median_ms"] <= case["warm_p90_ms"] <= case["warm_max_ms"]
         mppi = next(
             c for c in cases if (c["planner"], c["others"], c["lambda"]) == ("mppi", case["others"], case["lambda"])
         )

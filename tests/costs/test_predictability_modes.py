@@ -13,6 +13,7 @@ from pa_compare.costs.predictability_modes import (
     PredictabilityMode,
     adaptive_lambda,
     constrained_lambda,
+    constrained_search,
     effective_sample_size,
     ess_temperature,
     lexicographic_feasible,
@@ -23,6 +24,7 @@ from pa_compare.costs.predictability_modes import (
     softmax_weights,
     weight_shift,
     weight_shift_lambda,
+    weight_shift_search,
 )
 from pa_compare.experiment.request import RunRequest
 from pa_compare.experiment.sweep import Run, plan_runs
@@ -355,6 +357,14 @@ def test_mode_usage_errors_name_the_setting():
     for fraction in (0.0, 1.0, float("nan")):
         with pytest.raises(ValueError, match="predictability_ess_fraction"):
             PredictabilityMode("lexicographic", ess_fraction=fraction)
+    task, kl = _samples(0)
+    for saturation in (0.0, -0.5, 1.5, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="predictability_saturation"):
+            PredictabilityMode("adaptive", saturation=saturation)
+        with pytest.raises(ValueError, match="predictability_saturation"):
+            weight_shift_lambda(0.3, task, kl, _absolute, saturation)
+        with pytest.raises(ValueError, match="predictability_saturation"):
+            constrained_lambda(0.2, task, kl, _absolute, saturation)
 
 
 @pytest.mark.parametrize(
@@ -390,3 +400,202 @@ def test_mixture_prediction_kl_is_zero_at_a_matching_gaussian():
     cov = np.full((1, 1, 2, 2), 0.0)
     cov[..., :, :] = 0.01 * np.eye(2)
     assert np.isclose(mixture_prediction_kl(positions, np.ones((1, 1)), positions[:, None], cov), 0.0)
+
+
+# --- the saturation rule: where the criterion does not bind, the smallest lambda that gets `saturation`
+# of what the bracket's top gets (adaptive: of its weight shift; lexicographic: of the E_w[K] reduction)
+
+
+def _weighted_kl(task, kl, weight, temperature_of):
+    """``E_w(weight)[K]`` by hand, ``w`` the softmax of ``J + weight K`` at its own temperature."""
+    combined = task + weight * kl
+    values = np.exp(-(combined - combined.min()) / temperature_of(combined))
+    return float(values @ kl / values.sum())
+
+
+def _unreachable_rho(task, kl, temperature_of):
+    """A ``rho`` above the shift at the bracket's top (the saturated branch), halfway to 1."""
+    at_top = weight_shift(task, kl, _bracket(task, kl)[1], temperature_of)
+    assert at_top < 1.0 - 1e-6
+    return 0.5 * (1.0 + at_top)
+
+
+def test_saturated_weight_shift_in_closed_form():
+    # J = (0, a), K = (0, b): the KL agrees with the task. At an absolute temperature T the shift is
+    # w_0(lambda) - w_0(0) with w_0 = sigmoid((a + lambda b) / T), below rho = 0.6 at the top (w_0(0) is
+    # already 0.79); the saturated target s * shift(top) is met at lambda = (T logit(w_0(0) + target) - a) / b.
+    a, b, temperature, saturation = 2.0, 5.0, 1.5, 0.9
+    task, kl = np.array([0.0, a]), np.array([0.0, b])
+
+    def sigmoid(x):
+        return 1.0 / (1.0 + np.exp(-x))
+
+    top = _bracket(task, kl)[1]
+    at_top = sigmoid((a + top * b) / temperature) - sigmoid(a / temperature)
+    assert at_top < 0.6
+    first = sigmoid(a / temperature) + saturation * at_top
+    exact = (temperature * np.log(first / (1.0 - first)) - a) / b
+    found, branch = weight_shift_search(0.6, task, kl, lambda _costs: temperature, saturation)
+    assert branch == "saturated"
+    assert exact <= found <= exact * WEIGHT_SHIFT_RESOLUTION * (1 + 1e-12)
+    assert weight_shift_search(0.6, task, kl, lambda _costs: temperature, 1.0) == (top, "top")
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+@pytest.mark.parametrize("saturation", [0.5, 0.9])
+def test_saturated_weight_shift_against_a_dense_grid(temperature_of, saturation):
+    """Oracle: the shift on a log-grid finer than the resolution. The answer reaches the target
+    ``saturation * shift(top)`` and one resolution step below does not (a crossing); where the grid's
+    shift reaches the target on a suffix (one crossing), the grid's first such lambda brackets it."""
+    single_crossings = 0
+    for seed in range(10):
+        task, kl = _correlated_samples(seed, correlation=(0.95, 0.8, 0.6, 0.9, 0.7)[seed % 5])
+        rho = _unreachable_rho(task, kl, temperature_of)
+        low, high = _bracket(task, kl)
+        at_top = weight_shift(task, kl, high, temperature_of)
+        target = saturation * at_top
+        found, branch = weight_shift_search(rho, task, kl, temperature_of, saturation)
+        assert branch == "saturated"
+        grid = np.geomspace(low, high, 3000)
+        reaches = np.array([weight_shift(task, kl, weight, temperature_of) >= target for weight in grid])
+        if reaches[0]:
+            assert found == low
+            continue
+        assert weight_shift(task, kl, found, temperature_of) >= target
+        below = np.geomspace(found / WEIGHT_SHIFT_RESOLUTION, found, 60)[:-1]
+        assert any(weight_shift(task, kl, weight, temperature_of) < target for weight in below)
+        first = int(np.flatnonzero(reaches)[0])
+        if reaches[first:].all():
+            single_crossings += 1
+            step = grid[1] / grid[0]
+            assert grid[first] / step <= found * (1 + 1e-12)
+            assert found <= grid[first] * WEIGHT_SHIFT_RESOLUTION * (1 + 1e-12)
+    assert single_crossings >= 6  # the oracle's branch is exercised
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+@pytest.mark.parametrize("saturation", [0.5, 0.9])
+def test_saturated_constrained_lambda_against_a_dense_grid(temperature_of, saturation):
+    """Oracle: ``E_w[K]`` on a log-grid. Where the constraint holds at the top, the answer meets the
+    KL target ``E_top[K] + (1 - s) (E_0[K] - E_top[K])`` and the constraint, and one resolution step
+    below misses the target (a crossing) unless it is the bracket's bottom or the top; on one
+    crossing the grid's first lambda meeting the target brackets it."""
+    slack = 0.2
+    single_crossings = saturated_cases = 0
+    for seed in range(10):
+        task, kl = _correlated_samples(seed, correlation=(0.95, 0.8, 0.6, 0.9, 0.7)[seed % 5])
+        low, high = _bracket(task, kl)
+        budget = slack * (np.median(task) - task.min())
+        found, branch = constrained_search(slack, task, kl, temperature_of, saturation)
+        if _excess_task(task, kl, high, temperature_of) > budget:  # the constraint binds: not this branch
+            assert branch != "saturated"
+            continue
+        saturated_cases += 1
+        at_zero, at_top = _weighted_kl(task, kl, 0.0, temperature_of), _weighted_kl(task, kl, high, temperature_of)
+        assert at_top < at_zero
+        target = at_top + (1.0 - saturation) * (at_zero - at_top)
+        assert branch == "saturated"
+        assert _excess_task(task, kl, found, temperature_of) <= budget + 1e-12
+        grid = np.geomspace(low, high, 3000)
+        meets = np.array([_weighted_kl(task, kl, weight, temperature_of) <= target for weight in grid])
+        if meets[0]:
+            assert found == low
+            continue
+        if found == high:  # the lambda found broke the constraint
+            continue
+        assert _weighted_kl(task, kl, found, temperature_of) <= target * (1 + 1e-12)
+        below = np.geomspace(found / WEIGHT_SHIFT_RESOLUTION, found, 60)[:-1]
+        assert any(_weighted_kl(task, kl, weight, temperature_of) > target for weight in below)
+        first = int(np.flatnonzero(meets)[0])
+        if meets[first:].all():
+            single_crossings += 1
+            step = grid[1] / grid[0]
+            assert grid[first] / step <= found * (1 + 1e-12)
+            assert found <= grid[first] * WEIGHT_SHIFT_RESOLUTION * (1 + 1e-12)
+    assert saturated_cases >= 6 and single_crossings >= 4  # the oracle's branches are exercised
+
+
+def test_saturated_constrained_lambda_keeps_the_constraint_first():
+    # Random small clouds (E_w[J] need not be monotone there): whenever the saturated branch is taken,
+    # its lambda meets the task constraint (the first lexicographic level), checked by hand.
+    rng = np.random.default_rng(21)
+    checked = 0
+    for _ in range(200):
+        task, kl = rng.gamma(2.0, 3.0, 40), rng.gamma(2.0, 3.0, 40)
+        found, branch = constrained_search(0.2, task, kl, _absolute, 0.9)
+        if branch != "saturated":
+            continue
+        checked += 1
+        budget = 0.2 * (np.median(task) - task.min())
+        assert _excess_task(task, kl, found, _absolute) <= budget + 1e-12
+    assert checked > 0
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+def test_saturation_one_is_the_brackets_top(temperature_of):
+    for seed in range(6):
+        task, kl = _correlated_samples(seed, correlation=0.9)
+        top, rho = _bracket(task, kl)[1], _unreachable_rho(task, kl, temperature_of)
+        assert weight_shift_search(rho, task, kl, temperature_of, 1.0) == (top, "top")
+        assert constrained_search(0.2, task, kl, temperature_of, 1.0) == (top, "top")
+        # and strictly below it when saturated (the rule's point)
+        assert weight_shift_search(rho, task, kl, temperature_of, 0.9)[0] < top
+        assert constrained_search(0.2, task, kl, temperature_of, 0.9)[0] < top
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+def test_saturation_changes_nothing_where_the_criterion_binds(temperature_of):
+    """Random cases where the shift reaches rho (adaptive) or the constraint binds (lexicographic):
+    every saturation gives the same lambda, bit for bit, and the branch is not the saturated one."""
+    rng = np.random.default_rng(5)
+    adaptive_cases = lexicographic_cases = 0
+    for seed in range(40):
+        correlation = float(rng.uniform(-0.9, 0.3))
+        task, kl = _correlated_samples(100 + seed, correlation=correlation, count=int(rng.integers(50, 400)))
+        rho = float(rng.uniform(0.05, 0.6))
+        found = {s: weight_shift_search(rho, task, kl, temperature_of, s) for s in (0.3, 0.9, 1.0)}
+        if found[1.0][1] in ("crossing", "bottom"):
+            adaptive_cases += 1
+            assert found[0.3] == found[0.9] == found[1.0]
+        found = {s: constrained_search(0.2, task, kl, temperature_of, s) for s in (0.3, 0.9, 1.0)}
+        if found[1.0][1] in ("crossing", "zero"):
+            lexicographic_cases += 1
+            assert found[0.3] == found[0.9] == found[1.0]
+    assert adaptive_cases >= 20 and lexicographic_cases >= 20
+
+
+@pytest.mark.parametrize("temperature_of", [_absolute, _relative], ids=["absolute", "relative"])
+def test_saturated_branches_are_scale_free(temperature_of):
+    task, kl = _correlated_samples(2, correlation=0.9)
+
+    def scaled(scale):
+        return lambda values: scale * temperature_of(values / scale)
+
+    rho = _unreachable_rho(task, kl, temperature_of)
+    for search, parameter in ((weight_shift_search, rho), (constrained_search, 0.2)):
+        found, branch = search(parameter, task, kl, temperature_of, 0.9)
+        assert branch == "saturated"
+        # a power of two scales every product and sum exactly: the same decisions, bit for bit
+        assert search(parameter, 4.0 * task, kl, scaled(4.0), 0.9) == (4.0 * found, branch)
+        assert search(parameter, 4.0 * task, 4.0 * kl, scaled(4.0), 0.9) == (found, branch)
+        rtol = WEIGHT_SHIFT_RESOLUTION - 1.0
+        assert np.isclose(search(parameter, 3.7 * task, kl, scaled(3.7), 0.9)[0], 3.7 * found, rtol=rtol)
+        assert np.isclose(search(parameter, task, 3.7 * kl, temperature_of, 0.9)[0], found / 3.7, rtol=rtol)
+
+
+def test_the_mode_and_the_module_default_carry_the_saturation(monkeypatch):
+    from pa_compare.costs import predictability_modes
+
+    task, kl = _correlated_samples(4, correlation=0.9)
+    rho = _unreachable_rho(task, kl, _relative)
+    for kind, search, parameter in (("adaptive", weight_shift_search, rho), ("lexicographic", constrained_search, 0.2)):
+        options = {"rho": parameter} if kind == "adaptive" else {"slack": parameter}
+        _, weight = mode_sample_weights(PredictabilityMode(kind, saturation=0.7, **options), task, kl, _relative)
+        assert weight == search(parameter, task, kl, _relative, 0.7)[0]
+        # no saturation on the mode (the planners' calls): the module's default, read at call time
+        monkeypatch.setattr(predictability_modes, "DEFAULT_SATURATION", 0.8)
+        _, weight = mode_sample_weights(PredictabilityMode(kind, **options), task, kl, _relative)
+        assert (
+            weight == search(parameter, task, kl, _relative, 0.8)[0] != search(parameter, task, kl, _relative, 1.0)[0]
+        )
+        monkeypatch.undo()

@@ -13,7 +13,7 @@ from pa_compare.costs.unicycle import CostConfig, evaluate_cost_terms, total_cos
 from pa_compare.planning.interface import CandidateGoals
 from pa_compare.prediction.observer import GoalObserver, GoalObserverConfig
 from planners.mppi.kernel import rollout_positions
-from planners.mppi.planner import MPPIConfig, MPPIPlanner
+from planners.mppi.planner import MPPIConfig, MPPIPlanner, read_only
 
 GOALS = CandidateGoals(((20.0, 10.0), (20.0, -10.0)), 1, (0.7, 0.3), (0.0, 0.0), 0.7)
 
@@ -76,8 +76,9 @@ def test_kernel_rollout_positions_equal_the_numpy_rollout():
     controls = random_controls(count=50, seed=3)
     out = np.empty((50, 20, 2))
     for series in (True, False):
+        # A read-only state, as the planner passes it (one compilation for both callers).
         rollout_positions(
-            np.array([1.0, -2.0, 0.4]), np.ascontiguousarray(controls.transpose(1, 2, 0)), 0.2, series, out
+            read_only([1.0, -2.0, 0.4]), np.ascontiguousarray(controls.transpose(1, 2, 0)), 0.2, series, out
         )
         expected = unicycle_rollout(np.array([1.0, -2.0, 0.4]), controls, 0.2)[:, 1:, :2]
         np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)

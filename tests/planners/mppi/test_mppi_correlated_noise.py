@@ -8,6 +8,7 @@ correlated sampler filters the same draws); the stationary process's moments (pe
 computed from the sample; determinism and thread-count independence by construction.
 """
 
+import inspect
 import json
 
 import numpy as np
@@ -87,14 +88,10 @@ def test_zero_correlation_is_bit_identical_to_the_white_noise_default(noise):
         for plan in plans[1:]:
             np.testing.assert_array_equal(plan.controls, plans[0].controls)
             np.testing.assert_array_equal(plan.rollouts, plans[0].rollouts)
-    # The kernels' default argument is the same white noise as an explicit 0.
-    chol = np.linalg.cholesky(np.array(SIGMA))
-    nominal, low, high = np.zeros((20, 2)), np.array(WIDE.low), np.array(WIDE.high)
-    omitted, explicit = np.empty((20, 2, 100)), np.empty((20, 2, 100))
-    sample_controls(nominal, chol, noise_generators(1), low, high, omitted)
-    np.testing.assert_array_equal(draw("numpy", 0.0, seed=1, samples=100, horizon=20, nominal=nominal)[0], omitted)
-    sample_controls_philox(nominal, chol, philox_key(1), 0, low, high, explicit)
-    np.testing.assert_array_equal(draw("philox", 0.0, seed=1, samples=100, horizon=20, nominal=nominal)[0], explicit)
+    # The kernels' default argument is an explicit 0 (checked on the Python signature: calling a kernel
+    # without the argument would compile a second specialisation of it, several seconds of CPU).
+    for kernel in (sample_controls, sample_controls_philox):
+        assert inspect.signature(kernel.py_func).parameters["correlation"].default == 0.0
 
 
 @pytest.mark.parametrize("noise", ["numpy", "philox"])

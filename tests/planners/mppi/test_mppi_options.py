@@ -15,7 +15,7 @@ from pa_compare.core.types import PlanningProblem
 from pa_compare.costs.unicycle import CostConfig, PredictabilityTables, evaluate_cost_terms, total_cost
 from pa_compare.prediction.observer import GoalObserver, GoalObserverConfig
 from planners.mppi.kernel import philox4x32, philox_normals, sample_and_cost_philox, sample_controls
-from planners.mppi.planner import MPPIConfig, MPPIPlanner, philox_key
+from planners.mppi.planner import MPPIConfig, MPPIPlanner, philox_key, read_only
 
 PROBLEM = PlanningProblem(np.array([0.0, 0.0, 0.4]), np.array([6.0, -3.0]))
 
@@ -185,8 +185,9 @@ def test_philox_samples_are_the_nominal_plus_cholesky_times_the_normals():
     tables = PredictabilityTables.disabled(30)
     inputs = planner._kernel_cost_inputs(PROBLEM, tables)
     costs = np.empty(4000)
+    # The planner's own argument types (a read-only state, the correlation given): one compilation.
     sample_and_cost_philox(
-        PROBLEM.state,
+        read_only(PROBLEM.state),
         nominal,
         planner._noise_chol,
         planner._noise_key,
@@ -196,6 +197,7 @@ def test_philox_samples_are_the_nominal_plus_cholesky_times_the_normals():
         inputs,
         planner._controls,
         costs,
+        config.noise_correlation,
     )
     z = philox_z(seed=config.seed, iteration=5)
     eps = planner._controls - nominal[:, :, None]
