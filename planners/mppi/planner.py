@@ -23,6 +23,7 @@ the last control is repeated (it is never wrapped around to the end).
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -400,9 +401,10 @@ class MPPIPlanner(MPPIWarmStart):
         return _Iteration(self._controls, self._weights, ess)
 
     def _mode_breakdown(self, states, controls, problem, tables) -> dict[str, np.ndarray]:
-        """The plan's cost terms, the predictability term with the weight the mode used
-        (adaptive: the last lambda_t; lexicographic: 1)."""
-        weight = self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
+        """The plan's cost terms, the predictability term with the weight the mode used (adaptive:
+        the last lambda_t; lexicographic ``constrained``: the last lambda*; the ``ess`` and ``spread``
+        rules, which have no lambda: 1)."""
+        weight = self.predictability_lambda if math.isfinite(self.predictability_lambda) else 1.0
         terms = evaluate_cost_terms(states, controls, problem, self._mode_cost, tables=tables)
         terms["predictability"] = terms["predictability"] * weight
         return terms

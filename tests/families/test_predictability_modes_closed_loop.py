@@ -96,6 +96,7 @@ def test_unicycle_lexicographic_is_the_planners_softmax_at_lambda_star_and_deter
     for bit), the same plans and lambda* for the same seed; the ``ess`` rule logs nan."""
     from pa_compare.core.types import PlanningProblem
     from pa_compare.costs.predictability_modes import PredictabilityMode, constrained_lambda
+    from pa_compare.costs.unicycle import evaluate_cost_terms
     from pa_compare.prediction.observer import GoalObserver
     from planners.mppi.planner import importance_step, softmax_temperature
 
@@ -121,6 +122,11 @@ def test_unicycle_lexicographic_is_the_planners_softmax_at_lambda_star_and_deter
         weights = np.empty_like(task)
         importance_step(planner.config, task + expected * kl, planner._controls, weights)
         np.testing.assert_array_equal(planner._weights, weights)
+        # The reported predictability term carries the lambda* the plan was chosen with.
+        terms = evaluate_cost_terms(
+            plan.states, plan.controls, problem, planner._mode_cost, tables=planner._predictability_tables(problem)
+        )
+        assert plan.cost_breakdown["predictability"] == pytest.approx(expected * terms["predictability"], rel=1e-12)
         runs.append((plan, planner.predictability_lambda))
     np.testing.assert_array_equal(runs[0][0].states, runs[1][0].states)
     assert runs[0][1] == runs[1][1]

@@ -16,7 +16,7 @@ from pa_compare.core.roads import Polyline
 from pa_compare.costs.road import ReferencePath
 from pa_compare.families.road.closed_loop import make_road_predictor
 from pa_compare.families.road.scenario import make_road_scenario
-from pa_compare.prediction.road import RoadPredictorConfig, RuleBasedRoadPredictor, find_conflicts
+from pa_compare.prediction.road import RoadPredictorConfig, RuleBasedRoadPredictor, _sigmoid, find_conflicts
 
 CONFIG = RoadPredictorConfig()
 LENGTH_M = 4.5
@@ -327,6 +327,14 @@ def test_the_pruned_and_cached_conflict_search_finds_what_measuring_every_vertex
         found = find_conflicts(references, distance_m, horizon_m)
         assert [(c.first, c.second, c.first_s_m, c.second_s_m, c.shared_downstream) for c in found] == expected
         assert len(expected) >= 4  # the random paths do meet, so the comparison is not vacuous
+
+
+def test_the_sigmoid_of_an_absent_vehicles_huge_arrival_gap_is_zero_not_an_overflow():
+    # A replayed vehicle parked 10^6 m away before it enters gives arrival-time gaps of ~1e5 s.
+    # Oracle: the overflow-free form e^x / (1 + e^x) of the same function for x < 0.
+    for value in (-1e5, -745.0, -700.0, -30.0, -0.5):
+        assert _sigmoid(value) == pytest.approx(math.exp(value) / (1.0 + math.exp(value)), rel=1e-12, abs=1e-300)
+    assert 0.0 <= _sigmoid(-1e5) < 1e-300 and _sigmoid(1e5) == 1.0 and _sigmoid(0.0) == 0.5
 
 
 def test_bad_input_is_rejected_naming_the_field():
