@@ -162,6 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="scenes per network (sumo, default 20) or scenario (generated)",
     )
+    commands.add_parser(
+        "precompile",
+        help="compile the planners' numba kernels into their on-disk cache (once after installing)",
+        description="Run one short episode of every compiled code path (unicycle and road MPPI with both noises, "
+        "the newton game solver), nothing recorded, so that numba's cache holds every kernel and later runs, "
+        "pool workers and tests load them instead of compiling (pa_compare/families/warm_up.py).",
+    )
     run = commands.add_parser("run", help="run an experiment and write its table, figure and recording")
     run.add_argument("scenario", help=f"one of: {', '.join(name for family in FAMILIES for name in family.scenarios)}")
     run.add_argument("--planners", type=_name_list, default=["mppi"], help="comma-separated planner names")
@@ -268,6 +275,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _record_traffic(args)
     if args.command == "train-predictor":
         return _train_predictor(args)
+    if args.command == "precompile":
+        from pa_compare.families.warm_up import precompile
+
+        print(f"precompiled in {precompile():.1f} s CPU")
+        return 0
     return _run(args)
 
 
@@ -276,7 +288,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
-        parser.error("a command is required: list, run or export")
+        parser.error("a command is required: list, run, export, precompile, record-traffic or train-predictor")
     if args.command == "run":
         _check_run_arguments(args.run_parser, args)
     if args.command == "export" and not args.path.parent.is_dir():

@@ -101,7 +101,7 @@ CASES = {
         ["--workers", "--dask", "leave --workers at 1"],
     ),
     "empty dask address": (["run", "single-agent", "--dask", " "], ["--dask", "tcp://HOST:8786"]),
-    "no command": ([], ["a command is required: list, run or export"]),
+    "no command": ([], ["a command is required: list, run, export, precompile"]),
     "unknown command": (["frobnicate"], ["COMMAND", "'frobnicate'", "'list'", "'export'", "'run'"]),
     "unknown option": (["run", "single-agent", "--bogus"], ["unrecognized arguments: --bogus"]),
     "no scenario": (["run"], ["required: scenario"]),

@@ -84,14 +84,14 @@ def project_points_pruned(points, vertices, arc_lengths, s_out, d_out):
         cx[b], cy[b] = 0.5 * (low_x + high_x), 0.5 * (low_y + high_y)
         reach = 0.0
         for v in range(first, last + 2):
-            reach = max(reach, math.hypot(vertices[v, 0] - cx[b], vertices[v, 1] - cy[b]))
+            reach = max(reach, _distance(vertices[v, 0] - cx[b], vertices[v, 1] - cy[b]))
         radius[b] = reach
     lower = np.empty(num_blocks)
     for i in range(points.shape[0]):
         x, y = points[i, 0], points[i, 1]
         nearest = -1
         for b in range(num_blocks):
-            lower[b] = math.hypot(x - cx[b], y - cy[b]) - radius[b]
+            lower[b] = _distance(x - cx[b], y - cy[b]) - radius[b]
             if nearest < 0 or lower[b] < lower[nearest]:
                 nearest = b
         # The candidate: the ends and the nearest block (an upper bound on the minimum gap).
@@ -132,6 +132,14 @@ def project_points_pruned(points, vertices, arc_lengths, s_out, d_out):
 
 
 @numba.njit(cache=True, inline="always")
+def _distance(dx, dy):
+    """``sqrt(dx^2 + dy^2)``: the pruning's distances (a bound, not a result: its rounding, within a few
+    ulp of ``math.hypot``'s, is inside the pruning margin). A library ``hypot`` per block and point was
+    most of the time of a plan's 21-point projection; this vectorises."""
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@numba.njit(cache=True, inline="always")
 def _closest(x, y, vertices, arc_lengths, first, last, best_gap, best_s, best_d):
     """``project_window``'s loop over segments ``first..last`` continuing from a best ``(gap, s, d)`` so far;
     returns the new ``(gap, s, d, gap of these segments alone)``."""
@@ -167,5 +175,15 @@ def project(points: np.ndarray, vertices: np.ndarray, arc_lengths: np.ndarray) -
     points = np.asarray(points, dtype=float)
     flat = np.ascontiguousarray(points.reshape(-1, 2))
     s, d = np.empty(len(flat)), np.empty(len(flat))
-    project_points_pruned(flat, vertices, arc_lengths, s, d)
+    project_points_pruned(flat, _read_only(vertices), _read_only(arc_lengths), s, d)
     return s.reshape(points.shape[:-1]), d.reshape(points.shape[:-1])
+
+
+def _read_only(values: np.ndarray) -> np.ndarray:
+    """A C-contiguous float64 read-only view: the road kernel's path arrays are read-only, and numba
+    specialises on the writeable flag, so every caller of ``project_points_pruned`` (the evaluator's
+    ``project``, the kernel's ``road_plan_terms``) hits one compiled version (a writeable path compiled
+    a second one, about 3 s of CPU on a fresh clone)."""
+    array = np.ascontiguousarray(values, dtype=float).view()
+    array.flags.writeable = False
+    return array

@@ -65,7 +65,11 @@ def bicycle_rollout(state: np.ndarray, controls: np.ndarray, dt_s: float, parame
     batch, horizon = controls.shape[:-2], controls.shape[-2]
     flat = np.ascontiguousarray(controls.reshape((-1, horizon, 2)))
     states = np.empty((flat.shape[0], horizon + 1, 5))
-    _bicycle_rollout_loop(state, flat, dt_s, parameters.as_array(), states)
+    # Read-only, as the road planner's parameters: one compiled ``bicycle_advance`` for both callers
+    # (numba specialises on the writeable flag; a writeable array here compiled it a second time).
+    frozen = parameters.as_array()
+    frozen.flags.writeable = False
+    _bicycle_rollout_loop(state, flat, dt_s, frozen, states)
     return states.reshape(batch + (horizon + 1, 5))
 
 

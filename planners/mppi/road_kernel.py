@@ -354,7 +354,12 @@ def road_plan_terms(inputs, states, controls, terms_out):
     """
     horizon = controls.shape[0]
     s, d = np.empty(horizon + 1), np.empty(horizon + 1)
-    project_points_pruned(states[:, :2], inputs.vertices, inputs.arc_lengths, s, d)
+    # The positions copied into a C-contiguous array: ``states[:, :2]`` is a strided ('A') view, which
+    # compiled ``project_points_pruned`` a second time besides the evaluator's C-contiguous points.
+    positions = np.empty((horizon + 1, 2))
+    for k in range(horizon + 1):
+        positions[k, 0], positions[k, 1] = states[k, 0], states[k, 1]
+    project_points_pruned(positions, inputs.vertices, inputs.arc_lengths, s, d)
     left = np.interp(s[1:], inputs.arc_lengths, inputs.room_left)
     right = np.interp(s[1:], inputs.arc_lengths, inputs.room_right)
     half_width, target_speed = inputs.half_width_m, inputs.target_speed_mps
@@ -428,7 +433,7 @@ def _start_road_rollouts(count, inputs):
     """Per-block rollout state and scratch, one array each (so LLVM can tell that they do not overlap).
 
     ``(x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch, tan_steer,
-    turn, turn_cos, turn_sin)``.
+    turn, turn_cos, turn_sin, limits)``.
     """
     state = inputs.state
     x = np.full(count, state[0])
@@ -448,9 +453,10 @@ def _start_road_rollouts(count, inputs):
     turn = np.empty(count)
     turn_cos = np.empty(count)
     turn_sin = np.empty(count)
+    limits = np.empty(count)
     return (
         x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch, tan_steer, turn,
-        turn_cos, turn_sin,
+        turn_cos, turn_sin, limits,
     )  # fmt: skip
 
 
@@ -466,7 +472,7 @@ def _road_step(k, lo, controls, inputs, segments, rollout, states_out):
     segments are gathers, which LLVM declines, and the scalar loop keeps the best segment in registers).
     """
     x, y, yaw, cos_yaw, sin_yaw, speed, steer, segment, previous_s, cost, s, d, scratch = rollout[:13]
-    tan_steer, turn, turn_cos, turn_sin = rollout[13:]
+    tan_steer, turn, turn_cos, turn_sin, limits = rollout[13:]
     dt_s, parameters = inputs.dt_s, inputs.parameters
     acceleration_weight, steer_rate_weight = inputs.acceleration_weight, inputs.steer_rate_weight
     l_f, l_r, max_speed, max_steer = parameters[0], parameters[1], parameters[2], parameters[3]
@@ -508,7 +514,7 @@ def _road_step(k, lo, controls, inputs, segments, rollout, states_out):
     _follow_on_path_block(x, y, inputs.vertices, inputs.arc_lengths, segments, inputs.window, segment, s, d)
     _add_path_terms(inputs, speed, segment, s, d, previous_s, cost)
     if inputs.other_circles.shape[1] > 0:
-        _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, scratch, cost)
+        _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, scratch, limits, cost)
     kl_weight = inputs.kl_step_weights[k]
     if kl_weight > 0.0:
         means, precisions, offset = inputs.kl_means, inputs.kl_precisions, inputs.kl_offsets[k]
@@ -607,7 +613,7 @@ def _add_path_terms(inputs, speed, segment, s, d, previous_s, cost):
 
 
 @numba.njit(cache=True, inline="always")
-def _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, smallest, cost):
+def _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, smallest, limits, cost):
     """The footprint collision term of step ``k`` against every other vehicle, for a block.
 
     Three circles on either footprint (the default ``Footprint``) take a loop of their own that keeps a
@@ -639,8 +645,15 @@ def _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, smallest, cost):
             # 0 and exp is not called: a far vehicle costs no library call (a cost is never -0, so
             # ``cost + 0`` is ``cost``). In the replayed t-junction-3 turn a fifth of the logged
             # rollouts' (step, vehicle) pairs are that far, in t-junction nearly half.
+            # Likewise where the term is too small to change the sample's cost so far (``cost + t`` rounds
+            # back to ``cost`` exactly: ``_exp_skip_limit``): on the replayed 2-others problems the
+            # kernel then takes 8.5% less CPU, the same costs to the bit.
+            limit_base = _exp_skip_base(scale)
+            bits = cost.view(np.int64)
+            for m in range(count):  # vectorised: the bound of every sample, then one test each
+                limits[m] = _exp_skip_limit(bits[m], limit_base)
             for m in range(count):
-                if not smallest[m] > _EXP_ZERO_QUADRATIC:
+                if not smallest[m] > limits[m]:
                     cost[m] += scale * math.exp(-0.5 * smallest[m])
         else:
             for m in range(count):
@@ -650,6 +663,42 @@ def _add_collisions(k, inputs, x, y, cos_yaw, sin_yaw, smallest, cost):
 #: A quadratic form beyond which ``exp(-q / 2)`` is exactly +0 (``e^-746`` is below half the smallest
 #: subnormal, 2.47e-324 = e^-745.13).
 _EXP_ZERO_QUADRATIC = 1492.0
+#: ``2 ln 2``, and the margin (in units of the quadratic form) of ``_exp_skip_limit`` (the bound's own
+#: rounding is about 1e-12 at quadratic forms of 1e3).
+_TWO_LN2 = 2.0 * math.log(2.0)
+_SKIP_MARGIN = 1e-3
+#: ``_exp_skip_limit``'s range: quadratic forms whose ``e^(-q/2)`` is a normal float (e^-700 = 1e-304),
+#: and the smallest biased exponent of a cost whose ``2^(E-54)`` is at least ``2^-1021``.
+_SKIP_MAX_QUADRATIC = 1400.0
+_SKIP_MIN_BIASED = 1023 - 1021 + 54
+
+
+@numba.njit(cache=True, inline="always")
+def _exp_skip_base(scale):
+    """The part of ``_exp_skip_limit`` that depends only on the term's ``scale`` (> 0, finite; 0 gives
+    -inf: every finite ``q`` skips, and ``cost + 0 * e^(-q/2)`` is ``cost``, never -0)."""
+    return 2.0 * math.log(scale) + _TWO_LN2 * (54 + 1023) + _SKIP_MARGIN
+
+
+@numba.njit(cache=True, inline="always")
+def _exp_skip_limit(cost_bits, base):
+    """The quadratic form beyond which ``cost + scale * exp(-q / 2)`` is exactly ``cost``, from the
+    ``int64`` bits of ``cost`` and ``base = _exp_skip_base(scale)``; at most ``_EXP_ZERO_QUADRATIC``.
+
+    With ``|cost|`` in ``[2^E, 2^(E+1))`` (a normal float, biased exponent ``E + 1023``), the floats
+    next to ``cost`` are at least ``2^(E-53)`` away (the smaller spacing of the binade below, on the side
+    towards zero), so adding ``0 <= t < 2^(E-54)`` rounds back to ``cost``; and
+    ``t = scale e^(-q/2) < 2^(E-54)`` when ``q > 2 ln(scale) + 2 (54 - E) ln 2``, here with a margin of
+    ``_SKIP_MARGIN`` (far beyond the relative rounding of ``t`` and of this bound). That rounding is
+    relative only for normal numbers, so the bound is used only where ``e^(-q/2)`` is normal (a bound of
+    at most ``_SKIP_MAX_QUADRATIC``) and ``2^(E-54)`` is at least ``2^-1021`` (a subnormal ``t``, whose
+    rounding is absolute, is then below half of it). Else, and for a zero, subnormal, infinite or NaN
+    cost, the result is ``_EXP_ZERO_QUADRATIC``, the bound that holds for every cost.
+    """
+    biased = (cost_bits >> 52) & 0x7FF
+    bound = base - _TWO_LN2 * biased
+    usable = (bound <= _SKIP_MAX_QUADRATIC) & (biased >= _SKIP_MIN_BIASED) & (biased != 0x7FF)
+    return bound if usable else _EXP_ZERO_QUADRATIC
 
 
 @numba.njit(cache=True, inline="always")

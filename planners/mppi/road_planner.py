@@ -22,6 +22,7 @@ lambda_t (adaptive), ``nan`` (lexicographic) or the fixed lambda.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from dataclasses import replace
 from typing import Any
@@ -130,8 +131,9 @@ class RoadMPPIPlanner(MPPIWarmStart):
                     failures += 1
                 else:
                     # The weighted mean of samples that sit on a bound can pass it by a rounding error
-                    # (weights summing to 1 +- 2 ulp): clip, so the executed control is inside the box.
-                    self._nominal, last_ess = config.bounds.clip(nominal), ess
+                    # (weights summing to 1 +- 2 ulp): clip, so the executed control is inside the box
+                    # (``config.bounds.clip``'s np.clip, with the bounds as arrays already).
+                    self._nominal, last_ess = np.clip(nominal, self._low, self._high, out=nominal), ess
         return self._finished_plan(
             problem, started, self.cost, tables, inputs, failures, iterations, final_ok, last_ess
         )
@@ -210,8 +212,9 @@ class RoadMPPIPlanner(MPPIWarmStart):
                     failures += 1
                 else:
                     self._nominal, last_ess = config.bounds.clip(nominal), ess
-        # The predictability term with the weight the mode used (adaptive: the last lambda_t; lexicographic: 1).
-        scale = self.predictability_lambda if self._mode.kind == "adaptive" else 1.0
+        # The predictability term with the weight the mode used (adaptive: the last lambda_t; lexicographic
+        # constrained: the last lambda*; the ess and spread rules, which have no lambda: 1).
+        scale = self.predictability_lambda if math.isfinite(self.predictability_lambda) else 1.0
         return self._finished_plan(
             problem, started, self._mode_cost, tables, full_inputs, failures, iterations, final_ok, last_ess, scale
         )

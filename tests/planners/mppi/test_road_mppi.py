@@ -36,6 +36,8 @@ from planners.mppi.road_kernel import (
     _EXP_ZERO_QUADRATIC,
     PLAN_TERM_NAMES,
     RoadKernelInputs,
+    _exp_skip_base,
+    _exp_skip_limit,
     _follow_on_path_block,
     _heaviest_distinct,
     _segment_tables,
@@ -638,3 +640,73 @@ def test_the_collision_exponentials_the_kernel_skips_are_exactly_zero():
         moved = PredictedVehicles(problem.others.circles + np.array([shift_m, 0.0]), covariances, 1.0)
         costs, _ = kernel_costs(planner, replace(problem, others=moved), controls)
         assert np.array_equal(costs, baseline) != counts
+
+
+def _cost_bits(cost: float) -> np.int64:
+    return np.array([cost]).view(np.int64)[0]
+
+
+def test_the_collision_exponentials_skipped_below_the_cost_spacing_change_no_cost():
+    """``_exp_skip_limit``: past it, ``cost + scale * exp(-q / 2)`` is exactly ``cost`` (so the kernel's
+    skip changes no bit), for costs of every sign and binade, at and just past powers of two (where the
+    spacing towards zero halves) and just below the next; not vacuous: 16 times that term (``q`` smaller
+    by ``8 ln 2``) changes every cost. A zero, subnormal, infinite or NaN cost gets the underflow bound."""
+    rng = np.random.default_rng(5)
+    exponents = np.arange(-1000, 1001, 23)
+    checked = 0
+    for exponent in exponents:
+        for mantissa in (1.0, 1.0 + 2.0**-52, 1.5, 2.0 - 2.0**-52, float(rng.uniform(1.0, 2.0))):
+            for sign in (1.0, -1.0):
+                cost = sign * math.ldexp(mantissa, int(exponent))
+                for scale in (1e-6, 0.37, 1.0, 20.0, 3e4):
+                    limit = _exp_skip_limit(_cost_bits(cost), _exp_skip_base(scale))
+                    if limit == _EXP_ZERO_QUADRATIC:
+                        continue  # the underflow bound (exp is +0 there: the test above)
+                    assert limit <= 1400.0  # e^(-q/2) normal
+                    for q in (limit, math.nextafter(limit, math.inf), limit + 1e-3, limit + 3.0):
+                        term = scale * math.exp(-0.5 * q)
+                        assert cost + term == cost, (cost, scale, q)
+                    larger = scale * math.exp(-0.5 * (limit - 8.0 * math.log(2.0)))
+                    assert cost + larger != cost, (cost, scale, limit)
+                    checked += 1
+    assert checked > 2000
+    for special in (0.0, 5e-324, 2.0**-1030, math.inf, -math.inf, math.nan):
+        assert _exp_skip_limit(_cost_bits(special), _exp_skip_base(1.0)) == _EXP_ZERO_QUADRATIC
+    # A zero weight skips every finite q: the term is +0 and a cost is never -0.
+    assert _exp_skip_limit(_cost_bits(1.0), _exp_skip_base(0.0)) == -math.inf
+
+
+def test_the_shared_compiled_functions_get_the_kernels_argument_types(monkeypatch):
+    """numba compiles a function once per argument types (the writeable flag and the layout included):
+    ``project`` (the evaluator's projection) must hand ``project_points_pruned`` the types of the plan
+    breakdown's call in ``road_plan_terms`` (fresh C-contiguous points and outputs, the planner's
+    read-only path arrays), and ``bicycle_rollout`` must hand ``bicycle_advance`` the planner's read-only
+    parameters, as ``road_plan_outputs`` does; else each compiles a second time on a fresh clone. The
+    callers' arguments are recorded here, whatever the caller's own arrays (writeable, strided)."""
+    from pa_compare.compiled import projection, rollouts
+
+    seen = {"project": [], "rollout": []}
+    original_project, original_loop = projection.project_points_pruned, rollouts._bicycle_rollout_loop
+
+    def recorded(name, original):
+        def call(*args):
+            seen[name].append(tuple(numba.typeof(value) for value in args))
+            return original(*args)
+
+        return call
+
+    monkeypatch.setattr(projection, "project_points_pruned", recorded("project", original_project))
+    monkeypatch.setattr(rollouts, "_bicycle_rollout_loop", recorded("rollout", original_loop))
+    problem, _ = turning_problem(np.random.default_rng(3))
+    planner = planner_for(EVERY_TERM)
+    inputs = planner._kernel_inputs(problem)
+    path = problem.reference.path
+    states = bicycle_rollout(problem.state, np.zeros((HORIZON, 2)), DT, VEHICLE)
+    writeable_vertices, writeable_lengths = path.vertices.copy(), path.arc_lengths.copy()
+    for points in (states[:, :2], np.ascontiguousarray(states[:, :2])):
+        projection.project(points, path.vertices, path.arc_lengths)
+        projection.project(points, writeable_vertices, writeable_lengths)
+    fresh_points, fresh_out = numba.typeof(np.empty((HORIZON + 1, 2))), numba.typeof(np.empty(HORIZON + 1))
+    kernel_call = (fresh_points, numba.typeof(inputs.vertices), numba.typeof(inputs.arc_lengths), fresh_out, fresh_out)
+    assert seen["project"] and set(seen["project"]) == {kernel_call}
+    assert seen["rollout"] and {types[3] for types in seen["rollout"]} == {numba.typeof(inputs.parameters)}

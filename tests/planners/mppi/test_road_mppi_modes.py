@@ -12,7 +12,13 @@ import pytest
 
 from pa_compare.core.types import Prediction
 from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode, constrained_lambda
-from pa_compare.costs.road import PredictedVehicles, RoadCostConfig, RoadCostTables, RoadPlanningProblem
+from pa_compare.costs.road import (
+    PredictedVehicles,
+    RoadCostConfig,
+    RoadCostTables,
+    RoadPlanningProblem,
+    road_cost_terms,
+)
 from planners.mppi.planner import importance_step, softmax_temperature
 from planners.mppi.road_kernel import road_rollout_costs
 from tests.planners.mppi.test_road_mppi import (
@@ -83,7 +89,11 @@ def test_the_non_fixed_modes_pull_the_plan_toward_the_ego_prediction(kind):
         assert plan_kl(pulled, prediction) < plan_kl(free, prediction)
         # adaptive: lambda_t; lexicographic (constrained rule): lambda*, both > 0 when the KL pulls
         assert np.isfinite(planner.predictability_lambda) and planner.predictability_lambda > 0
-        assert np.isfinite(pulled.cost_breakdown["predictability"])
+        # The reported term carries the lambda the plan was chosen with (the evaluator at lambda 1 times it).
+        at_one = road_cost_terms(pulled.states, pulled.controls, problem, cost)["predictability"]
+        assert pulled.cost_breakdown["predictability"] == pytest.approx(
+            planner.predictability_lambda * at_one, rel=1e-9
+        )
 
 
 def test_the_lexicographic_ess_rule_logs_no_lambda():
