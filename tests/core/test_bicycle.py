@@ -42,6 +42,7 @@ def test_rollout_equals_iterated_step_on_batches_and_beyond_the_limits():
 def test_scalar_advance_equals_the_numpy_step():
     rng = np.random.default_rng(1)
     parameters = VEHICLE.as_array()
+    parameters.flags.writeable = False  # as the rollouts pass it: one compiled specialisation, not two
     for _ in range(50):
         state = np.array([*rng.normal(0, 5, 2), rng.uniform(-3, 3), rng.uniform(0, 15), rng.uniform(-0.6, 0.6)])
         control = rng.normal(0, [10, 1])
