@@ -43,6 +43,8 @@ from llvmlite import ir as llvm_ir
 from numba.core import types
 from numba.extending import intrinsic
 
+from pa_compare.compiled.sfc64 import sfc64_standard_normals
+
 KL_CODES = {"weighted": 0, "variational": 1}
 NOISE_STREAMS = 4
 SERIES_ROTATION_MAX_ANGLE = 0.5  # rad; the Taylor series below is exact to float64 up to here
@@ -103,7 +105,8 @@ def sample_and_cost(
     Sample 0 is the nominal itself and sample 1 the zero action (both clipped); the others are
     ``clip(nominal + L z)`` with ``z ~ N(0, I)`` (``clip(nominal + L y)``, ``y`` the AR(1) filter of
     ``z``, when ``correlation > 0``), block ``c`` of the samples drawing from ``generators[c]``, step
-    by step.
+    by step. The planner calls ``sample_and_cost_inline`` (the same numbers, drawn from the
+    generators' state words); this one stays as its reference (``test_mppi_inline_noise.py``).
     """
     num_samples = costs_out.shape[0]
     num_blocks = len(generators)
@@ -131,6 +134,102 @@ def sample_and_cost(
                 mode_kls,
             )
         costs_out[lo:hi] = cost
+
+
+@numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH)
+def sample_and_cost_inline(
+    state,  # (3,)
+    nominal,  # (H, 2)
+    noise_chol,  # (2, 2) lower-triangular factor of the noise covariance
+    noise_states,  # tuple of NOISE_STREAMS (4,) uint64 SFC64 state words (sfc64_state), advanced
+    normals,  # (2 H (M - 2),) scratch, written: the raw normals (see below)
+    low,  # (2,)
+    high,  # (2,)
+    inputs,  # UnicycleCostInputs
+    controls_out,  # (H, 2, M) written: the clipped sampled control sequences
+    costs_out,  # (M,) written: total cost per sample
+    correlation=0.0,  # AR(1) coefficient rho in [0, 1) of the noise along the horizon; 0: white
+):
+    """``sample_and_cost`` with the draws made inline from the generators' own SFC64 state words: the
+    same normals, samples and costs to the bit, and the generators end in the same state.
+
+    Block ``c`` draws its samples' normals from ``noise_states[c]`` in one pass
+    (``sfc64_standard_normals``) into ``normals``: samples ``max(lo, 2) .. hi`` as ``(H, n_c, 2)`` in
+    C order, starting at ``2 H (max(lo, 2) - 2)``; that is the order in which ``_sample_step`` draws
+    them step by step (per step, per sample, ``z0`` then ``z1``).
+
+    Why: ``sample_and_cost`` takes the tuple of ``numpy.random.Generator`` objects, whose unboxing
+    costs numba tens of microseconds per call, and draws each number through the bit generator's
+    function pointer; ``sfc64_standard_normals`` draws the same numbers inline (the road planner's
+    ``road_sample_and_cost`` does the same).
+    """
+    num_samples = costs_out.shape[0]
+    horizon = nominal.shape[0]
+    for block in numba.prange(NOISE_STREAMS):
+        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
+        first = max(lo, 2)
+        start = 2 * horizon * (first - 2)  # the normals of the samples 2 .. first - 1 come before
+        drawn = max(hi - first, 0)
+        sfc64_standard_normals(noise_states[block], normals[start : start + 2 * horizon * drawn])
+        x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, inputs.kl_weights.shape[1])
+        y0, y1 = np.empty(drawn), np.empty(drawn)  # the AR(1) filter's state (rho > 0)
+        for k in range(horizon):
+            _controls_from_normals(
+                k, lo, hi, first, nominal, noise_chol, normals[start + 2 * drawn * k :], low, high, correlation, y0,
+                y1, controls_out,
+            )  # fmt: skip
+            _advance_and_cost_step(
+                controls_out[k, 0, lo:hi],
+                controls_out[k, 1, lo:hi],
+                k,
+                inputs,
+                x,
+                y,
+                cos_h,
+                sin_h,
+                cost,
+                mode_kls,
+            )
+        costs_out[lo:hi] = cost
+
+
+@numba.njit(cache=True, fastmath=_FAST_MATH)
+def _controls_from_normals(
+    k, lo, hi, first, nominal, noise_chol, normals, low, high, correlation, y0, y1, controls_out
+):  # fmt: skip
+    """Step ``k`` of samples ``[lo, hi)``: ``_sample_step`` / ``_correlated_sample_step`` with the draws
+    read from ``normals`` (step ``k``'s ``(hi - first, 2)`` pairs of samples ``first .. hi``), ``y0``,
+    ``y1`` ``(hi - first,)`` the AR(1) filter's state. Compiled on its own (not inlined) with the
+    sampling kernels' ``fastmath`` flags: the same expressions as ``_sample_step`` then contract into
+    the same fused multiply-adds, which is what keeps the bits."""
+    v0, w0 = nominal[k, 0], nominal[k, 1]
+    if lo <= 0 < hi:
+        controls_out[k, 0, 0] = min(max(v0, low[0]), high[0])
+        controls_out[k, 1, 0] = min(max(w0, low[1]), high[1])
+    if lo <= 1 < hi:
+        controls_out[k, 0, 1] = min(max(0.0, low[0]), high[0])
+        controls_out[k, 1, 1] = min(max(0.0, low[1]), high[1])
+    l00, l10, l11 = noise_chol[0, 0], noise_chol[1, 0], noise_chol[1, 1]
+    if correlation > 0.0:
+        innovation = math.sqrt(1.0 - correlation * correlation)
+        for j in range(hi - first):
+            z0, z1 = normals[2 * j], normals[2 * j + 1]
+            if k == 0:
+                y0[j], y1[j] = z0, z1
+            else:
+                y0[j] = correlation * y0[j] + innovation * z0
+                y1[j] = correlation * y1[j] + innovation * z1
+            v = v0 + l00 * y0[j]
+            w = w0 + l10 * y0[j] + l11 * y1[j]
+            controls_out[k, 0, first + j] = min(max(v, low[0]), high[0])
+            controls_out[k, 1, first + j] = min(max(w, low[1]), high[1])
+    else:
+        for j in range(hi - first):
+            z0, z1 = normals[2 * j], normals[2 * j + 1]
+            v = v0 + l00 * z0
+            w = w0 + l10 * z0 + l11 * z1
+            controls_out[k, 0, first + j] = min(max(v, low[0]), high[0])
+            controls_out[k, 1, first + j] = min(max(w, low[1]), high[1])
 
 
 @numba.njit(cache=True, parallel=True, fastmath=_FAST_MATH)

@@ -32,6 +32,7 @@ import numba
 import numpy as np
 
 from pa_compare.compiled.rollouts import unicycle_rollout
+from pa_compare.compiled.sfc64 import sfc64_state
 from pa_compare.core.dynamics import ControlBounds
 from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan, PlanningProblem
@@ -62,7 +63,7 @@ from planners.mppi.kernel import (
     logged_rollouts,
     rollout_costs,
     rollout_positions,
-    sample_and_cost,
+    sample_and_cost_inline,
     sample_and_cost_philox,
     sample_controls,
     sample_controls_philox,
@@ -280,6 +281,9 @@ class MPPIPlanner(MPPIWarmStart):
         # Only needed (and only filled) when the cost has stage terms.
         self._positions = np.empty((self.config.num_samples, self.config.horizon_steps, 2))
         self._weights = np.empty(self.config.num_samples)
+        # Scratch of ``sample_and_cost_inline``: the raw normals of one pass, ``(2 H (M - 2),)``.
+        self._normals = np.empty(2 * self.config.horizon_steps * max(self.config.num_samples - 2, 0))
+        self._noise_states = (None, ())  # (the generators, their SFC64 state views), set on first use
         # The cost's declared weights under their config names, as the kernel takes them (fixed per
         # planner); lambda reaches the kernel folded into the per-step table lambda gamma^k.
         weights = {
@@ -352,6 +356,13 @@ class MPPIPlanner(MPPIWarmStart):
             rollout_weights=rollout_weights,
             effective_sample_size=float("nan") if last is None else last.effective_sample_size,
         )
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles rebuild the views of the generators' state words (``_iterate``): a copied
+        view would hold a copy of the words, no longer the copied generators' own."""
+        state = self.__dict__.copy()
+        state["_noise_states"] = (None, ())
+        return state
 
     def _predictability_tables(self, problem: PlanningProblem) -> PredictabilityTables:
         if not self._mode.is_fixed:
@@ -465,11 +476,17 @@ class MPPIPlanner(MPPIWarmStart):
                     self.config.noise_correlation,
                 )
             else:
-                sample_and_cost(
+                # The numpy noise: drawn inside the kernel from the generators' own SFC64 state words
+                # (``sfc64_state``), the same numbers as drawing through the generators, which move
+                # on as if they had drawn them; the views are rebuilt when ``reset`` replaces them.
+                if self._noise_states[0] is not self._generators:
+                    self._noise_states = (self._generators, tuple(sfc64_state(g) for g in self._generators))
+                sample_and_cost_inline(
                     kernel_state,
                     self._nominal,
                     self._noise_chol,
-                    self._generators,
+                    self._noise_states[1],
+                    self._normals,
                     self._low,
                     self._high,
                     kernel_inputs,
