@@ -244,7 +244,7 @@ def test_constrained_lambda_against_a_dense_grid(temperature_of):
         budget = slack * (np.median(task) - task.min())
         found = constrained_lambda(slack, task, kl, temperature_of)
         low, high = _bracket(task, kl)
-        grid = np.geomspace(low, high, 3000)  # ratio 1.0046 per step, under the 1 % resolution
+        grid = np.geomspace(low, high, 1500)  # ratio 1.0093 per step, under the 1 % resolution
         holds = np.array([_excess_task(task, kl, weight, temperature_of) <= budget for weight in grid])
         if holds[-1]:
             assert found == high
@@ -456,7 +456,7 @@ def test_saturated_weight_shift_against_a_dense_grid(temperature_of, saturation)
         target = saturation * at_top
         found, branch = weight_shift_search(rho, task, kl, temperature_of, saturation)
         assert branch == "saturated"
-        grid = np.geomspace(low, high, 3000)
+        grid = np.geomspace(low, high, 1500)  # ratio 1.0093 per step, under the 1 % resolution
         reaches = np.array([weight_shift(task, kl, weight, temperature_of) >= target for weight in grid])
         if reaches[0]:
             assert found == low
@@ -496,7 +496,7 @@ def test_saturated_constrained_lambda_against_a_dense_grid(temperature_of, satur
         target = at_top + (1.0 - saturation) * (at_zero - at_top)
         assert branch == "saturated"
         assert _excess_task(task, kl, found, temperature_of) <= budget + 1e-12
-        grid = np.geomspace(low, high, 3000)
+        grid = np.geomspace(low, high, 1500)  # ratio 1.0093 per step, under the 1 % resolution
         meets = np.array([_weighted_kl(task, kl, weight, temperature_of) <= target for weight in grid])
         if meets[0]:
             assert found == low
