@@ -34,10 +34,10 @@ from pa_compare.compiled.projection import project_points_pruned, project_window
 from pa_compare.compiled.rollouts import bicycle_advance
 from pa_compare.compiled.sfc64 import sfc64_standard_normals
 from planners.mppi.kernel import (
-    _FAST_MATH,
     NOISE_STREAMS,
     SERIES_ROTATION_MAX_ANGLE,
     _block_bounds,
+    _controls_from_normals,
     _cos_sin_small,
 )
 
@@ -163,44 +163,6 @@ def road_sample_and_cost(
             )  # fmt: skip
             _road_step(k, lo, controls_out, inputs, segments, rollout, no_states)
         costs_out[lo:hi] = rollout[9]
-
-
-@numba.njit(cache=True, fastmath=_FAST_MATH)
-def _controls_from_normals(
-    k, lo, hi, first, nominal, noise_chol, normals, low, high, correlation, y0, y1, controls_out
-):  # fmt: skip
-    """Step ``k`` of samples ``[lo, hi)``: ``_sample_step`` / ``_correlated_sample_step`` of
-    ``planners/mppi/kernel.py`` with the draws read from ``normals`` (step ``k``'s ``(n, 2)`` pairs of
-    samples ``first .. hi``). Compiled on its own with the sampling kernel's ``fastmath`` flags, so
-    the same arithmetic (its contractions into fused multiply-adds) gives the same bits."""
-    v0, w0 = nominal[k, 0], nominal[k, 1]
-    if lo <= 0 < hi:
-        controls_out[k, 0, 0] = min(max(v0, low[0]), high[0])
-        controls_out[k, 1, 0] = min(max(w0, low[1]), high[1])
-    if lo <= 1 < hi:
-        controls_out[k, 0, 1] = min(max(0.0, low[0]), high[0])
-        controls_out[k, 1, 1] = min(max(0.0, low[1]), high[1])
-    l00, l10, l11 = noise_chol[0, 0], noise_chol[1, 0], noise_chol[1, 1]
-    if correlation > 0.0:
-        innovation = math.sqrt(1.0 - correlation * correlation)
-        for j in range(hi - first):
-            z0, z1 = normals[2 * j], normals[2 * j + 1]
-            if k == 0:
-                y0[j], y1[j] = z0, z1
-            else:
-                y0[j] = correlation * y0[j] + innovation * z0
-                y1[j] = correlation * y1[j] + innovation * z1
-            v = v0 + l00 * y0[j]
-            w = w0 + l10 * y0[j] + l11 * y1[j]
-            controls_out[k, 0, first + j] = min(max(v, low[0]), high[0])
-            controls_out[k, 1, first + j] = min(max(w, low[1]), high[1])
-    else:
-        for j in range(hi - first):
-            z0, z1 = normals[2 * j], normals[2 * j + 1]
-            v = v0 + l00 * z0
-            w = w0 + l10 * z0 + l11 * z1
-            controls_out[k, 0, first + j] = min(max(v, low[0]), high[0])
-            controls_out[k, 1, first + j] = min(max(w, low[1]), high[1])
 
 
 @numba.njit(cache=True)
