@@ -9,12 +9,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol, TypedDict
 
 from pa_compare.core.validation import check_integer
 from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode
+from pa_compare.experiment.config import ConfigError
 from pa_compare.experiment.progress import ProgressReporter
 from pa_compare.experiment.results import summarise
 from pa_compare.experiment.runner import Row
@@ -57,6 +59,29 @@ class SweptScenario(Protocol):
 MakePlanners = Callable[[Any, str, float, int, str], object]
 
 
+@contextmanager
+def planner_options_errors(planner: str, options: Mapping[str, Any]) -> Iterator[None]:
+    """Errors about ``planner_options.<planner>`` settings, led by that dotted path.
+
+    A planner factory names the bad field alone (``num_samples: must be ...``) or lists unknown
+    options; the user wrote them under ``[planner_options.<planner>]`` in a config file, so the error
+    is re-raised as a ``ConfigError`` with that path (the CLI then adds ``--config FILE``). Errors
+    about anything else (a message not led by one of ``options``' keys) pass unchanged.
+    """
+    try:
+        yield
+    except ConfigError:
+        raise
+    except ValueError as error:
+        message = str(error)
+        field = message.split(":", 1)[0].split(".", 1)[0]
+        if field in options:
+            raise ConfigError(f"planner_options.{planner}.{message}") from error
+        if message.startswith("unknown ") and " option(s) " in message:
+            raise ConfigError(f"planner_options.{planner}: {message}") from error
+        raise
+
+
 def plan_scenario_runs(
     scenarios: Mapping[str, SweptScenario],
     planners: Sequence[str],
@@ -93,7 +118,8 @@ def plan_scenario_runs(
         check_planners_solve(scenario.planner_options, kind, options_label)
         for planner in planners:
             for mode in modes if uses_predictability_weight(planner) else (FIXED,):  # unsupported modes fail here
-                make_planners(scenario, planner, mode.parameter, seed, mode.kind)  # bad planner options fail here
+                with planner_options_errors(planner, scenario.planner_options.get(planner, {})):
+                    make_planners(scenario, planner, mode.parameter, seed, mode.kind)  # bad planner options fail here
         for index in range(runs):
             scenario.initial_states(seed + index)  # perturbed starts that overlap or leave the road fail here
     return planned

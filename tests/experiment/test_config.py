@@ -59,11 +59,22 @@ def test_cli_rejects_config_entries_that_would_be_ignored(tmp_path, capsys, text
     assert not (tmp_path / "out" / "results.csv").exists()
 
 
+@pytest.mark.parametrize("scenario", ["single-agent", "swap-sym", "t-junction"])
+def test_a_bad_planner_option_value_is_named_by_its_config_path(tmp_path, capsys, scenario):
+    # The planner names the field alone; the error names where the user wrote it, in every family.
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[planner_options.mppi]\nnum_samples = -5\n")
+    assert cli.main(["run", scenario, "--config", str(bad), "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err
+    assert f"error: --config {bad}: planner_options.mppi.num_samples: must be an integer >= 1, got -5" in error
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
 def test_cli_reads_a_config_file_and_rejects_bad_planner_options(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[planner_options.mppi]\nsamples = 10\n")
     assert cli.main(["run", "single-agent", "--config", str(bad), "--out", str(tmp_path)]) == 2
-    assert "unknown MPPI option(s) samples" in capsys.readouterr().err
+    assert f"--config {bad}: planner_options.mppi: unknown MPPI option(s) samples" in capsys.readouterr().err
     broken = tmp_path / "broken.toml"
     broken.write_text("prediction_std_m = = 1\n")
     with pytest.raises(ValueError, match="broken.toml"):

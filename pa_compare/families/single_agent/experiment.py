@@ -11,7 +11,7 @@ from pa_compare.core.types import EpisodeLog
 from pa_compare.costs.predictability_modes import FIXED, PredictabilityMode, mode_planner_options
 from pa_compare.experiment.results import markdown_table, summarise
 from pa_compare.experiment.runner import ExperimentOutcome, ExperimentParts, Row, run_experiment, sweep_title
-from pa_compare.experiment.scenario_sweep import SweepOptions
+from pa_compare.experiment.scenario_sweep import SweepOptions, planner_options_errors
 from pa_compare.experiment.settings import settings_of
 from pa_compare.experiment.sweep import Run, SweepResult, plan_runs
 from pa_compare.families.single_agent.episode import (
@@ -95,11 +95,12 @@ def run_single_agent_experiment(
         # At the largest lambda: some checks only apply with a predictability term (a gradient
         # planner refuses a KL method without a closed form, e.g. monte_carlo, only for lambda > 0).
         weight = max(lambdas, default=0.0) if uses_predictability_weight(name) else 0.0
-        make_planner(name, scenario.planner_spec(weight, seed), **scenario.planner_options.get(name, {}))
-        for mode in modes if uses_predictability_weight(name) else ():
-            if not mode.is_fixed:  # a planner without the mode refuses it here
-                options = mode_planner_options(scenario.planner_options.get(name, {}), mode.kind, mode.parameter)
-                make_planner(name, scenario.planner_spec(1.0, seed), **options)
+        with planner_options_errors(name, scenario.planner_options.get(name, {})):
+            make_planner(name, scenario.planner_spec(weight, seed), **scenario.planner_options.get(name, {}))
+            for mode in modes if uses_predictability_weight(name) else ():
+                if not mode.is_fixed:  # a planner without the mode refuses it here
+                    options = mode_planner_options(scenario.planner_options.get(name, {}), mode.kind, mode.parameter)
+                    make_planner(name, scenario.planner_spec(1.0, seed), **options)
     base_title = sweep_title(SCENARIO_NAME, seed)
 
     def title(finished: Sequence[Row], runs_planned: Sequence[Run], sweep: SweepResult) -> str:
