@@ -66,9 +66,21 @@ sample ``m`` and ``J_m`` its task cost (every other term):
   ``slack`` is the run's ``lambda`` column; the ``constrained`` rule logs ``lambda*`` as the plan's
   ``predictability_lambda``, the other two ``nan``.
 
+- The **conflict floor** (both modes, default on: ``DEFAULT_CONFLICT_HYSTERESIS``; per mode
+  ``conflict_hysteresis``; off is the rule of before): at each plan call, if the closeness to another
+  agent is > 0 and did not fall since the previous call, every iteration's lambda (lambda_t, lambda*)
+  is at least the previous call's last lambda (``conflict_floor``). While the conflict grows the
+  rule may raise lambda, never lower it. Measured on swap-sym, the rules alone dropped lambda from
+  about 13 to about 1 exactly while the agents closed in; with the floor both modes reach the best
+  fixed lambda's planning effort (docs/design.md, "Predictability modes"). No parameter; no other
+  agent (the single agent) means closeness 0, so nothing changes there. In the lexicographic mode the
+  floor relaxes the slack constraint on the iterations where it binds (lambda above lambda*). The
+  MPPI planners (unicycle and road) apply it; the gradient MPC and the convex QP do not (their
+  adaptive mode is the rule alone).
+
 One setting for all experiments (no per-task tuning): ``DEFAULT_RHO``, ``DEFAULT_CONFLICT_GAIN``,
-``DEFAULT_SLACK``, ``DEFAULT_ESS_FRACTION``, ``DEFAULT_SATURATION`` below (and the default rules), the
-same in the single-agent, swapping and road experiments. ``DEFAULT_SATURATION`` is 1 (the bracket's
+``DEFAULT_SLACK``, ``DEFAULT_ESS_FRACTION``, ``DEFAULT_SATURATION``, ``DEFAULT_CONFLICT_HYSTERESIS``
+below (and the default rules), the same in the single-agent, swapping and road experiments. ``DEFAULT_SATURATION`` is 1 (the bracket's
 top): 0.9 was measured (docs/design.md, "Predictability modes", saturation) and helps the single
 agent's and the road's lexicographic mode but not swap-sym, so it stays opt-in.
 
@@ -110,6 +122,10 @@ WEIGHT_SHIFT_RESOLUTION = 1.01
 DEFAULT_SATURATION = 1.0
 #: adaptive: lambda_t is multiplied by up to 1 + this when another agent is within its collision radius.
 DEFAULT_CONFLICT_GAIN = 1.0
+#: adaptive and lexicographic ``constrained``: lambda does not fall while the conflict grows (the
+#: hysteresis ``conflict_floor``; docs/design.md, "Predictability modes", the conflict floor). False is
+#: the rule of before (the rule alone at every iteration). Read at call time when a mode passes ``None``.
+DEFAULT_CONFLICT_HYSTERESIS = True
 #: lexicographic: relative slack on the task cost (in units of the step's ``median J - min J``), in (0, 1].
 DEFAULT_SLACK = 0.2
 #: lexicographic (``spread``, the rule of before): the KL temperature as a fraction of its spread on F.
@@ -136,6 +152,11 @@ class PredictabilityMode:
         saturation: adaptive ``weight_shift`` and lexicographic ``constrained`` rules: the share of the
             bracket's top's effect that suffices where the rule's criterion does not bind, in (0, 1]
             (1: the bracket's top, the rule of before); ``None``: ``DEFAULT_SATURATION`` at call time.
+        conflict_hysteresis: adaptive and lexicographic ``constrained``: while the conflict grows
+            (another agent's closeness to the plan does not fall between plan calls, and is > 0),
+            lambda does not fall below the previous call's (``conflict_floor``); ``False``: the rule
+            alone, per iteration (the rule of before); ``None``: ``DEFAULT_CONFLICT_HYSTERESIS`` at
+            call time.
     """
 
     kind: str = "fixed"
@@ -147,6 +168,7 @@ class PredictabilityMode:
     lexicographic_rule: str = LEXICOGRAPHIC_RULES[0]
     ess_fraction: float = DEFAULT_ESS_FRACTION
     saturation: float | None = None
+    conflict_hysteresis: bool | None = None
 
     def __post_init__(self) -> None:
         check_mode_kind(self.kind)
@@ -170,6 +192,10 @@ class PredictabilityMode:
         check_slack(self.slack)
         if self.saturation is not None:
             check_saturation(self.saturation)
+        if self.conflict_hysteresis is not None and not isinstance(self.conflict_hysteresis, bool):
+            raise ValueError(
+                f"predictability_conflict_hysteresis: must be True, False or None, got {self.conflict_hysteresis!r}"
+            )
         if not (math.isfinite(self.temperature_fraction) and self.temperature_fraction > 0):
             raise ValueError(
                 f"predictability_temperature_fraction: must be finite and > 0, got {self.temperature_fraction}"
@@ -178,6 +204,15 @@ class PredictabilityMode:
     @property
     def is_fixed(self) -> bool:
         return self.kind == "fixed"
+
+    @property
+    def uses_conflict_floor(self) -> bool:
+        """Whether this mode's lambda is held by ``conflict_floor`` (its own setting, else the
+        module's ``DEFAULT_CONFLICT_HYSTERESIS``, read now); never for ``fixed`` and the
+        lexicographic ``ess`` / ``spread`` rules, which have no lambda to hold."""
+        if self.is_fixed or (self.kind == "lexicographic" and self.lexicographic_rule != "constrained"):
+            return False
+        return bool(DEFAULT_CONFLICT_HYSTERESIS if self.conflict_hysteresis is None else self.conflict_hysteresis)
 
     @property
     def parameter(self) -> float:
@@ -255,6 +290,29 @@ def conflict_closeness(positions: np.ndarray, centres: np.ndarray | None, radii:
     horizon = min(positions.shape[0], centres.shape[0])
     distances = np.linalg.norm(positions[:horizon, None, :] - centres[:horizon], axis=-1).min(axis=0)
     return float(np.max(radii / np.maximum(distances, np.maximum(radii, 1e-9))))
+
+
+def conflict_floor(
+    mode: PredictabilityMode, closeness: float, previous_closeness: float | None, previous_lambda: float
+) -> float:
+    """The lower bound on lambda for one plan call (the conflict hysteresis): ``previous_lambda``, the
+    lambda the previous plan call ended with, while the conflict grows (``closeness > 0`` and
+    ``closeness >= previous_closeness``, both ``conflict_closeness`` of consecutive plan calls), else 0.
+
+    Why: the paper's hint is to raise lambda "in safety-critical moments"; measured on swap-sym
+    (docs/design.md, "Predictability modes"), the per-iteration rules do the opposite: while the two
+    agents close in (9 m -> 4 m) the KL and the task disagree over the samples, TV reaches rho (the
+    constraint binds) and lambda falls from the bracket's top (about 13) to 0.003-0.03 of it for ~14
+    consecutive steps. With the floor the rule can raise lambda as the conflict grows but not lower it
+    until the other agent's predicted disc starts moving away from the plan; then the rule alone
+    applies again. No parameter; without other agents (closeness 0) the floor is 0, so the single
+    agent is unchanged, and the first call of an episode (``previous_closeness`` None) has none.
+    0 too when ``mode.uses_conflict_floor`` is False or ``previous_lambda`` is not finite."""
+    if not mode.uses_conflict_floor or previous_closeness is None or not math.isfinite(previous_lambda):
+        return 0.0
+    if closeness > 0.0 and closeness >= previous_closeness:
+        return max(float(previous_lambda), 0.0)
+    return 0.0
 
 
 def effective_sample_size(weights: np.ndarray) -> float:
@@ -367,18 +425,20 @@ def adaptive_lambda(
     kl_costs: np.ndarray,
     closeness: float,
     temperature_of: Callable[[np.ndarray], float] | None = None,
+    floor: float = 0.0,
 ) -> float:
     """lambda_t of the adaptive ``mode`` over one set of samples: its rule's lambda (``weight_shift_lambda``
-    or ``spread_lambda``) times ``1 + conflict_gain * closeness``. ``task_costs`` and ``kl_costs``
-    ``(M,)``; ``temperature_of`` (``weight_shift`` only, required there): the softmax temperature of
-    ``(M,)`` costs."""
+    or ``spread_lambda``) times ``1 + conflict_gain * closeness``, at least ``floor`` (``conflict_floor``;
+    0: the rule alone). ``task_costs`` and ``kl_costs`` ``(M,)``; ``temperature_of`` (``weight_shift``
+    only, required there): the softmax temperature of ``(M,)`` costs."""
     if mode.adaptive_rule == "spread":
         base = spread_lambda(mode.rho, task_costs, kl_costs)
     else:
         if temperature_of is None:
             raise ValueError("adaptive_lambda: the weight_shift rule needs the planner's temperature_of")
         base = weight_shift_lambda(mode.rho, task_costs, kl_costs, temperature_of, mode.saturation)
-    return base * (1.0 + mode.conflict_gain * closeness)
+    weight = base * (1.0 + mode.conflict_gain * closeness)
+    return max(weight, floor) if floor > 0.0 else weight
 
 
 def _expected_task(task: np.ndarray, kl: np.ndarray, weight: float, temperature_of, offset: float) -> float:
@@ -566,6 +626,7 @@ def mode_sample_weights(
     kl_costs: np.ndarray,
     temperature: float | Callable[[np.ndarray], float],
     closeness: float = 0.0,
+    floor: float = 0.0,
 ) -> tuple[np.ndarray, float]:
     """The importance weights of one sampling iteration under a non-fixed ``mode``, and the lambda used.
 
@@ -575,15 +636,17 @@ def mode_sample_weights(
     relative to their spread). Returns normalised weights (all zero when no sample is finite) and
     the lambda used: lambda_t (adaptive), lambda* (lexicographic ``constrained``; the weights are then
     the softmax of ``J + lambda* K``, of ``J`` alone at lambda* = 0), ``nan`` (lexicographic ``ess`` and
-    ``spread``, which weight no sum of the two).
+    ``spread``, which weight no sum of the two). ``floor``: the ``conflict_floor`` of this plan call
+    (adaptive and ``constrained``: lambda is at least it; 0: the rule alone).
     """
     temperature_of = temperature if callable(temperature) else (lambda _costs: float(temperature))
     if mode.kind == "adaptive":
-        weight = adaptive_lambda(mode, task_costs, kl_costs, closeness, temperature_of)
+        weight = adaptive_lambda(mode, task_costs, kl_costs, closeness, temperature_of, floor)
         costs = task_costs + weight * kl_costs if weight > 0 else task_costs
         return softmax_weights(costs, temperature_of(costs)), weight
     if mode.kind == "lexicographic" and mode.lexicographic_rule == "constrained":
         weight = constrained_lambda(mode.slack, task_costs, kl_costs, temperature_of, mode.saturation)
+        weight = max(weight, floor) if floor > 0.0 else weight
         costs = task_costs + weight * kl_costs if weight > 0 else task_costs
         return softmax_weights(costs, temperature_of(costs)), weight
     if mode.kind == "lexicographic":

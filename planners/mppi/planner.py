@@ -376,9 +376,10 @@ class MPPIPlanner(MPPIWarmStart):
     # --- the non-fixed predictability modes (pa_compare.costs.predictability_modes) -----------------
 
     def _mode_cost_inputs(self, problem: PlanningProblem, tables: PredictabilityTables):
-        """``(task inputs, KL inputs, closeness)``: the kernel inputs of the task terms alone (KL
-        off) and of the KL alone (every other weight 0, step weights ``gamma^k``), and how close the
-        nominal plan comes to the other agents' predicted discs."""
+        """``(task inputs, KL inputs, closeness, floor)``: the kernel inputs of the task terms alone (KL
+        off) and of the KL alone (every other weight 0, step weights ``gamma^k``), how close the
+        nominal plan comes to the other agents' predicted discs, and this call's lower bound on lambda
+        (``conflict_floor``: the previous call's last lambda while the closeness does not fall)."""
         horizon = self.config.horizon_steps
         full = self._kernel_cost_inputs(problem, tables)
         task = full._replace(kl_step_weights=read_only(np.zeros(horizon)))
@@ -391,20 +392,30 @@ class MPPIPlanner(MPPIWarmStart):
             obstacle_radii=radii,
         )
         closeness = 0.0
-        if problem.obstacles is not None and self._mode.kind == "adaptive":
+        hysteresis = self._mode.uses_conflict_floor
+        if problem.obstacles is not None and (self._mode.kind == "adaptive" or hysteresis):
             nominal_positions = unicycle_rollout(problem.state, self._nominal, self.config.dt_s)[1:, :2]
             closeness = conflict_closeness(nominal_positions, problem.obstacles.centres, problem.obstacles.radii)
-        return task, kl_only, closeness
+        floor = 0.0
+        if hysteresis:
+            # Imported here: the module's import block is outside this (the modes') block.
+            from pa_compare.costs.predictability_modes import conflict_floor
+
+            # The previous call's closeness; none on an episode's first call (``reset`` sets _first_step).
+            previous = None if self._first_step else getattr(self, "_mode_closeness", None)
+            floor = conflict_floor(self._mode, closeness, previous, self.predictability_lambda)
+            self._mode_closeness = closeness
+        return task, kl_only, closeness, floor
 
     def _iterate_mode(self, problem, tables, kernel_state, inputs) -> _Iteration | None:
         """One iteration of a non-fixed mode: the same samples as ``_iterate``, the task cost ``J``
         and the KL ``K`` apart, then the mode's weights."""
-        task_inputs, kl_inputs, closeness = inputs
+        task_inputs, kl_inputs, closeness, floor = inputs
         self._iterate(problem, tables, kernel_state, task_inputs, cost=self._mode_cost, split=True)
         if self._backend == "numba":
             rollout_costs(kernel_state, self._controls, kl_inputs, self._kl_costs)
         nominal, ess, self.predictability_lambda = mode_importance_step(
-            self.config, self._mode, self._costs, self._kl_costs, self._controls, self._weights, closeness
+            self.config, self._mode, self._costs, self._kl_costs, self._controls, self._weights, closeness, floor
         )
         if nominal is None:
             return None
@@ -603,6 +614,7 @@ def mode_importance_step(
     controls: np.ndarray,
     weights_out: np.ndarray,
     closeness: float = 0.0,
+    floor: float = 0.0,
 ) -> tuple[np.ndarray | None, float, float]:
     """``importance_step`` under a non-fixed predictability ``mode`` (every MPPI planner's one copy):
     from the task cost ``task`` ``(M,)`` and the KL ``kl`` ``(M,)`` (lambda = 1) of the same samples,
@@ -610,16 +622,18 @@ def mode_importance_step(
     lexicographic ``constrained``: lambda*; lexicographic ``ess`` / ``spread``: nan). ``weights_out``
     ``(M,)`` is written. The adaptive and the constrained rules measure the KL's effect on the weights
     with this planner's own temperature rule (``softmax_temperature``), and then take this planner's
-    own importance step at their lambda (at lambda 0: the step of ``task`` alone)."""
+    own importance step at their lambda (at lambda 0: the step of ``task`` alone). ``floor``: the plan
+    call's ``conflict_floor`` (adaptive and ``constrained``: lambda is at least it; 0: the rule alone)."""
 
     def temperature_of(costs: np.ndarray) -> float:
         return softmax_temperature(config, costs)
 
     if mode.kind == "adaptive" or mode.lexicographic_rule == "constrained":
         if mode.kind == "adaptive":
-            weight = adaptive_lambda(mode, task, kl, closeness, temperature_of)
+            weight = adaptive_lambda(mode, task, kl, closeness, temperature_of, floor)
         else:
             weight = constrained_lambda(mode.slack, task, kl, temperature_of, saturation=mode.saturation)
+            weight = max(weight, floor) if floor > 0.0 else weight
         costs = task + weight * kl if weight > 0 else task.copy()
         nominal, ess = importance_step(config, costs, controls, weights_out)
         return nominal, ess, weight

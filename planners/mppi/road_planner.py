@@ -34,7 +34,7 @@ from pa_compare.compiled.rollouts import bicycle_rollout
 from pa_compare.compiled.sfc64 import sfc64_state
 from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.types import Plan
-from pa_compare.costs.predictability_modes import conflict_closeness
+from pa_compare.costs.predictability_modes import conflict_closeness, conflict_floor
 from pa_compare.costs.road import (
     ROAD_COST_TERMS,
     ReferencePath,
@@ -196,7 +196,13 @@ class RoadMPPIPlanner(MPPIWarmStart):
         tables = RoadCostTables.build(problem, self._mode_cost, config.horizon_steps, self._collision_cache)
         full_inputs = self._kernel_inputs(problem, tables)
         task_inputs, kl_inputs = self._split_mode_inputs(full_inputs)
-        closeness = self._closeness(problem) if self._mode.kind == "adaptive" else 0.0
+        hysteresis = self._mode.uses_conflict_floor
+        closeness = self._closeness(problem) if self._mode.kind == "adaptive" or hysteresis else 0.0
+        floor = 0.0
+        if hysteresis:  # the previous call's last lambda while the closeness does not fall (conflict_floor)
+            previous = None if self._first_step else getattr(self, "_mode_closeness", None)
+            floor = conflict_floor(self._mode, closeness, previous, self.predictability_lambda)
+            self._mode_closeness = closeness
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
@@ -205,7 +211,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
                 # Same samples: only the KL is summed.
                 road_rollout_costs(kl_inputs, self._controls, self._kl_costs, self._states)
                 nominal, ess, self.predictability_lambda = mode_importance_step(
-                    config, self._mode, self._costs, self._kl_costs, self._controls, self._weights, closeness
+                    config, self._mode, self._costs, self._kl_costs, self._controls, self._weights, closeness, floor
                 )
                 final_ok = nominal is not None
                 if nominal is None:

@@ -107,8 +107,8 @@ class Probe:
             )
             return weights
 
-        def adaptive_lambda(mode, task, kl, closeness, temperature_of=None):
-            value = original_adaptive(mode, task, kl, closeness, temperature_of)
+        def adaptive_lambda(mode, task, kl, closeness, temperature_of=None, floor=0.0):
+            value = original_adaptive(mode, task, kl, closeness, temperature_of, floor)
             self._pending = {
                 "lambda_t": float(value),
                 "iqr_task": modes.robust_spread(task),
@@ -119,8 +119,8 @@ class Probe:
 
         original_constrained = self._original_constrained
 
-        def constrained_lambda(slack, task, kl, temperature_of):
-            value = original_constrained(slack, task, kl, temperature_of)
+        def constrained_lambda(slack, task, kl, temperature_of, saturation=None):
+            value = original_constrained(slack, task, kl, temperature_of, saturation)
             self._pending = {"lambda_star": float(value), "iqr_task": modes.robust_spread(task)}
             self._pending["iqr_kl"] = modes.robust_spread(kl)
             self._pending["task_ess_all"] = ess(modes.softmax_weights(task, temperature_of(task)))

@@ -49,8 +49,8 @@ METRICS = (
 
 
 def floored(original):
-    def constrained_lambda(slack, task_costs, kl_costs, temperature_of):
-        found = original(slack, task_costs, kl_costs, temperature_of)
+    def constrained_lambda(slack, task_costs, kl_costs, temperature_of, saturation=None):
+        found = original(slack, task_costs, kl_costs, temperature_of, saturation)
         if found == 0.0:
             return 0.0
         finite = np.isfinite(task_costs) & np.isfinite(kl_costs)

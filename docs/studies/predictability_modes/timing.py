@@ -40,9 +40,9 @@ def record(experiment: str) -> list[tuple]:
     calls: list[tuple] = []
     original = mppi.mode_importance_step
 
-    def recording(config, mode, task, kl, controls, weights_out, closeness=0.0):
+    def recording(config, mode, task, kl, controls, weights_out, closeness=0.0, floor=0.0):
         calls.append((config, mode, task.copy(), kl.copy(), controls.copy()))
-        return original(config, mode, task, kl, controls, weights_out, closeness)
+        return original(config, mode, task, kl, controls, weights_out, closeness, floor)
 
     mppi.mode_importance_step = recording
     # The road planner imported the name: patch its copy too.

@@ -113,7 +113,10 @@ def test_the_lexicographic_step_is_the_planners_own_softmax_at_lambda_star():
     cost = replace(EVERY_TERM, predictability_weight=1.0)
     runs = []
     for _ in range(2):
-        planner = planner_for(cost, seed=4, predictability=PredictabilityMode("lexicographic"))
+        # The rule alone (no conflict floor: the same problem each call, so the closeness holds and the
+        # floor would keep the previous lambda*; test_road_mppi_conflict_floor_holds_lambda covers it).
+        mode = PredictabilityMode("lexicographic", conflict_hysteresis=False)
+        planner = planner_for(cost, seed=4, predictability=mode)
         plans, lambdas = [], []
         for _step in range(3):
             plans.append(planner.plan(problem))
@@ -142,3 +145,42 @@ def test_adaptive_closeness_is_one_inside_another_vehicle_and_zero_without_other
         circles.copy(), np.broadcast_to(np.eye(2), (HORIZON, 1, 2, 2)).copy(), FOOTPRINT.radius_m
     )
     assert planner._closeness(replace(problem, others=others)) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("kind", ["adaptive", "lexicographic"])
+def test_road_mppi_conflict_floor_holds_lambda(kind):
+    """The conflict floor on the road (default on), call by call on ``turning_problem`` (other
+    vehicles near the plan): each call's lambda is the rule's own on that iteration's samples
+    (recomputed, no floor), or the larger of that and the previous call's while the closeness the
+    call used does not fall; the first call and the call after ``reset`` have no floor."""
+    from pa_compare.costs.predictability_modes import adaptive_lambda
+
+    problem, _ = turning_problem(np.random.default_rng(2))
+    planner = planner_for(
+        replace(EVERY_TERM, predictability_weight=1.0), seed=4, predictability=PredictabilityMode(kind)
+    )
+    assert planner._mode.uses_conflict_floor
+
+    def own():
+        def temperature_of(costs):
+            return softmax_temperature(planner.config, costs)
+
+        task, kl = planner._costs, planner._kl_costs
+        if kind == "adaptive":
+            return adaptive_lambda(planner._mode, task, kl, planner._mode_closeness, temperature_of)
+        return constrained_lambda(0.2, task, kl, temperature_of)
+
+    planner.plan(problem)
+    assert planner._mode_closeness > 0
+    assert planner.predictability_lambda == own()
+    previous, closeness, held = planner.predictability_lambda, planner._mode_closeness, 0
+    for _step in range(6):
+        planner.plan(problem)
+        grows = planner._mode_closeness >= closeness
+        assert planner.predictability_lambda == (max(own(), previous) if grows else own())
+        held += grows and previous > own()
+        previous, closeness = planner.predictability_lambda, planner._mode_closeness
+    assert held > 0  # the floor bound at least once here (else this would not test it)
+    planner.reset()
+    planner.plan(problem)
+    assert planner.predictability_lambda == own()
