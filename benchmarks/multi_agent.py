@@ -8,7 +8,10 @@ What is measured
        states (``--quick``: its first 6), interleaved state by state with the other solvers so machine
        load hits them alike; "warm" is every solve after the first of an episode. One entry per
        (agents, solver): ``warm_median_ms``, ``warm_p90_ms``, ``fallbacks`` (solves that did not converge), plus the
-       solve count and the median iterations; the printed table adds the ratio to the reference.
+       solve count and the median iterations, and ``continued``: the warm solves that converged only
+       past ``max_iterations`` (newton's continuation, ``game.continued_solver``; 0 for the others),
+       with ``continued_median_ms``, their median time (NaN if none); the printed table adds the
+       ratio to the reference.
     1. ``game_closed_loop``: wall-clock time of one warm-started game solve (4 agents of ``swap-sym``, 20 steps,
        the joint NLP of ``pa_compare.prediction.game``) from the states a closed loop produces: a
        seeded ``swap-sym`` episode at lambda = 0 and one at lambda = 2.5 are run and every step's solve
@@ -97,6 +100,7 @@ def bench_game_solvers(agents: int, episodes: list, max_states: int | None = Non
     times = {solver: [] for solver in GAME_SOLVERS}
     iterations = {solver: [] for solver in GAME_SOLVERS}
     fallbacks = dict.fromkeys(GAME_SOLVERS, 0)
+    continued = {solver: [] for solver in GAME_SOLVERS}  # solve times of the solves converged past the cap
     for scenario, states in episodes:
         states = states[:max_states]
         models = {
@@ -116,6 +120,8 @@ def bench_game_solvers(agents: int, episodes: list, max_states: int | None = Non
                 if step > 0:
                     times[solver].append(solution.solve_time_s)
                     iterations[solver].append(solution.iterations)
+                    if solution.status == "ok" and solution.iterations > model.config.max_iterations:
+                        continued[solver].append(solution.solve_time_s)
     rows = []
     for solver in GAME_SOLVERS:
         stats = _stats_ms(times[solver])
@@ -128,6 +134,8 @@ def bench_game_solvers(agents: int, episodes: list, max_states: int | None = Non
                 "fallbacks": fallbacks[solver],
                 "warm_solves": stats["count"],
                 "iterations_median": float(np.median(iterations[solver])),
+                "continued": len(continued[solver]),
+                "continued_median_ms": float(1e3 * np.median(continued[solver])) if continued[solver] else float("nan"),
             }
         )
     return rows
@@ -222,15 +230,18 @@ def main(argv=None) -> int:
         )
     report["game"] = bench_game_solvers(4, four_agents, replayed) + bench_game_solvers(8, eight_agents, replayed)
     print("\nGame solvers on the same replayed closed-loop states (4 agents: swap-sym lambda = 0 and 2.5; 8: circle-8)")
-    print("| agents | solver | warm median (ms) | warm p90 (ms) | median iterations | fallbacks | median vs ipopt |")
-    print("|---:|---|---:|---:|---:|---:|---:|")
+    print(
+        "| agents | solver | warm median (ms) | warm p90 (ms) | median iterations | fallbacks "
+        "| continued past the cap (median ms) | median vs ipopt |"
+    )
+    print("|---:|---|---:|---:|---:|---:|---:|---:|")
     reference = {row["agents"]: row for row in report["game"] if row["solver"] == "ipopt"}
     for row in report["game"]:
         speedup = reference[row["agents"]]["warm_median_ms"] / row["warm_median_ms"]
         print(
             f"| {row['agents']} | {row['solver']} | {row['warm_median_ms']:.1f} | {row['warm_p90_ms']:.1f} | "
             f"{row['iterations_median']:.0f} | {row['fallbacks']} of {row['warm_solves'] + len(four_agents if row['agents'] == 4 else eight_agents)} | "
-            f"{speedup:.2f}x |"
+            f"{row['continued']} ({row['continued_median_ms']:.1f}) | {speedup:.2f}x |"
         )
     if not args.skip_table:
         report["table_1"] = bench_table_1(runs)

@@ -38,6 +38,9 @@ joint state the solver returns the same bits (IPOPT with MUMPS, fatrop and newto
 Warm start and failure. Each solve starts from the previous solution shifted by one step (last
 control repeated; IPOPT also from the shifted multipliers); the solver is capped at ``max_iterations``. If it does not converge, the model returns
 the shifted previous solution and says so in ``status`` (the closed loop never waits on a solver).
+``"newton"`` continues a capped solve after an episode's first (``continued_solver``) up to
+``cold_start_restarts`` more times the cap before it falls back: its iterations are cheap, and at the
+cap it was still converging (docs/benchmarks.md, "Newton without extra fallbacks").
 
 Prediction: agent ``i`` is predicted as ``N(p_i,k, prediction_std_m^2 I)`` around its equilibrium
 positions ``k = 1..H``. The model is queried once per step and the result shared by every agent.
@@ -90,7 +93,10 @@ class GameConfig:
         max_iterations: the solver's iteration cap per solve.
         cold_start_restarts: a cold solve (the first after ``reset``, with no warm start) that hits
             the cap is continued from its last iterate up to this many times, because the straight-line
-            guess can be far from any equilibrium; warm solves are never restarted.
+            guess can be far from any equilibrium; IPOPT's and fatrop's later solves are never restarted.
+            ``"newton"`` continues every later solve (warm, or cold after a fallback) that hits the cap
+            from its whole primal-dual iterate, up to this many times the cap more (``continued_solver``):
+            a solve that converged within the cap is unchanged, one that did not may now converge.
         tolerance: the solver's convergence tolerance (IPOPT ``tol``, fatrop ``tol``, newton's scaled
             NLP error, IPOPT's definition).
         solver: ``"ipopt"`` (default and reference: the agent-major NLP solved by IPOPT + MUMPS with
@@ -292,9 +298,13 @@ class GamePredictionModel:
         previous = self._previous
         warm = previous is not None and previous.primal is not None
         restarts = self.config.cold_start_restarts if previous is None else 0
+        # newton continues a later solve that hits the cap from its whole primal-dual iterate instead
+        # of falling back (docs/benchmarks.md, "Newton without extra fallbacks"); the first solve keeps
+        # the restart loop below, so every solve that converged within the cap is unchanged
+        extra = {"continuations": self.config.cold_start_restarts} if continued_solver(self.config, previous) else {}
         iterations = 0
         for _ in range(restarts + 1):
-            outcome = self._solvers.solve(guess, parameters, previous if warm else None)
+            outcome = self._solvers.solve(guess, parameters, previous if warm else None, **extra)
             iterations += outcome.iterations
             converged = outcome.success and bool(np.all(np.isfinite(outcome.primal)))
             if converged or not outcome.hit_iteration_cap:
@@ -378,6 +388,17 @@ class GamePredictionModel:
             joint_state, guess, f"solver failed ({reason}); returned the {source}", iterations, started
         )
         return GameSolution(**{**solution.__dict__, "primal": None})
+
+
+def continued_solver(config: GameConfig, previous: GameSolution | None) -> bool:
+    """Whether this solve may run past ``max_iterations``: newton, after the first solve of an episode.
+
+    A newton iteration costs 7-18x less than an IPOPT iteration, and in the closed loop at lambda 0
+    most of newton's extra fallbacks were solves still converging at the cap (then the next solve,
+    cold, hit it again); continuing them ``cold_start_restarts`` more times the cap from the whole
+    primal-dual iterate converged in every captured case (docs/benchmarks.md).
+    """
+    return config.solver == "newton" and previous is not None
 
 
 def shift_variables(values: np.ndarray, layout: VariableLayout) -> np.ndarray:

@@ -47,7 +47,10 @@ the central path of a small ``mu``; a start the closed loop has moved far from d
 ``mu = 0.1`` and every inequality multiplier on the central path, ``y = mu / h``; the dynamics
 multipliers then solve the state rows of stationarity. A solve that does not converge within
 ``max_iterations`` reports failure and the model returns the shifted previous solution, as for the
-reference. Everything is deterministic and single-threaded (plain loops, no BLAS).
+reference, except that after an episode's first solve the model lets a capped solve continue
+(``continuations``, ``game.continued_solver``): measured in the lambda = 0 closed loops, newton's
+extra fallbacks were solves still converging at the cap (80 iterations median, 176 at most).
+Everything is deterministic and single-threaded (plain loops, no BLAS).
 """
 
 from __future__ import annotations
@@ -951,8 +954,16 @@ class NewtonSolvers:
     max_iterations: int
     tolerance: float
 
-    def solve(self, guess: np.ndarray, parameters: np.ndarray, previous) -> game._Outcome:
-        """Solve from ``guess`` (reference layout); with ``previous`` (converged), warm-start its shifted multipliers."""
+    def solve(self, guess: np.ndarray, parameters: np.ndarray, previous, continuations: int = 0) -> game._Outcome:
+        """Solve from ``guess`` (reference layout); with ``previous`` (converged), warm-start its shifted multipliers.
+
+        ``continuations``: a solve that reaches ``max_iterations`` goes on from its current primal-dual
+        iterate (barrier parameter, multipliers, merit penalty and all) for up to this many more times
+        ``max_iterations``; the iterates are those of one uninterrupted run with the larger cap, so a
+        solve that converges within ``max_iterations`` is bit for bit the same with any value.
+        """
+        if not isinstance(continuations, (int, np.integer)) or isinstance(continuations, bool) or continuations < 0:
+            raise ValueError(f"continuations: expected an integer >= 0, got {continuations!r}")
         layout = self.layout
         n, horizon, num_pairs = layout.num_agents, layout.horizon_steps, len(layout.pairs)
         guess = np.asarray(guess, dtype=float)
@@ -1009,7 +1020,7 @@ class NewtonSolvers:
         status, iterations = _interior_point(
             X, U, Sl, lam, y_lo, y_hi, y_s, y_c, goals, self.weights, self.dt_s, self.separation_sq,
             self.pair_i, self.pair_j, low, high, mu, self.tolerance,
-            self.max_iterations, not warm,
+            self.max_iterations * (1 + int(continuations)), not warm,
         )  # fmt: skip
         primal = np.empty(layout.num_variables)
         primal[self.x_index[1:]] = X[1:]
