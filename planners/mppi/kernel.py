@@ -28,6 +28,10 @@ sqrt(1 - rho^2) L z_k`` and every step keeps the marginal covariance ``L L^T`` (
 ``noise_covariance``) while neighbouring steps correlate by rho (rho^j at lag j). The ``z`` are the
 same numbers, drawn in the same order, as with rho = 0; rho = 0 runs the white-noise code unchanged.
 
+The plan's epilogue (``heaviest_distinct``, ``logged_rollouts``, ``plan_cost_terms``, at the end of the
+file) replaces numpy code of ``MPPIPlanner.plan`` with compiled code that gives the same numbers to the
+bit (no fast-math, numpy's summation order), so the recorded cost breakdown stays the numpy evaluator's.
+
 Mixture-KL codes: 0 = ``weighted``, 1 = ``variational``. ``monte_carlo`` has no kernel; the
 planner falls back to the numpy backend for it.
 """
@@ -768,3 +772,175 @@ def logged_rollouts(state, controls, order, dt_s, states_out):
             y += v * math.sin(heading) * dt_s
             heading += w * dt_s
             states_out[r, k + 1, 0], states_out[r, k + 1, 1], states_out[r, k + 1, 2] = x, y, heading
+
+
+# --- the plan's epilogue (MPPIPlanner.plan): one compiled call, bit-identical to the numpy code ---
+#
+# After the iterations, ``plan`` rolls out the planned controls, picks the heaviest samples and rolls
+# them out for the log, costs the plan term by term and shifts the warm start. In numpy that is some
+# thirty small calls (about 0.1 ms at 800 x 20, a fifth of the step); ``finish_plan`` does it in one.
+# Every number must equal the numpy code's to the bit (the cost breakdown is recorded, and the numpy
+# evaluator ``pa_compare.costs.unicycle.evaluate_cost_terms`` is the reference), so nothing here is
+# compiled with fast-math, and every sum adds in numpy's order: ``np.sum`` of a contiguous run of
+# ``n`` numbers is numpy's pairwise summation (``_pairwise_sum``), and the einsum of the KL's quadratic
+# form adds ``d_i P_ij d_j`` with ``i`` outer, ``j`` inner, from 0. ``tests/planners/mppi/
+# test_mppi_epilogue.py`` checks all of it against the numpy code on random inputs.
+
+
+@numba.njit(cache=True, inline="always")
+def _pairwise_block(values, lo, n):
+    """``numpy``'s pairwise sum of ``values[lo : lo + n]`` for ``n <= 128`` (no split)."""
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += values[lo + i]
+        return total
+    r0, r1, r2, r3 = values[lo], values[lo + 1], values[lo + 2], values[lo + 3]
+    r4, r5, r6, r7 = values[lo + 4], values[lo + 5], values[lo + 6], values[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += values[lo + i]
+        r1 += values[lo + i + 1]
+        r2 += values[lo + i + 2]
+        r3 += values[lo + i + 3]
+        r4 += values[lo + i + 4]
+        r5 += values[lo + i + 5]
+        r6 += values[lo + i + 6]
+        r7 += values[lo + i + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        total += values[lo + i]
+        i += 1
+    return total
+
+
+@numba.njit(cache=True)
+def _pairwise_sum(values, lo, n):
+    """``np.sum`` of the contiguous ``values[lo : lo + n]``, in numpy's order (``pairwise_sum`` of
+    ``numpy/_core/src/umath/loops_utils.h.src``: sequential from 0 below 8 numbers, eight running
+    sums up to 128, above that the sum of the two halves, split on a multiple of 8).
+
+    numpy's recursion runs here on an explicit stack: numba's cache reloads a recursive function
+    into a crash (a segmentation fault on the second process)."""
+    if n <= 128:
+        return _pairwise_block(values, lo, n)
+    starts = np.empty(64, dtype=np.int64)  # frame d: the run values[starts[d] : starts[d] + sizes[d]]
+    sizes = np.empty(64, dtype=np.int64)
+    halves = np.empty(64, dtype=np.int64)
+    lefts = np.empty(64)  # the left half's sum, once known
+    left_done = np.zeros(64, dtype=np.bool_)
+    depth = 0
+    starts[0], sizes[0], left_done[0] = lo, n, False
+    while True:
+        if sizes[depth] > 128:
+            half = sizes[depth] // 2
+            half -= half % 8
+            halves[depth] = half
+            starts[depth + 1], sizes[depth + 1], left_done[depth + 1] = starts[depth], half, False
+            depth += 1
+            continue
+        value = _pairwise_block(values, starts[depth], sizes[depth])
+        while True:  # hand the finished sum to its parent
+            depth -= 1
+            if depth < 0:
+                return value
+            if not left_done[depth]:  # the left half: go on with the right half
+                lefts[depth], left_done[depth] = value, True
+                start, size = starts[depth] + halves[depth], sizes[depth] - halves[depth]
+                starts[depth + 1], sizes[depth + 1], left_done[depth + 1] = start, size, False
+                depth += 1
+                break
+            value = lefts[depth] + value  # both halves: this frame's sum
+
+
+@numba.njit(cache=True)
+def plan_cost_terms(
+    states, controls, goal, goal_weight, goal_smoothing_m, effort_weights, obstacle_centres, obstacle_radii,
+    collision_weight, predictability_weight, kl_discounts, kl_weights, kl_means, kl_precisions, kl_offsets,
+):  # fmt: skip
+    """``evaluate_cost_terms`` of one trajectory with the ``weighted`` KL, bit for bit:
+    ``(goal, control_effort, collision, predictability)``.
+
+    Args:
+        states: ``(H + 1, 3)``; controls: ``(H, 2)``; goal: ``(2,)`` m; effort_weights: ``(2,)``.
+        obstacle_centres: ``(H, O, 2)`` m, obstacle_radii: ``(O,)`` m (``O = 0``: no obstacles, the
+            term is 0).
+        predictability_weight: lambda; 0 (or no prediction) switches the term off (it is then 0).
+        kl_discounts: ``(H,)`` ``discount ** k`` for ``k = 1..H``, computed by numpy as the evaluator
+            does (a power here could round differently).
+        kl_weights ``(H, G)``, kl_means ``(H, G, 2)``, kl_precisions ``(H, G, 2, 2)``, kl_offsets
+            ``(H, G)``: the ``PredictabilityTables``.
+    """
+    horizon = controls.shape[0]
+    gx, gy = goal[0], goal[1]
+    smoothing_sq = goal_smoothing_m * goal_smoothing_m
+    scratch = np.empty(max(2 * horizon, horizon * obstacle_radii.shape[0], kl_weights.shape[1]))
+    for k in range(horizon):
+        dx, dy = states[k + 1, 0] - gx, states[k + 1, 1] - gy
+        scratch[k] = math.sqrt((dx * dx + dy * dy) + smoothing_sq) - goal_smoothing_m
+    goal_term = goal_weight * _pairwise_sum(scratch, 0, horizon)
+    for k in range(horizon):
+        for c in range(2):
+            scratch[2 * k + c] = controls[k, c] * controls[k, c] * effort_weights[c]
+    effort_term = _pairwise_sum(scratch, 0, 2 * horizon)
+    collision_term = 0.0
+    num_obstacles = obstacle_radii.shape[0]
+    if num_obstacles:
+        for k in range(horizon):
+            for o in range(num_obstacles):
+                dx, dy = states[k + 1, 0] - obstacle_centres[k, o, 0], states[k + 1, 1] - obstacle_centres[k, o, 1]
+                gap = obstacle_radii[o] - math.sqrt(dx * dx + dy * dy)
+                gap = 0.0 if gap < 0.0 else gap  # np.maximum(gap, 0): NaN stays NaN
+                scratch[k * num_obstacles + o] = gap * gap
+        collision_term = collision_weight * _pairwise_sum(scratch, 0, horizon * num_obstacles)
+    predictability_term = 0.0
+    if predictability_weight > 0.0:
+        num_modes = kl_weights.shape[1]
+        per_step = np.empty(horizon)
+        for k in range(horizon):
+            for g in range(num_modes):
+                d0, d1 = states[k + 1, 0] - kl_means[k, g, 0], states[k + 1, 1] - kl_means[k, g, 1]
+                precision = kl_precisions[k, g]
+                quadratic = 0.0
+                quadratic += d0 * precision[0, 0] * d0
+                quadratic += d0 * precision[0, 1] * d1
+                quadratic += d1 * precision[1, 0] * d0
+                quadratic += d1 * precision[1, 1] * d1
+                scratch[g] = kl_weights[k, g] * (kl_offsets[k, g] + 0.5 * quadratic)
+            per_step[k] = kl_discounts[k] * _pairwise_sum(scratch, 0, num_modes)
+        predictability_term = predictability_weight * _pairwise_sum(per_step, 0, horizon)
+    return goal_term, effort_term, collision_term, predictability_term
+
+
+@numba.njit(cache=True)
+def heaviest_distinct(weights, order_out):
+    """The ``R = order_out.shape[0]`` largest of ``weights`` ``(M,)`` into ``order_out``, heaviest
+    first, if that answer is unique: returns False (``order_out`` then undefined) when two of the
+    ``R + 1`` largest weights tie (or one is NaN), where numpy's ``argpartition`` picks and orders
+    among equals in its own way; the caller then asks numpy (``planner.heaviest``).
+
+    An insertion into a sorted list of the ``R + 1`` largest seen so far: O(M) for random order."""
+    count = order_out.shape[0]
+    keep = min(count + 1, weights.shape[0])
+    top_index = np.empty(keep, dtype=np.int64)
+    top_value = np.empty(keep)
+    filled = 0
+    for m in range(weights.shape[0]):
+        value = weights[m]
+        if value != value:
+            return False
+        if filled == keep and not value > top_value[keep - 1]:
+            continue
+        position = filled if filled < keep else keep - 1
+        while position > 0 and value > top_value[position - 1]:
+            top_value[position], top_index[position] = top_value[position - 1], top_index[position - 1]
+            position -= 1
+        top_value[position], top_index[position] = value, m
+        if filled < keep:
+            filled += 1
+    for r in range(1, keep):
+        if top_value[r] == top_value[r - 1]:
+            return False
+    order_out[:] = top_index[:count]
+    return True

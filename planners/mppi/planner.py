@@ -31,10 +31,9 @@ from typing import Any
 import numba
 import numpy as np
 
-from pa_compare.compiled.rollouts import unicycle_rollout
+from pa_compare.compiled.rollouts import _unicycle_rollout_loop, unicycle_rollout
 from pa_compare.compiled.sfc64 import sfc64_state
 from pa_compare.core.dynamics import ControlBounds
-from pa_compare.core.horizon import shift_one_step
 from pa_compare.core.types import Plan, PlanningProblem
 from pa_compare.core.validation import check_covariance, check_integer, check_positive, check_positive_int
 from pa_compare.costs.predictability_modes import (
@@ -59,8 +58,10 @@ from planners.mppi.kernel import (
     KL_CODES,
     NOISE_STREAMS,
     UnicycleCostInputs,
+    heaviest_distinct,
     importance_update,
     logged_rollouts,
+    plan_cost_terms,
     rollout_costs,
     rollout_positions,
     sample_and_cost_inline,
@@ -294,6 +295,19 @@ class MPPIPlanner(MPPIWarmStart):
         self._kernel_weights = weights
         horizon = self.config.horizon_steps
         self._no_obstacles = (read_only(np.zeros((horizon, 0, 2))), read_only(np.zeros(0)))
+        # Constant per planner, so built once: the tables of a step without the predictability term,
+        # and ``discount ** k`` (k = 1..H) as ``evaluate_cost_terms`` computes it (the same numpy power,
+        # so ``plan_cost_terms`` multiplies by the same numbers).
+        disabled = PredictabilityTables.disabled(horizon)
+        # Read-only: one instance serves every call (and no caller can change it for the next).
+        self._disabled_tables = PredictabilityTables(
+            *(read_only(getattr(disabled, name)) for name in PredictabilityTables.__dataclass_fields__)
+        )
+        self._kl_discounts = read_only(self.cost.discount ** np.arange(1, horizon + 1))
+        # The kernels' thread count (``_kernel_threads``).
+        self._thread_count = (
+            None if self.config.num_threads is None else min(self.config.num_threads, numba.config.NUMBA_NUM_THREADS)
+        )
         self._backend = self.config.backend
         if self._backend == "auto":
             self._backend = "numba" if self.cost.kl_method in KL_CODES else "numpy"
@@ -323,7 +337,7 @@ class MPPIPlanner(MPPIWarmStart):
             iterate = self._iterate_mode
         failures = 0
         last = None  # the last iteration that produced an update
-        with kernel_threads(config.num_threads):
+        with self._kernel_threads():
             for _ in range(iterations):
                 iteration = iterate(problem, tables, kernel_state, kernel_inputs)
                 if iteration is None:
@@ -336,15 +350,23 @@ class MPPIPlanner(MPPIWarmStart):
         status = "ok"
         if failures:
             status = f"{failures} of {iterations} iterations had no finite sample cost; their updates were skipped"
-        planned_controls = self._nominal.copy()
-        planned_states = unicycle_rollout(problem.state, planned_controls, config.dt_s)
-        rollouts, rollout_weights = self._best_rollouts(problem, final_samples)
+        nominal = self._nominal
+        planned_controls = nominal.copy()
+        # ``unicycle_rollout``'s compiled loop, called directly (its argument checks and reshapes
+        # cost more than the rollout of one sequence).
+        planned_states = np.empty((config.horizon_steps + 1, 3))
+        _unicycle_rollout_loop(kernel_state, planned_controls[None], config.dt_s, planned_states[None])
+        rollouts, rollout_weights = self._best_rollouts(kernel_state, final_samples)
         if self._mode.is_fixed:
-            breakdown = evaluate_cost_terms(planned_states, planned_controls, problem, self.cost, tables=tables)
+            breakdown = self._fixed_breakdown(planned_states, planned_controls, problem, tables, kernel_inputs)
         else:
             breakdown = self._mode_breakdown(planned_states, planned_controls, problem, tables)
-        # Warm start for the next step: drop the executed control, repeat the last one.
-        self._nominal = shift_one_step(self._nominal)
+        # Warm start for the next step: drop the executed control, repeat the last one
+        # (``shift_one_step``'s result, without its index arrays).
+        shifted = np.empty_like(nominal)
+        shifted[:-1] = nominal[1:]
+        shifted[-1] = nominal[-1]
+        self._nominal = shifted
         self._first_step = False
         return Plan(
             states=planned_states,
@@ -364,14 +386,50 @@ class MPPIPlanner(MPPIWarmStart):
         state["_noise_states"] = (None, ())
         return state
 
+    def _kernel_threads(self):
+        """``kernel_threads(config.num_threads)``, or nothing to do when numba already runs that many
+        (the usual case: one check instead of setting the count and back)."""
+        count = self._thread_count
+        if count is None or numba.get_num_threads() == count:
+            return contextlib.nullcontext()
+        return kernel_threads(count)
+
     def _predictability_tables(self, problem: PlanningProblem) -> PredictabilityTables:
         if not self._mode.is_fixed:
             if problem.ego_prediction is None:
-                return PredictabilityTables.disabled(self.config.horizon_steps)
+                return self._disabled_tables
             return PredictabilityTables.build(problem.ego_prediction, self._mode_cost, self.config.horizon_steps)
         if problem.ego_prediction is None or self.cost.predictability_weight == 0:
-            return PredictabilityTables.disabled(self.config.horizon_steps)
+            return self._disabled_tables
         return PredictabilityTables.build(problem.ego_prediction, self.cost, self.config.horizon_steps)
+
+    def _fixed_breakdown(self, states, controls, problem, tables, inputs) -> dict[str, float]:
+        """The plan's cost terms (``evaluate_cost_terms`` of ``states`` ``(H + 1, 3)``, ``controls``
+        ``(H, 2)``), from the compiled ``plan_cost_terms`` where it is the evaluator bit for bit (no
+        stage terms; the ``weighted`` KL or none), else from the evaluator itself. ``inputs``: this
+        call's ``UnicycleCostInputs``, whose arrays are the problem's and ``tables``'s."""
+        cost = self.cost
+        active = problem.ego_prediction is not None and cost.predictability_weight > 0
+        if cost.stage_terms or (active and cost.kl_method != "weighted"):
+            return evaluate_cost_terms(states, controls, problem, cost, tables=tables)
+        goal, effort, collision, predictability = plan_cost_terms(
+            states,
+            controls,
+            inputs.goal,
+            inputs.goal_weight,
+            inputs.goal_smoothing_m,
+            inputs.control_effort_weights,
+            inputs.obstacle_centres,
+            inputs.obstacle_radii,
+            inputs.collision_weight,
+            float(cost.predictability_weight) if active else 0.0,
+            self._kl_discounts,
+            inputs.kl_weights,
+            inputs.kl_means,
+            inputs.kl_precisions,
+            inputs.kl_offsets,
+        )
+        return {"goal": goal, "control_effort": effort, "collision": collision, "predictability": predictability}
 
     # --- the non-fixed predictability modes (pa_compare.costs.predictability_modes) -----------------
 
@@ -535,13 +593,17 @@ class MPPIPlanner(MPPIWarmStart):
         self._nominal = nominal
         return _Iteration(self._controls, self._weights, ess)
 
-    def _best_rollouts(self, problem: PlanningProblem, last: _Iteration | None):
+    def _best_rollouts(self, state: np.ndarray, last: _Iteration | None):
+        """The logged rollouts ``(R, H + 1, 3)`` from ``state`` ``(3,)`` and their weights ``(R,)``."""
         count = min(self.config.num_logged_rollouts, self.config.num_samples)
         if last is None or count == 0:
             return np.zeros((0, self.config.horizon_steps + 1, 3)), np.zeros(0)
-        order = heaviest(last.weights, count)
+        order = np.empty(count, dtype=np.intp)
+        # The compiled selection when its answer is unique, else numpy's (ties: ``heaviest_distinct``).
+        if not heaviest_distinct(last.weights, order):
+            order = heaviest(last.weights, count)
         states = np.empty((count, self.config.horizon_steps + 1, 3))
-        logged_rollouts(problem.state, last.controls, order, self.config.dt_s, states)
+        logged_rollouts(state, last.controls, order, self.config.dt_s, states)
         return states, last.weights[order]
 
 
