@@ -244,6 +244,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="lexicographic mode: relative slack on the task cost, in (0, 1] (default 0.2)",
     )
+    run.add_argument(
+        "--game-solver",
+        default=None,
+        help="swapping tasks: the game prediction's solver, ipopt (default, the reference), fatrop or "
+        "newton (several times faster; its Table 1 is within sampling noise of ipopt's: docs/benchmarks.md)",
+    )
     run.set_defaults(run_parser=run)  # so the checks across arguments report as ``pa-compare run``
     traffic = commands.add_parser(
         "record-traffic",
@@ -351,10 +357,21 @@ def _check_run_arguments(parser: argparse.ArgumentParser, args: argparse.Namespa
             predictability=tuple(args.predictability),
             predictability_rho=args.predictability_rho,
             predictability_slack=args.predictability_slack,
+            game_solver=args.game_solver,
         )
-    except ValueError as error:  # names the setting: predictability, predictability_rho or _slack
+    except ValueError as error:  # names the setting: predictability, predictability_rho, _slack or game_solver
         setting = str(error).split(":")[0].replace("_", "-")
         parser.error(f"argument --{setting}: {str(error).split(':', 1)[1].strip()}")
+    if args.game_solver is not None and _family_name(args.scenario) not in (None, "swapping"):
+        parser.error(f"argument --game-solver: only the swapping tasks solve a game, not {args.scenario!r}")
+
+
+def _family_name(scenario: str) -> str | None:
+    """The name of the family that runs ``scenario``, or ``None`` for an unknown scenario (reported later)."""
+    try:
+        return family_of(scenario).name
+    except KeyError:
+        return None
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -377,6 +394,7 @@ def _run(args: argparse.Namespace) -> int:
         predictability_rho=args.predictability_rho,
         predictability_slack=args.predictability_slack,
         scenes=args.scenes,
+        game_solver=args.game_solver,
     )
     try:
         family = family_of(args.scenario)

@@ -101,6 +101,14 @@ CASES = {
         ["--workers", "--dask", "leave --workers at 1"],
     ),
     "empty dask address": (["run", "single-agent", "--dask", " "], ["--dask", "tcp://HOST:8786"]),
+    "unknown game solver": (
+        ["run", "swap-sym", "--game-solver", "mumps"],
+        ["--game-solver", "'mumps'", "valid: ipopt, fatrop, newton"],
+    ),
+    "game solver off the swaps": (
+        ["run", "t-junction", "--game-solver", "newton"],
+        ["--game-solver", "only the swapping tasks", "'t-junction'"],
+    ),
     "no command": ([], ["a command is required: list, run, export, precompile"]),
     "unknown command": (["frobnicate"], ["COMMAND", "'frobnicate'", "'list'", "'export'", "'run'"]),
     "unknown option": (["run", "single-agent", "--bogus"], ["unrecognized arguments: --bogus"]),

@@ -1,6 +1,7 @@
 """The command line for the multi-agent scenarios: listing, a tiny sweep, bad input, interruption."""
 
 import csv
+import json
 import math
 
 from pa_compare import cli
@@ -61,6 +62,18 @@ def test_a_tiny_sweep_writes_rows_summary_figure_and_recordings(tmp_path, capsys
     assert sorted(p.name for p in out.glob("*.rrd")) == ["circle-2.rrd"]
     assert len(list((out / "runs").glob("*.rrd"))) == 4
     assert "## circle-2" in capsys.readouterr().out
+
+
+def test_game_solver_flag_selects_the_solver_over_the_config_file(tmp_path):
+    config = tmp_path / "short.toml"
+    config.write_text(SHORT + '\n[game]\nsolver = "fatrop"\n')
+    out = tmp_path / "out"
+    argv = ["run", "circle-2", "--lambdas", "0", "--out", str(out), "--config", str(config), "--no-record"]
+    assert cli.main([*argv, "--game-solver", "newton"]) == 0
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["circle-2"]["game"]["solver"] == "newton"
+    (row,) = read_results(out / "results.csv")
+    assert row["status"] == "ok" and row["game_failures"] == 0
 
 
 def test_a_process_pool_gives_the_same_rows_and_a_rerun_resumes(tmp_path, capsys):

@@ -31,6 +31,9 @@ class RunRequest:
         predictability_slack: lexicographic's slack in (0, 1] (None: ``DEFAULT_SLACK``); only with
             the lexicographic mode.
         scenes: ``table-3`` only: a folder of CommonRoad scenes to run instead of the held-out SUMO ones.
+        game_solver: the swapping tasks only: the game-theoretic prediction's solver (``GameConfig.solver``,
+            one of ``GAME_SOLVERS``), set after ``config``; ``None``: the scenario's (``"ipopt"``, the
+            reference, unless ``config`` says otherwise).
     """
 
     scenario: str
@@ -50,9 +53,16 @@ class RunRequest:
     predictability_rho: float | None = None
     predictability_slack: float | None = None
     scenes: Path | None = None
+    game_solver: str | None = None
 
     def __post_init__(self) -> None:
         self.predictability_modes()  # raises naming the bad setting
+        if self.game_solver is not None:
+            # Imported here: the game module loads CasADi and numba, which no other request needs.
+            from pa_compare.prediction.game import GAME_SOLVERS
+
+            if self.game_solver not in GAME_SOLVERS:
+                raise ValueError(f"game_solver: unknown solver {self.game_solver!r}; valid: {', '.join(GAME_SOLVERS)}")
 
     def predictability_modes(self) -> tuple[PredictabilityMode, ...]:
         """The requested modes with their parameters; ``ValueError`` naming the setting if bad."""

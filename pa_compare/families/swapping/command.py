@@ -20,5 +20,7 @@ def run_command(request: RunRequest) -> ExperimentOutcome:
             scenario = apply_overrides(scenario, load_overrides(request.config))
         if request.kl_method is not None:
             scenario = replace(scenario, kl_method=request.kl_method)
+        if request.game_solver is not None:  # --game-solver wins over the config file's [game] solver
+            scenario = replace(scenario, game=replace(scenario.game, solver=request.game_solver))
         scenarios[name] = scenario
     return run_multi_agent_experiment(scenarios, **request.sweep_options(DEFAULT_LAMBDAS))
