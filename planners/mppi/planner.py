@@ -223,6 +223,26 @@ class MPPIWarmStart:
         self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
         self._first_step = True
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles rebuild the views of the generators' state words (``_noise_states``, set
+        on first use): a copied view would hold a copy of the words, no longer the copied generators'
+        own. They also remember which array attributes were read-only (``__setstate__``)."""
+        state = self.__dict__.copy()
+        state["_noise_states"] = (None, ())
+        state["_read_only_attributes"] = tuple(
+            name for name, value in state.items() if isinstance(value, np.ndarray) and not value.flags.writeable
+        )
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """The copied state, with the arrays that were read-only read-only again: a copy or an unpickled
+        array is writable, and a writable array in the kernels' inputs is another numba specialisation
+        (compiled again, tens of seconds for the road kernel) where the original's is cached."""
+        state = dict(state)
+        for name in state.pop("_read_only_attributes", ()):
+            state[name].flags.writeable = False
+        self.__dict__.update(state)
+
     @property
     def nominal_controls(self) -> np.ndarray:
         """``(H, 2)`` the warm start the next ``plan`` call will perturb (a copy)."""
@@ -378,13 +398,6 @@ class MPPIPlanner(MPPIWarmStart):
             rollout_weights=rollout_weights,
             effective_sample_size=float("nan") if last is None else last.effective_sample_size,
         )
-
-    def __getstate__(self) -> dict[str, Any]:
-        """Copies and pickles rebuild the views of the generators' state words (``_iterate``): a copied
-        view would hold a copy of the words, no longer the copied generators' own."""
-        state = self.__dict__.copy()
-        state["_noise_states"] = (None, ())
-        return state
 
     def _kernel_threads(self):
         """``kernel_threads(config.num_threads)``, or nothing to do when numba already runs that many

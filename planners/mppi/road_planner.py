@@ -138,13 +138,6 @@ class RoadMPPIPlanner(MPPIWarmStart):
             problem, started, self.cost, tables, inputs, failures, iterations, final_ok, last_ess
         )
 
-    def __getstate__(self) -> dict[str, Any]:
-        """Copies and pickles rebuild the views of the generators' state words (``_sample_and_cost``):
-        a copied view would hold a copy of the words, no longer the copied generators' own."""
-        state = self.__dict__.copy()
-        state["_noise_states"] = (None, ())
-        return state
-
     def _kernel_threads(self):
         """``kernel_threads(config.num_threads)``, or nothing to do when numba already runs that many
         (the planner's usual case: one check instead of setting the count and back, some 12 us)."""

@@ -123,6 +123,13 @@ def test_reset_restarts_the_inline_noise_like_a_fresh_planner():
     assert_same_plans(plans(planner, 12, 3), plans(make_planner(seed=4), 12, 3))
 
 
+def read_only_attributes(planner) -> set[str]:
+    """The names of the planner's read-only array attributes."""
+    return {
+        name for name, value in vars(planner).items() if isinstance(value, np.ndarray) and not value.flags.writeable
+    }
+
+
 @pytest.mark.parametrize("duplicate", [copy.deepcopy, lambda p: pickle.loads(pickle.dumps(p))])
 def test_a_copied_planner_draws_from_its_own_generators(duplicate):
     """A copy continues the original's noise (the same plans) without moving the original's
@@ -130,6 +137,8 @@ def test_a_copied_planner_draws_from_its_own_generators(duplicate):
     original = make_planner(seed=9)
     plans(original, 12, 1)
     clone = duplicate(original)
+    # Read-only arrays stay read-only (a writable one in the kernels' inputs is another compiled specialisation).
+    assert read_only_attributes(clone) == read_only_attributes(original) != set()
     words_before = generator_words(original._generators)
     clone_plans = plans(clone, 12, 2)
     assert generator_words(original._generators) == words_before

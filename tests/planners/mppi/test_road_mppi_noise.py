@@ -224,7 +224,15 @@ def test_a_copied_or_pickled_road_planner_draws_from_its_own_generators():
     copies = [copy.deepcopy(original), pickle.loads(pickle.dumps(original))]
     words = [g.bit_generator.state["state"]["state"].copy() for g in original._generators]
     expected = original.plan(problem)
+    read_only = {
+        name for name, value in vars(original).items() if isinstance(value, np.ndarray) and not value.flags.writeable
+    }
     for twin in copies:
+        # Read-only arrays stay read-only: a writable one in the kernel's inputs is another compiled
+        # specialisation of the road kernel (about 45 s on a fresh cache).
+        assert read_only and read_only == {
+            name for name, value in vars(twin).items() if isinstance(value, np.ndarray) and not value.flags.writeable
+        }
         before = [g.bit_generator.state["state"]["state"].copy() for g in twin._generators]
         np.testing.assert_array_equal(before, words)
         plan = twin.plan(problem)
