@@ -170,11 +170,7 @@ def sample_and_cost_inline(
     num_samples = costs_out.shape[0]
     horizon = nominal.shape[0]
     for block in numba.prange(NOISE_STREAMS):
-        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
-        first = max(lo, 2)
-        start = 2 * horizon * (first - 2)  # the normals of the samples 2 .. first - 1 come before
-        drawn = max(hi - first, 0)
-        sfc64_standard_normals(noise_states[block], normals[start : start + 2 * horizon * drawn])
+        lo, hi, first, start, drawn = _draw_block_normals(block, num_samples, horizon, noise_states, normals)
         x, y, cos_h, sin_h, cost, mode_kls = _start_rollouts(hi - lo, state, inputs.kl_weights.shape[1])
         y0, y1 = np.empty(drawn), np.empty(drawn)  # the AR(1) filter's state (rho > 0)
         for k in range(horizon):
@@ -195,6 +191,21 @@ def sample_and_cost_inline(
                 mode_kls,
             )
         costs_out[lo:hi] = cost
+
+
+@numba.njit(cache=True, inline="always")
+def _draw_block_normals(block, num_samples, horizon, noise_states, normals):
+    """Block ``block``'s draw of the inline-noise kernels (``sample_and_cost_inline``,
+    ``road_sample_and_cost``): samples ``[lo, hi)``, of which ``first = max(lo, 2) .. hi`` are drawn
+    (0 and 1 are the nominal and the zero action), their ``drawn`` normals pairs per step written to
+    ``normals[start : start + 2 H drawn]`` from ``noise_states[block]`` in one pass, in the order
+    ``_controls_from_normals`` reads them. Returns ``(lo, hi, first, start, drawn)``."""
+    lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
+    first = max(lo, 2)
+    start = 2 * horizon * (first - 2)  # the normals of the samples 2 .. first - 1 come before
+    drawn = max(hi - first, 0)
+    sfc64_standard_normals(noise_states[block], normals[start : start + 2 * horizon * drawn])
+    return lo, hi, first, start, drawn
 
 
 @numba.njit(cache=True, fastmath=_FAST_MATH)

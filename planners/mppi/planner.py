@@ -41,6 +41,7 @@ from pa_compare.costs.predictability_modes import (
     PredictabilityMode,
     adaptive_lambda,
     conflict_closeness,
+    conflict_floor,
     constrained_lambda,
     lexicographic_weights,
 )
@@ -222,6 +223,23 @@ class MPPIWarmStart:
         self._noise_iteration = 0  # the counter-based noise's iteration counter
         self._nominal = self.config.bounds.clip(np.zeros((self.config.horizon_steps, 2)))
         self._first_step = True
+        self._noise_states = (None, ())  # (the generators, views of their SFC64 state words): _sfc64_states
+        self._mode_closeness = None  # the last plan call's conflict closeness (_conflict_floor)
+
+    def _sfc64_states(self) -> tuple[np.ndarray, ...]:
+        """Views of the generators' SFC64 state words (``sfc64_state``), which the compiled kernels draw
+        the numpy noise from in place; rebuilt when the generators were replaced (``reset``, a copy)."""
+        if self._noise_states[0] is not self._generators:
+            self._noise_states = (self._generators, tuple(sfc64_state(g) for g in self._generators))
+        return self._noise_states[1]
+
+    def _conflict_floor(self, closeness: float) -> float:
+        """This plan call's lower bound on lambda (``conflict_floor`` of the planner's mode, from the
+        previous call's closeness and last lambda), and ``closeness`` remembered for the next call.
+        ``_mode_closeness`` is ``None`` on an episode's first call (``reset``): no floor there."""
+        floor = conflict_floor(self._mode, closeness, self._mode_closeness, self.predictability_lambda)
+        self._mode_closeness = closeness
+        return floor
 
     def __getstate__(self) -> dict[str, Any]:
         """Copies and pickles rebuild the views of the generators' state words (``_noise_states``, set
@@ -304,7 +322,6 @@ class MPPIPlanner(MPPIWarmStart):
         self._weights = np.empty(self.config.num_samples)
         # Scratch of ``sample_and_cost_inline``: the raw normals of one pass, ``(2 H (M - 2),)``.
         self._normals = np.empty(2 * self.config.horizon_steps * max(self.config.num_samples - 2, 0))
-        self._noise_states = (None, ())  # (the generators, their SFC64 state views), set on first use
         # The cost's declared weights under their config names, as the kernel takes them (fixed per
         # planner); lambda reaches the kernel folded into the per-step table lambda gamma^k.
         weights = {
@@ -324,10 +341,6 @@ class MPPIPlanner(MPPIWarmStart):
             *(read_only(getattr(disabled, name)) for name in PredictabilityTables.__dataclass_fields__)
         )
         self._kl_discounts = read_only(self.cost.discount ** np.arange(1, horizon + 1))
-        # The kernels' thread count (``_kernel_threads``).
-        self._thread_count = (
-            None if self.config.num_threads is None else min(self.config.num_threads, numba.config.NUMBA_NUM_THREADS)
-        )
         self._backend = self.config.backend
         if self._backend == "auto":
             self._backend = "numba" if self.cost.kl_method in KL_CODES else "numpy"
@@ -357,7 +370,7 @@ class MPPIPlanner(MPPIWarmStart):
             iterate = self._iterate_mode
         failures = 0
         last = None  # the last iteration that produced an update
-        with self._kernel_threads():
+        with kernel_threads(config.num_threads):
             for _ in range(iterations):
                 iteration = iterate(problem, tables, kernel_state, kernel_inputs)
                 if iteration is None:
@@ -398,14 +411,6 @@ class MPPIPlanner(MPPIWarmStart):
             rollout_weights=rollout_weights,
             effective_sample_size=float("nan") if last is None else last.effective_sample_size,
         )
-
-    def _kernel_threads(self):
-        """``kernel_threads(config.num_threads)``, or nothing to do when numba already runs that many
-        (the usual case: one check instead of setting the count and back)."""
-        count = self._thread_count
-        if count is None or numba.get_num_threads() == count:
-            return contextlib.nullcontext()
-        return kernel_threads(count)
 
     def _predictability_tables(self, problem: PlanningProblem) -> PredictabilityTables:
         if not self._mode.is_fixed:
@@ -467,15 +472,7 @@ class MPPIPlanner(MPPIWarmStart):
         if problem.obstacles is not None and (self._mode.kind == "adaptive" or hysteresis):
             nominal_positions = unicycle_rollout(problem.state, self._nominal, self.config.dt_s)[1:, :2]
             closeness = conflict_closeness(nominal_positions, problem.obstacles.centres, problem.obstacles.radii)
-        floor = 0.0
-        if hysteresis:
-            # Imported here: the module's import block is outside this (the modes') block.
-            from pa_compare.costs.predictability_modes import conflict_floor
-
-            # The previous call's closeness; none on an episode's first call (``reset`` sets _first_step).
-            previous = None if self._first_step else getattr(self, "_mode_closeness", None)
-            floor = conflict_floor(self._mode, closeness, previous, self.predictability_lambda)
-            self._mode_closeness = closeness
+        floor = self._conflict_floor(closeness) if hysteresis else 0.0
         return task, kl_only, closeness, floor
 
     def _iterate_mode(self, problem, tables, kernel_state, inputs) -> _Iteration | None:
@@ -561,13 +558,11 @@ class MPPIPlanner(MPPIWarmStart):
                 # The numpy noise: drawn inside the kernel from the generators' own SFC64 state words
                 # (``sfc64_state``), the same numbers as drawing through the generators, which move
                 # on as if they had drawn them; the views are rebuilt when ``reset`` replaces them.
-                if self._noise_states[0] is not self._generators:
-                    self._noise_states = (self._generators, tuple(sfc64_state(g) for g in self._generators))
                 sample_and_cost_inline(
                     kernel_state,
                     self._nominal,
                     self._noise_chol,
-                    self._noise_states[1],
+                    self._sfc64_states(),
                     self._normals,
                     self._low,
                     self._high,
@@ -737,14 +732,22 @@ def read_only(values) -> np.ndarray:
     return array
 
 
-@contextlib.contextmanager
 def kernel_threads(count: int | None):
-    """Run the kernels on ``count`` threads (capped at numba's pool), then restore the setting."""
+    """A context that runs the kernels on ``count`` threads (capped at numba's pool), then restores the
+    setting; nothing to do when ``count`` is ``None`` or numba already runs that many (the planners'
+    usual case, once per plan call: one check instead of setting the count and back, some 12 us)."""
     if count is None:
-        yield
-        return
+        return contextlib.nullcontext()
+    count = min(count, numba.config.NUMBA_NUM_THREADS)
+    if numba.get_num_threads() == count:
+        return contextlib.nullcontext()
+    return _threads_set_to(count)
+
+
+@contextlib.contextmanager
+def _threads_set_to(count: int):
     previous = numba.get_num_threads()
-    numba.set_num_threads(min(count, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(count)
     try:
         yield
     finally:

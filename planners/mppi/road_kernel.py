@@ -32,13 +32,13 @@ import numpy as np
 
 from pa_compare.compiled.projection import project_points_pruned, project_window
 from pa_compare.compiled.rollouts import bicycle_advance
-from pa_compare.compiled.sfc64 import sfc64_standard_normals
 from planners.mppi.kernel import (
     NOISE_STREAMS,
     SERIES_ROTATION_MAX_ANGLE,
     _block_bounds,
     _controls_from_normals,
     _cos_sin_small,
+    _draw_block_normals,
 )
 
 
@@ -149,11 +149,7 @@ def road_sample_and_cost(
     segments = _segment_tables(inputs.vertices, inputs.arc_lengths)
     no_states = np.empty((0, horizon, 5))
     for block in numba.prange(NOISE_STREAMS):
-        lo, hi = _block_bounds(block, NOISE_STREAMS, num_samples)
-        first = max(lo, 2)
-        start = 2 * horizon * (first - 2)  # the normals of the samples 2 .. first - 1 come before
-        drawn = max(hi - first, 0)
-        sfc64_standard_normals(noise_states[block], normals[start : start + 2 * horizon * drawn])
+        lo, hi, first, start, drawn = _draw_block_normals(block, num_samples, horizon, noise_states, normals)
         y0, y1 = np.empty(drawn), np.empty(drawn)  # the AR(1) filter's state (rho > 0)
         rollout = _start_road_rollouts(hi - lo, inputs)
         for k in range(horizon):

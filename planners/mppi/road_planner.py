@@ -21,20 +21,17 @@ lambda_t (adaptive), ``nan`` (lexicographic) or the fixed lambda.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from dataclasses import replace
 from typing import Any
 
-import numba
 import numpy as np
 
 from pa_compare.compiled.rollouts import bicycle_rollout
-from pa_compare.compiled.sfc64 import sfc64_state
 from pa_compare.core.dynamics import BicycleParameters
 from pa_compare.core.types import Plan
-from pa_compare.costs.predictability_modes import conflict_closeness, conflict_floor
+from pa_compare.costs.predictability_modes import conflict_closeness
 from pa_compare.costs.road import (
     ROAD_COST_TERMS,
     ReferencePath,
@@ -95,16 +92,10 @@ class RoadMPPIPlanner(MPPIWarmStart):
         self._states = np.empty((0, horizon, 5))
         self._parameters = read_only(vehicle.as_array())
         self._path_inputs: tuple[tuple[Any, ...], dict[str, Any]] | None = None  # see _constant_inputs
-        # (the generators, views of their SFC64 state words), rebuilt when ``reset`` replaces them.
-        self._noise_states: tuple[Any, tuple[np.ndarray, ...]] = (None, ())
         # The collision tables of this planner's recent predictions (``CollisionTables.build``).
         self._collision_cache: dict = {}
         # (the footprint, its half width, its circle offsets) of the last problem (``_kernel_inputs``).
         self._footprint_inputs: tuple[Any, float, np.ndarray] = (None, 0.0, np.zeros(0))
-        # The kernels' thread count (``_kernel_threads``).
-        self._thread_count = (
-            None if config.num_threads is None else min(config.num_threads, numba.config.NUMBA_NUM_THREADS)
-        )
         self._mode = config.predictability
         #: the predictability weight of the last plan (adaptive: lambda_t; lexicographic: nan).
         self.predictability_lambda = float(cost.predictability_weight)
@@ -123,7 +114,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         inputs = self._kernel_inputs(problem, tables)
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         failures, last_ess, final_ok = 0, float("nan"), False
-        with self._kernel_threads():
+        with kernel_threads(config.num_threads):
             for _ in range(iterations):
                 nominal, ess = self._iterate(inputs)
                 final_ok = nominal is not None
@@ -137,14 +128,6 @@ class RoadMPPIPlanner(MPPIWarmStart):
         return self._finished_plan(
             problem, started, self.cost, tables, inputs, failures, iterations, final_ok, last_ess
         )
-
-    def _kernel_threads(self):
-        """``kernel_threads(config.num_threads)``, or nothing to do when numba already runs that many
-        (the planner's usual case: one check instead of setting the count and back, some 12 us)."""
-        count = self._thread_count
-        if count is None or numba.get_num_threads() == count:
-            return contextlib.nullcontext()
-        return kernel_threads(count)
 
     def _iterate(self, inputs: RoadKernelInputs) -> tuple[np.ndarray | None, float]:
         """Sample and cost one iteration, then ``importance_step``'s ``(nominal, ess)`` (``(None, 0)``
@@ -163,13 +146,11 @@ class RoadMPPIPlanner(MPPIWarmStart):
         """
         config = self.config
         if config.noise == "numpy":
-            if self._noise_states[0] is not self._generators:  # the generators were replaced (reset)
-                self._noise_states = (self._generators, tuple(sfc64_state(g) for g in self._generators))
             road_sample_and_cost(
                 inputs,
                 self._nominal,
                 self._noise_chol,
-                self._noise_states[1],
+                self._sfc64_states(),
                 self._normals,
                 self._low,
                 self._high,
@@ -191,11 +172,7 @@ class RoadMPPIPlanner(MPPIWarmStart):
         task_inputs, kl_inputs = self._split_mode_inputs(full_inputs)
         hysteresis = self._mode.uses_conflict_floor
         closeness = self._closeness(problem) if self._mode.kind == "adaptive" or hysteresis else 0.0
-        floor = 0.0
-        if hysteresis:  # the previous call's last lambda while the closeness does not fall (conflict_floor)
-            previous = None if self._first_step else getattr(self, "_mode_closeness", None)
-            floor = conflict_floor(self._mode, closeness, previous, self.predictability_lambda)
-            self._mode_closeness = closeness
+        floor = self._conflict_floor(closeness) if hysteresis else 0.0  # MPPIWarmStart._conflict_floor
         iterations = config.warmup_iterations if self._first_step else config.iterations_per_step
         failures, last_ess, final_ok = 0, float("nan"), False
         with kernel_threads(config.num_threads):
